@@ -1,0 +1,117 @@
+"""The Python entry points: run one simulation, resume one, get an xarray Dataset.
+
+>>> import epmflow
+>>> cfg = epmflow.default_config().replace(lattice={"lx": 32, "ly": 32}, run={"t_end": 50})
+>>> ds = epmflow.simulate(cfg, progress=False)
+>>> float(ds.mean_stress_xy[-1]) > 0
+True
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import xarray as xr
+
+from .config import Config, default_config
+from .io import load_checkpoint, standard_attrs, write_dataset
+from .run import RunOutcome, Simulation, run
+from .trackers import Checkpointer, ProgressBar, Recorder
+
+__all__ = ["simulate", "resume", "build_trackers", "run_dataset"]
+
+
+def build_trackers(sim: Simulation, progress: bool | None = None) -> list:
+    """The recorders a protocol needs, then the progress bar (protocol-specific ones first)."""
+    cfg = sim.config.run
+    recorders = [Recorder(cfg.record_interval, snapshots=cfg.snapshots)]
+    extra = getattr(sim.protocol, "recorders", None)
+    if extra is not None:
+        recorders.extend(extra(sim))
+    show = cfg.progress if progress is None else progress
+    return recorders + [ProgressBar(enabled=show, desc=sim.protocol.name)]
+
+
+def run_dataset(sim: Simulation, recorders: list, outcome: RunOutcome | None = None,
+                ) -> xr.Dataset:
+    """Merge what the recorders hold into the run's Dataset, with the standard attrs."""
+    parts = [r.to_dataset(sim) for r in recorders if hasattr(r, "to_dataset")]
+    ds = xr.merge(parts, combine_attrs="drop_conflicts") if parts else xr.Dataset()
+    extra: dict[str, Any] = {
+        "protocol": sim.protocol.name,
+        "protocol_description": sim.protocol.describe(),
+        "geometry": sim.protocol.geometry,
+        "propagator_refine": sim.config.lattice.refine,
+        "dt": sim.dt,
+        "steps_total": int(sim.state.step),
+        "time_final": float(sim.time),
+        "strain_final": float(sim.state.strain),
+        "fft_backend": getattr(getattr(sim.propagator, "_fft", None), "backend", "none"),
+        "state_update_order": "rates and plastic source at step start; Euler stress update; "
+                              "switches by exponential clocks (P = 1 - exp(-rate dt) per step)",
+    }
+    if outcome is not None:
+        extra.update(stop_reason=outcome.stop_reason, wall_seconds=outcome.wall_seconds,
+                     steps_this_call=outcome.steps)
+    ds.attrs.update(standard_attrs(sim.config, "run", **extra))
+    return ds
+
+
+def _execute(sim: Simulation, trackers: list, output, checkpoint, t_end=None) -> xr.Dataset:
+    recs = [t for t in trackers if hasattr(t, "to_dataset")]
+    if checkpoint is not None:
+        def collect():
+            state = {f"recorder_{i}": r.get_state() for i, r in enumerate(recs)}
+            return run_dataset(sim, recs), state
+
+        trackers = trackers + [Checkpointer(checkpoint, collect,
+                                            sim.config.run.checkpoint_interval)]
+    outcome = run(sim, trackers, t_end=t_end)
+    ds = run_dataset(sim, recs, outcome)
+    if output is not None:
+        write_dataset(ds, output)
+    return ds
+
+
+def simulate(config: Config | None = None, output: str | Path | None = None,
+             checkpoint: str | Path | None = None, progress: bool | None = None,
+             ) -> xr.Dataset:
+    """Run one simulation and return its Dataset.
+
+    Parameters
+    ----------
+    config
+        Validated configuration (default: :func:`~epmflow.config.default_config`).
+    output
+        Optional netCDF path, written atomically at the end (also after Ctrl-C).
+    checkpoint
+        Optional checkpoint path: written every ``run.checkpoint_interval`` and at the end;
+        ``resume`` continues from it.
+    progress
+        Show a progress bar (default: ``run.progress``).
+    """
+    config = config or default_config()
+    sim = Simulation(config)
+    trackers = build_trackers(sim, progress)
+    return _execute(sim, trackers, output, checkpoint)
+
+
+def resume(checkpoint: str | Path, output: str | Path | None = None,
+           t_end: float | None = None, progress: bool | None = None,
+           new_checkpoint: str | Path | None = None) -> xr.Dataset:
+    """Continue a run from its checkpoint (to ``t_end``, default the configured one).
+
+    The returned Dataset holds the whole run: what was recorded before the checkpoint and
+    after. The checkpoint is updated in place unless ``new_checkpoint`` is given.
+    """
+    config, state, rng, pool, data, tracker_state = load_checkpoint(checkpoint)
+    if t_end is not None:
+        config = config.replace(run={"t_end": float(t_end)})
+    sim = Simulation(config, state=state, rng=rng, pool=pool)
+    sim.stats[:] = tracker_state.pop("_stats")
+    trackers = build_trackers(sim, progress)
+    recs = [t for t in trackers if hasattr(t, "to_dataset")]
+    for i, r in enumerate(recs):
+        r.set_state(tracker_state[f"recorder_{i}"], data)
+    return _execute(sim, trackers, output, new_checkpoint or checkpoint, t_end)

@@ -1,0 +1,249 @@
+"""Validated run configuration (pydantic), loaded from TOML.
+
+Tables and fields are a public interface (scripts, sweeps and other tools rely on them):
+
+``[lattice]`` ``lx``, ``ly``, ``refine``; ``[material]`` ``mu``, ``tau``, ``sigma_y``,
+``sigma_uy``, ``x_loc``, ``x_res``; ``[loading]`` ``protocol`` and its parameters; ``[run]``
+``dt``, ``t_end``, ``seed`` and the recording options; ``[flowcurve]`` the flow-curve protocol.
+Every field has a default, from the paper where it gives one. Unknown keys, wrong types, NaN
+and infinities are rejected; :func:`format_validation_error` turns the first problem into a
+single line that names the field and what is allowed.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+import tomli_w
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+__all__ = [
+    "Config",
+    "LatticeConfig",
+    "MaterialConfig",
+    "LoadingConfig",
+    "RunConfig",
+    "FlowCurveConfig",
+    "load_config",
+    "default_config",
+    "apply_overrides",
+    "format_validation_error",
+    "ConfigError",
+    "PROTOCOLS",
+]
+
+PROTOCOLS = ("shear_rate", "shear_stress", "channel")
+
+
+class _Table(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_assignment=True)
+
+
+class LatticeConfig(_Table):
+    """``[lattice]``: the block lattice."""
+
+    lx: int = Field(64, ge=2, le=16384, description="blocks along x (flow direction)")
+    ly: int = Field(64, ge=2, le=16384,
+                    description="blocks along y (gradient direction; the channel width)")
+    refine: int = Field(2, ge=1, le=4,
+                        description="subblocks per block edge for the propagator "
+                                    "(1: one point per block; 2: the paper's 2 x 2)")
+
+
+class MaterialConfig(_Table):
+    """``[material]``: model units tau = sigma_y = mu = 1; the paper's emulsion fit."""
+
+    mu: float = Field(1.0, gt=0, description="shear modulus")
+    tau: float = Field(1.0, gt=0, description="duration of a plastic event")
+    sigma_y: float = Field(1.0, gt=0, description="yield stress")
+    sigma_uy: float = Field(0.17, ge=0, description="threshold for yielding and recovery")
+    x_loc: float = Field(0.249, gt=0, description="activation temperature of yielding")
+    x_res: float = Field(1.66, gt=0, description="activation temperature of recovery")
+
+
+class LoadingConfig(_Table):
+    """``[loading]``: the protocol and its drive."""
+
+    protocol: Literal["shear_rate", "shear_stress", "channel"] = Field(
+        "shear_rate", description="shear_rate (imposed rate), shear_stress (creep) or channel")
+    shear_rate: float = Field(0.01, gt=0, description="imposed shear rate (1/tau)")
+    shear_stress: float = Field(0.6, ge=0, description="imposed shear stress (creep)")
+    wall_stress: float = Field(0.48, ge=0,
+                               description="channel: shear stress at the walls, "
+                                           "grad_p * ly / 2")
+
+
+class RunConfig(_Table):
+    """``[run]``: time stepping, stop conditions, recording."""
+
+    dt: float = Field(0.01, gt=0, description="time step (<= 0.1 tau; the paper: <= 0.01 tau)")
+    t_end: float = Field(1000.0, gt=0, description="simulated time at which the run stops")
+    seed: int = Field(0, ge=0, lt=2**63, description="seed of the random generator")
+    max_steps: int | None = Field(None, ge=1, description="stop after this many steps")
+    wall_time: float | None = Field(None, gt=0, description="stop after this many seconds")
+    record_interval: float = Field(10.0, gt=0,
+                                   description="sampling interval of the recorded series "
+                                               "(each sample is the mean over the interval)")
+    snapshots: bool = Field(True, description="store the fields at every sample time")
+    checkpoint_interval: float | None = Field(None, gt=0,
+                                              description="simulated time between checkpoints")
+    progress: bool = Field(True, description="show a progress bar")
+    fft_backend: Literal["auto", "pyfftw", "scipy"] = Field("auto", description="FFT library")
+    fft_threads: int = Field(0, ge=0, le=64, description="FFT threads (0: by lattice size)")
+
+
+class FlowCurveConfig(_Table):
+    """``[flowcurve]``: the steady-state flow-curve protocol (imposed shear rates)."""
+
+    rates: list[float] = Field(
+        default_factory=lambda: [1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0],
+        min_length=1, description="imposed shear rates (1/tau)")
+    seeds: int = Field(1, ge=1, le=1000, description="independent runs per rate")
+    strain_total: float = Field(6.0, gt=0, description="strain at which each run stops")
+    strain_transient: float = Field(2.0, ge=0,
+                                    description="strain discarded as the start-up transient")
+    samples: int = Field(400, ge=20, description="recorded samples per run")
+    fit_rate_min: float | None = Field(None, gt=0, description="lowest rate in the HB fit")
+    fit_rate_max: float | None = Field(None, gt=0, description="highest rate in the HB fit")
+
+    @model_validator(mode="after")
+    def _check(self):
+        if any(not (r > 0 and math.isfinite(r)) for r in self.rates):
+            raise ValueError("rates must be positive finite numbers")
+        if self.strain_transient >= self.strain_total:
+            raise ValueError("strain_transient must be below strain_total")
+        return self
+
+
+class Config(_Table):
+    """The whole configuration of a run."""
+
+    lattice: LatticeConfig = Field(default_factory=LatticeConfig)
+    material: MaterialConfig = Field(default_factory=MaterialConfig)
+    loading: LoadingConfig = Field(default_factory=LoadingConfig)
+    run: RunConfig = Field(default_factory=RunConfig)
+    flowcurve: FlowCurveConfig = Field(default_factory=FlowCurveConfig)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.run.dt > 0.1 * self.material.tau:
+            raise ValueError(f"run.dt must be <= 0.1 tau = {0.1 * self.material.tau:g} "
+                             f"(got {self.run.dt:g})")
+        if self.run.record_interval < self.run.dt:
+            raise ValueError("run.record_interval must be >= run.dt")
+        return self
+
+    # -- conversions ------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (None fields dropped, as TOML has no null)."""
+        return self.model_dump(exclude_none=True)
+
+    def to_toml(self) -> str:
+        """The configuration as TOML text; ``load_config`` reads it back unchanged."""
+        return tomli_w.dumps(self.to_dict())
+
+    def replace(self, **tables: dict[str, Any]) -> Config:
+        """A validated copy with some fields changed: ``cfg.replace(run={"t_end": 5})``."""
+        data = self.model_dump()
+        for name, fields in tables.items():
+            data[name].update(fields)
+        return Config.model_validate(data)
+
+
+class ConfigError(ValueError):
+    """Invalid configuration; the message is one line naming the field."""
+
+
+def format_validation_error(err: ValidationError) -> str:
+    """One line: ``field.path: what is wrong (what is allowed)``."""
+    e = err.errors()[0]
+    loc = ".".join(str(p) for p in e.get("loc", ()) if p != "__root__")
+    msg = e.get("msg", "invalid value")
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, "):]
+    typ = e.get("type", "")
+    if typ == "extra_forbidden":
+        parent = loc.rsplit(".", 1)[0] if "." in loc else ""
+        allowed = _allowed_keys(parent)
+        msg = f"unknown key; allowed: {', '.join(allowed)}"
+    elif "input" in e and typ not in ("missing",) and not msg.startswith("run.dt"):
+        msg = f"{msg} (got {e['input']!r})"
+    if not loc or msg.startswith(loc):
+        return msg
+    return f"{loc}: {msg}"
+
+
+def _allowed_keys(table: str) -> list[str]:
+    model: type[BaseModel] = Config
+    if table:
+        model = Config.model_fields[table].annotation  # type: ignore[assignment]
+    return list(model.model_fields)
+
+
+def _validate(data: dict[str, Any]) -> Config:
+    try:
+        return Config.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err)) from None
+
+
+def default_config() -> Config:
+    """The embedded default: simple shear at the paper's parameters (about a minute)."""
+    text = resources.files("epmflow").joinpath("data/default.toml").read_text()
+    return _validate(tomllib.loads(text))
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str] | None) -> dict[str, Any]:
+    """Apply ``table.field=value`` strings (values in TOML syntax; bare words are strings)."""
+    for item in overrides or []:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected table.field=value")
+        key, value = item.split("=", 1)
+        parts = key.strip().split(".")
+        if len(parts) != 2 or not all(parts):
+            raise ConfigError(f"--set {item!r}: expected table.field=value")
+        table, name = parts
+        if table not in Config.model_fields:
+            raise ConfigError(f"--set {key}: unknown table; allowed: "
+                              f"{', '.join(Config.model_fields)}")
+        data.setdefault(table, {})[name] = _parse_value(value.strip())
+    return data
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None,
+                base: Config | None = None) -> Config:
+    """Read a TOML file (``None``: the embedded default) and apply ``--set`` overrides.
+
+    Missing tables and fields take their defaults; a file's fields override ``base`` (the
+    embedded default when ``path`` is None, the package defaults otherwise).
+    """
+    if path is None:
+        data = (base or default_config()).model_dump(exclude_none=True)
+    else:
+        try:
+            with open(path, "rb") as fh:
+                data = tomllib.load(fh)
+        except OSError as err:
+            raise ConfigError(f"{path}: cannot read ({err.strerror})") from None
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigError(f"{path}: not valid TOML ({err})") from None
+        if base is not None:
+            merged = base.model_dump(exclude_none=True)
+            for k, v in data.items():
+                if isinstance(v, dict) and isinstance(merged.get(k), dict):
+                    merged[k].update(v)
+                else:
+                    merged[k] = v
+            data = merged
+    return _validate(apply_overrides(data, overrides))

@@ -1,0 +1,370 @@
+r"""Rates, the lattice state and the explicit Euler step (paper: eq. Master_eq).
+
+The model
+---------
+Every block carries a deviatoric stress ``sigma = (sigma_xx, sigma_xy)`` (``sigma_yy =
+-sigma_xx``) and a state ``n`` (0 elastic, 1 plastic). With ``|sigma| = sqrt(sigma_xx^2 +
+sigma_xy^2)`` (von Mises),
+
+.. math::
+
+    \partial_t \sigma = \dot\Sigma^{\rm ext} + G * s, \qquad s = n \sigma / \tau,
+
+and a block switches with the rates of the section "Probabilities for the onset and end of a
+plastic event":
+
+.. math::
+
+    l(\sigma) = \Theta(|\sigma| - \sigma_{uy}) e^{(|\sigma| - \sigma_y)/x_{loc}} / \tau
+    \quad (0 \to 1), \qquad
+    e(\sigma) = e^{(\sigma_{uy} - |\sigma|)/x_{res}} / \tau \quad (1 \to 0).
+
+One step of length ``dt`` (the order is part of the model's definition)
+------------------------------------------------------------------------
+1. The plastic stress rate ``s = n sigma / tau`` and the switching rate ``l`` or ``e`` of each
+   block are evaluated at the state at the *start* of the step (explicit in both).
+2. Stress: ``sigma <- sigma + dt (Sigma_ext_dot + G * s)`` (explicit Euler).
+3. States: a block switches with probability ``1 - exp(-rate dt)`` over the step. This is done
+   with an exponential clock: each block holds ``clock = E - (rate integrated since its last
+   switch)`` with ``E ~ Exp(1)``; a step subtracts ``rate dt`` and the block switches when its
+   clock reaches 0, then starts a new clock with a fresh ``E``. Given no switch so far, the
+   chance of switching in a step is exactly ``1 - exp(-rate dt)`` (memorylessness of Exp(1)),
+   so this is the same Markov chain as a Bernoulli draw per block and step; but it draws
+   random numbers only when a block switches (in raster order, from the run's
+   ``numpy.random.Generator``), so that the dense, sparse and event-driven paths consume the
+   generator identically.
+
+The step function is a pure function of arrays and the generator: no I/O, no globals.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+from numba import types
+from numba.extending import intrinsic
+
+__all__ = [
+    "Material",
+    "State",
+    "yield_rate",
+    "recovery_rate",
+    "switch_probability",
+    "initial_state",
+    "euler_update",
+    "plastic_source",
+    "ExponentialPool",
+    "N_STATS",
+]
+
+# Per-step statistics accumulated by the kernels, in this order (lattice means):
+# [steps, sigma_xx, sigma_xy, plastic fraction, plastic shear rate <n sigma_xy>/(mu tau)]
+N_STATS = 5
+
+
+@dataclass(frozen=True)
+class Material:
+    """Material parameters in model units (defaults: the paper's emulsion fit).
+
+    Attributes
+    ----------
+    mu : shear modulus
+    tau : duration of a plastic event (relaxation time)
+    sigma_y : yield stress (scale of the activation rate)
+    sigma_uy : threshold below which no block yields; also the recovery scale
+    x_loc : activation "temperature" of yielding
+    x_res : activation "temperature" of recovery
+    """
+
+    mu: float = 1.0
+    tau: float = 1.0
+    sigma_y: float = 1.0
+    sigma_uy: float = 0.17
+    x_loc: float = 0.249
+    x_res: float = 1.66
+
+
+def yield_rate(stress_norm, material: Material):
+    """``l(sigma)``: elastic-to-plastic rate at von Mises stress ``stress_norm``."""
+    s = np.asarray(stress_norm, dtype=float)
+    m = material
+    return np.where(s > m.sigma_uy, np.exp((s - m.sigma_y) / m.x_loc) / m.tau, 0.0)
+
+
+def recovery_rate(stress_norm, material: Material):
+    """``e(sigma)``: plastic-to-elastic rate at von Mises stress ``stress_norm``."""
+    s = np.asarray(stress_norm, dtype=float)
+    m = material
+    return np.exp((m.sigma_uy - s) / m.x_res) / m.tau
+
+
+def switch_probability(rate, dt: float):
+    """Probability ``1 - exp(-rate dt)`` that a block switches during one step."""
+    return -np.expm1(-np.asarray(rate, dtype=float) * dt)
+
+
+@dataclass
+class State:
+    """The full dynamical state of a lattice (the generator's state travels beside it).
+
+    Attributes
+    ----------
+    stress : ndarray, shape (2, ly, lx)
+        ``(sigma_xx, sigma_xy)``.
+    plastic : ndarray, shape (ly, lx), uint8
+        1 where the block is plastic.
+    clock : ndarray, shape (ly, lx)
+        ``E - integral of the rate`` since the block's last switch (``E ~ Exp(1)``); the block
+        switches when it reaches 0.
+    step : int
+        Steps taken since t = 0; time is ``step * dt``.
+    strain : float
+        Macroscopic shear strain ``gamma`` (imposed, or integrated from the measured rate).
+    line_shift : ndarray, shape (ly,)
+        Streamline displacements (channel convection; zero elsewhere).
+    """
+
+    stress: np.ndarray
+    plastic: np.ndarray
+    clock: np.ndarray
+    step: int = 0
+    strain: float = 0.0
+    line_shift: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def copy(self) -> State:
+        return State(self.stress.copy(), self.plastic.copy(), self.clock.copy(), self.step,
+                     self.strain, self.line_shift.copy())
+
+
+def initial_state(stress: np.ndarray, rng: np.random.Generator) -> State:
+    """All-elastic state with the given stress and fresh clocks drawn from ``rng``."""
+    stress = np.ascontiguousarray(stress, dtype=float)
+    ly, lx = stress.shape[1:]
+    return State(
+        stress=stress,
+        plastic=np.zeros((ly, lx), dtype=np.uint8),
+        clock=rng.standard_exponential((ly, lx)),
+        line_shift=np.zeros(ly),
+    )
+
+
+class ExponentialPool:
+    """Exp(1) variates drawn from the run's generator in batches, consumed by the kernels.
+
+    The kernels cannot take a ``numpy.random.Generator`` cheaply (passing one to a numba
+    function costs ~13 us per call), so thresholds come from this buffer, in order. It is
+    refilled from the generator whenever fewer than ``reserve`` values are left (at least one
+    lattice's worth, the most a step can use). The values and the position are part of the
+    checkpoint; refills depend only on how many values remain, so a restored pool refills
+    exactly when the original would have.
+    """
+
+    def __init__(self, rng: np.random.Generator, reserve: int, values: np.ndarray | None = None):
+        self.rng = rng
+        self.reserve = int(reserve)
+        self.values = np.empty(2 * self.reserve + 1024)
+        self.cursor = np.zeros(1, dtype=np.int64)
+        size = self.values.size
+        if values is None:  # an empty pool: the first ensure() fills it
+            self.cursor[0] = size
+        else:
+            values = np.asarray(values, dtype=float)
+            self.cursor[0] = size - values.size
+            self.values[self.cursor[0]:] = values
+
+    @property
+    def remaining(self) -> np.ndarray:
+        """The values not yet used, in the order they will be used."""
+        return self.values[self.cursor[0]:]
+
+    def ensure(self) -> None:
+        """Refill if fewer than ``reserve`` values remain."""
+        c = int(self.cursor[0])
+        size = self.values.size
+        if size - c >= self.reserve:
+            return
+        rem = size - c
+        self.values[:rem] = self.values[c:]
+        self.rng.standard_exponential(out=self.values[rem:])
+        self.cursor[0] = 0
+
+
+# -- compiled kernels -------------------------------------------------------------------
+# The elementwise work of a step is split into short loops over flat arrays, each touching
+# few arrays, so that LLVM vectorises every one of them (one long loop over seven arrays is
+# not vectorised, and numba's math.exp is a scalar libm call: together ~19 ns per block
+# instead of ~3 ns). ``error_model="numpy"`` removes division checks that block vectorisation.
+
+_FAST = {"contract", "reassoc", "nsz", "arcp"}
+_JIT = dict(cache=True, nogil=True, error_model="numpy")
+
+
+@intrinsic
+def _int64_bits_as_float64(typingctx, x):  # pragma: no cover - compiled
+    sig = types.float64(types.int64)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(types.float64))
+
+    return sig, codegen
+
+
+_LOG2E = 1.4426950408889634
+_LN2_HI = 6.93147180369123816490e-01
+_LN2_LO = 1.90821492927058770002e-10
+
+
+@numba.njit(inline="always", fastmath={"contract"}, **_JIT)
+def vexp(x):  # pragma: no cover - compiled
+    """``exp(x)`` for x in [-708, 709] (clamped outside), within 1 ulp of libm, vectorisable.
+
+    Cody-Waite reduction ``x = n ln2 + r``, |r| <= ln2/2, degree-13 Taylor polynomial for
+    ``exp(r)`` (truncation error < 2e-16) and the scale ``2^n`` built from its bits.
+    """
+    x = min(max(x, -708.0), 709.0)
+    n = math.floor(x * _LOG2E + 0.5)
+    r = x - n * _LN2_HI - n * _LN2_LO
+    p = 1.0 / 6227020800.0
+    p = p * r + 1.0 / 479001600.0
+    p = p * r + 1.0 / 39916800.0
+    p = p * r + 1.0 / 3628800.0
+    p = p * r + 1.0 / 362880.0
+    p = p * r + 1.0 / 40320.0
+    p = p * r + 1.0 / 5040.0
+    p = p * r + 1.0 / 720.0
+    p = p * r + 1.0 / 120.0
+    p = p * r + 1.0 / 24.0
+    p = p * r + 1.0 / 6.0
+    p = p * r + 0.5
+    p = p * r + 1.0
+    p = p * r + 1.0
+    return p * _int64_bits_as_float64((np.int64(n) + 1023) << 52)
+
+
+@numba.njit(fastmath=_FAST, **_JIT)
+def run_clocks(sxx_a, sxy_a, plastic, inert, clock, row_switches, dt_over_tau, sigma_y,
+               sigma_uy, inv_x_loc, inv_x_res):  # pragma: no cover - compiled
+    """``clock -= rate * dt`` with the rate ``l`` or ``e`` at the current stress (flat arrays).
+
+    ``row_switches[j]`` (one entry per lattice row) receives the number of blocks of row ``j``
+    whose clock ran out; returns the total. (The inner loop's fixed length lets it
+    vectorise; a ``min()`` bound or a call in the loop body does not.)"""
+    ly = row_switches.size
+    lx = clock.size // ly
+    total = 0
+    for j in range(ly):
+        count = 0
+        base = j * lx
+        for i in range(lx):
+            k = base + i
+            sxx = sxx_a[k]
+            sxy = sxy_a[k]
+            n = plastic[k] != 0
+            norm = math.sqrt(sxx * sxx + sxy * sxy)
+            arg = (sigma_uy - norm) * inv_x_res if n else (norm - sigma_y) * inv_x_loc
+            active = (n | (norm > sigma_uy)) & (inert[k] == 0)
+            rate = vexp(arg) if active else 0.0
+            v = clock[k] - rate * dt_over_tau
+            clock[k] = v
+            count += v <= 0.0
+        row_switches[j] = count
+        total += count
+    return total
+
+
+@numba.njit(fastmath=_FAST, **_JIT)
+def euler_component(s, work, plastic, ext, dt, inv_tau):  # pragma: no cover - compiled
+    """One stress component (flat): ``s += dt (ext + work)``, then ``work <- n s / tau``.
+
+    Returns ``(sum of the new s, sum of n * old s)``."""
+    acc_s = 0.0
+    acc_p = 0.0
+    for k in range(s.size):
+        n = plastic[k] != 0
+        old = s[k]
+        acc_p += old if n else 0.0
+        v = old + dt * (ext + work[k])
+        s[k] = v
+        work[k] = v * inv_tau if n else 0.0
+        acc_s += v
+    return acc_s, acc_p
+
+
+@numba.njit(**_JIT)
+def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau, pool,
+                   cursor):  # pragma: no cover - compiled
+    """Switch every block whose clock ran out, in raster order (only rows that have one);
+    new clocks come from ``pool[cursor[0]:]``. Returns the change in the number of plastic
+    blocks."""
+    c = cursor[0]
+    dn = 0
+    ly = row_switches.size
+    lx = clock.size // ly
+    for j in range(ly):
+        if row_switches[j] == 0:
+            continue
+        for k in range(j * lx, (j + 1) * lx):
+            if clock[k] <= 0.0:
+                n = 1 - plastic[k]
+                plastic[k] = n
+                clock[k] = pool[c]
+                c += 1
+                if n:
+                    wxx[k] = sxx_a[k] * inv_tau
+                    wxy[k] = sxy_a[k] * inv_tau
+                    dn += 1
+                else:
+                    wxx[k] = 0.0
+                    wxy[k] = 0.0
+                    dn -= 1
+    cursor[0] = c
+    return dn
+
+
+@numba.njit(**_JIT)
+def euler_update(sxx, sxy, plastic, inert, clock, row_switches, wxx, wxy, n_plastic, ext_xx,
+                 ext_xy, dt, inv_tau, inv_mu, sigma_y, sigma_uy, x_loc, x_res, pool, cursor,
+                 stats):  # pragma: no cover - compiled
+    """One explicit Euler step over the lattice, in place, on flat (raveled) arrays.
+
+    On entry ``wxx, wxy`` hold ``G * s`` of the start-of-step state; on exit they hold the
+    plastic stress rate ``s = n sigma / tau`` of the new state (the next step's source).
+    ``inert`` marks blocks that never switch (walls); ``row_switches`` is scratch with one
+    entry per lattice row. ``stats`` (N_STATS,) accumulates lattice means. ``n_plastic`` is the number of plastic blocks on entry; returns
+    ``(n_plastic after the step, plastic shear rate <n sigma_xy>/(mu tau) of the step)``.
+    """
+    switching = run_clocks(sxx, sxy, plastic, inert, clock, row_switches, dt * inv_tau,
+                           sigma_y, sigma_uy, 1.0 / x_loc, 1.0 / x_res)
+    sum_xx, _ = euler_component(sxx, wxx, plastic, ext_xx, dt, inv_tau)
+    sum_xy, sum_pl = euler_component(sxy, wxy, plastic, ext_xy, dt, inv_tau)
+    if switching:
+        n_plastic += apply_switches(sxx, sxy, plastic, clock, row_switches, wxx, wxy,
+                                    inv_tau, pool, cursor)
+    inv_n = 1.0 / sxx.size
+    pl_rate = sum_pl * inv_n * inv_tau * inv_mu
+    stats[0] += 1.0
+    stats[1] += sum_xx * inv_n
+    stats[2] += sum_xy * inv_n
+    stats[3] += n_plastic * inv_n
+    stats[4] += pl_rate
+    return n_plastic, pl_rate
+
+
+@numba.njit(**_JIT)
+def plastic_source(stress, plastic, inv_tau, work):  # pragma: no cover - compiled
+    """``work <- n sigma / tau`` (arrays (2, ly, lx)); returns the number of plastic blocks."""
+    ly, lx = plastic.shape
+    count = 0
+    for j in range(ly):
+        for i in range(lx):
+            if plastic[j, i]:
+                work[0, j, i] = stress[0, j, i] * inv_tau
+                work[1, j, i] = stress[1, j, i] * inv_tau
+                count += 1
+            else:
+                work[0, j, i] = 0.0
+                work[1, j, i] = 0.0
+    return count

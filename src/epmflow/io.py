@@ -1,0 +1,203 @@
+"""Datasets and files: attributes every output carries, atomic netCDF writes, checkpoints.
+
+All outputs are :class:`xarray.Dataset` objects written with the ``h5netcdf`` engine. Every
+variable carries ``units`` and ``long_name``; ``attrs`` hold the full configuration (TOML), the
+seed and the versions of the packages that produced the data. Files are written to a temporary
+name in the target directory and renamed, so a reader never sees a partial file.
+
+Model units: stresses in ``sigma_y``, times in ``tau``, lengths in block sizes ``a``.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import platform
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from .config import Config
+from .dynamics import State
+
+__all__ = [
+    "package_versions",
+    "standard_attrs",
+    "write_dataset",
+    "open_dataset",
+    "save_checkpoint",
+    "load_checkpoint",
+    "lattice_coords",
+    "UNITS",
+]
+
+UNITS = {"stress": "sigma_y", "time": "tau", "rate": "1/tau", "length": "a",
+         "strain": "1", "fraction": "1", "angle": "degree"}
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages that shape the numbers."""
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version()}
+    for name in ("epmflow", "numpy", "scipy", "numba", "pyfftw", "xarray", "h5netcdf"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            out[name] = "absent"
+    return out
+
+
+def standard_attrs(config: Config, kind: str, **extra: Any) -> dict[str, Any]:
+    """Attributes of every output: kind, configuration, seed, versions, conventions."""
+    attrs: dict[str, Any] = {
+        "title": f"epmflow {kind}",
+        "kind": kind,
+        "model": "Nicolas & Barrat, Soft Matter 2013 (tensorial elastoplastic lattice model)",
+        "config_toml": config.to_toml(),
+        "seed": int(config.run.seed),
+        "units_note": "model units: stress in sigma_y, time in tau, length in block size a",
+        "Conventions": "CF-1.8",
+    }
+    for name, version in package_versions().items():
+        attrs[f"version_{name}"] = version
+    attrs.update(extra)
+    return attrs
+
+
+def lattice_coords(ly: int, lx: int) -> dict[str, xr.DataArray]:
+    """Block-centre coordinates ``y = j + 1/2``, ``x = i + 1/2``."""
+    return {
+        "y": xr.DataArray(np.arange(ly) + 0.5, dims="y",
+                          attrs={"units": "a", "long_name": "block centre, gradient direction"}),
+        "x": xr.DataArray(np.arange(lx) + 0.5, dims="x",
+                          attrs={"units": "a", "long_name": "block centre, flow direction"}),
+    }
+
+
+def _check_metadata(ds: xr.Dataset) -> None:
+    for name, var in {**ds.data_vars, **ds.coords}.items():
+        missing = [k for k in ("units", "long_name") if k not in var.attrs]
+        if missing:
+            raise ValueError(f"variable {name!r} lacks {', '.join(missing)}")
+
+
+def write_dataset(ds: xr.Dataset, path: str | Path) -> Path:
+    """Write ``ds`` to netCDF (h5netcdf) atomically: temporary file, then rename."""
+    _check_metadata(ds)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        ds.to_netcdf(tmp, engine="h5netcdf")
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return path
+
+
+def open_dataset(path: str | Path) -> xr.Dataset:
+    """Open an epmflow netCDF file fully into memory (the file is closed afterwards)."""
+    with xr.open_dataset(path, engine="h5netcdf") as ds:
+        return ds.load()
+
+
+# -- checkpoints --------------------------------------------------------------------------
+
+def _rng_state_json(rng: np.random.Generator) -> str:
+    return json.dumps(rng.bit_generator.state)
+
+
+def _rng_from_json(text: str) -> np.random.Generator:
+    state = json.loads(text)
+    bitgen = getattr(np.random, state["bit_generator"])()
+    bitgen.state = state
+    return np.random.Generator(bitgen)
+
+
+def save_checkpoint(path: str | Path, sim, data: xr.Dataset,
+                    tracker_state: dict[str, Any]) -> Path:
+    """Write a checkpoint: the data recorded so far plus everything needed to resume.
+
+    The file is itself a valid output (the data so far), with the state variables
+    ``state_*`` and the resume information in attrs.
+    """
+    from .propagators.fft import export_wisdom
+
+    st: State = sim.state
+    ly, lx = st.plastic.shape
+    ds = data.copy()
+    comp = xr.DataArray(["xx", "xy"], dims="component",
+                        attrs={"units": "1", "long_name": "deviatoric stress component"})
+    ds = ds.assign_coords(component=comp)
+    if "y" not in ds.coords:
+        ds = ds.assign_coords(lattice_coords(ly, lx))
+    ds["state_stress"] = xr.DataArray(st.stress, dims=("component", "y", "x"),
+                                      attrs={"units": "sigma_y", "long_name": "block stress"})
+    ds["state_plastic"] = xr.DataArray(st.plastic, dims=("y", "x"),
+                                       attrs={"units": "1", "long_name": "plastic state n"})
+    ds["state_clock"] = xr.DataArray(st.clock, dims=("y", "x"),
+                                     attrs={"units": "1", "long_name": "switching clock: Exp(1) "
+                                            "threshold minus the rate integrated since the "
+                                            "last switch"})
+    ds["state_line_shift"] = xr.DataArray(np.resize(st.line_shift, ly), dims=("y",),
+                                          attrs={"units": "a", "long_name": "streamline "
+                                                 "displacement"})
+    ds["state_pool"] = xr.DataArray(sim.pool.remaining.copy(), dims=("pool",),
+                                    attrs={"units": "1", "long_name": "unused Exp(1) "
+                                           "thresholds drawn from the generator"})
+    ds["state_stats"] = xr.DataArray(sim.stats, dims=("stat",),
+                                     attrs={"units": "1", "long_name": "cumulative per-step "
+                                            "lattice means"})
+    ds.attrs.update({
+        "checkpoint": 1,
+        "checkpoint_step": int(st.step),
+        "checkpoint_strain": float(st.strain),
+        "checkpoint_has_line_shift": int(st.line_shift.size == ly),
+        "rng_state": _rng_state_json(sim.rng),
+        "fftw_wisdom": base64.b64encode(export_wisdom()).decode("ascii"),
+        "tracker_state": json.dumps(tracker_state),
+    })
+    return write_dataset(ds, path)
+
+
+def load_checkpoint(path: str | Path):
+    """Read a checkpoint: ``(config, state, rng, pool, data, tracker_state)``."""
+    import tomllib
+
+    from .propagators.fft import import_wisdom
+
+    ds = open_dataset(path)
+    if not ds.attrs.get("checkpoint"):
+        raise ValueError(f"{path} is not an epmflow checkpoint")
+    config = Config.model_validate(tomllib.loads(ds.attrs["config_toml"]))
+    import_wisdom(base64.b64decode(ds.attrs.get("fftw_wisdom", "")))
+    line_shift = (ds["state_line_shift"].values.copy()
+                  if int(ds.attrs.get("checkpoint_has_line_shift", 0)) else np.zeros(0))
+    state = State(
+        stress=np.ascontiguousarray(ds["state_stress"].values),
+        plastic=np.ascontiguousarray(ds["state_plastic"].values.astype(np.uint8)),
+        clock=np.ascontiguousarray(ds["state_clock"].values),
+        step=int(ds.attrs["checkpoint_step"]),
+        strain=float(ds.attrs["checkpoint_strain"]),
+        line_shift=line_shift,
+    )
+    rng = _rng_from_json(ds.attrs["rng_state"])
+    pool = ds["state_pool"].values.copy()
+    stats = ds["state_stats"].values.copy()
+    tracker_state = json.loads(ds.attrs["tracker_state"])
+    tracker_state["_stats"] = stats.tolist()
+    data = ds.drop_vars([v for v in ds.data_vars if v.startswith("state_")])
+    for key in ("checkpoint", "checkpoint_step", "checkpoint_strain", "rng_state",
+                "fftw_wisdom", "tracker_state", "checkpoint_has_line_shift"):
+        data.attrs.pop(key, None)
+    return config, state, rng, pool, data, tracker_state

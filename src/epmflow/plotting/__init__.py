@@ -1,0 +1,1 @@
+"""Plots: functions ``(ds, ax=None) -> Axes`` for every analysis (matplotlib)."""

@@ -1,0 +1,29 @@
+"""Elastic propagators: pure functions of the lattice, one module per geometry.
+
+:func:`build_propagator` is the registry the dynamics uses; geometries are chosen by name.
+"""
+
+from __future__ import annotations
+
+from .base import Propagator
+from .periodic import PeriodicPropagator, eshelby_multipliers, refined_multipliers
+
+__all__ = [
+    "Propagator",
+    "PeriodicPropagator",
+    "eshelby_multipliers",
+    "refined_multipliers",
+    "build_propagator",
+    "GEOMETRIES",
+]
+
+GEOMETRIES: dict[str, type[Propagator]] = {"periodic": PeriodicPropagator}
+
+
+def build_propagator(geometry: str, lx: int, ly: int, refine: int = 1, **kwargs) -> Propagator:
+    """The propagator of ``geometry`` ("periodic", or "channel" once registered)."""
+    try:
+        cls = GEOMETRIES[geometry]
+    except KeyError:
+        raise ValueError(f"unknown geometry {geometry!r}; choose one of {sorted(GEOMETRIES)}")
+    return cls(lx, ly, refine=refine, **kwargs)

@@ -1,0 +1,178 @@
+"""Planned real-to-complex FFTs of stacks of lattice fields.
+
+Two backends share one small interface (:class:`RealFFT`): ``pyfftw`` (planned transforms,
+optionally threaded; the default where it imports) and ``scipy`` (``scipy.fft``, the fallback).
+Buffers are allocated once; ``forward`` transforms ``real`` into ``spec`` and ``backward``
+transforms ``spec`` back into ``real`` *without* the 1/N normalisation (callers fold it into
+their multipliers, which saves one pass over the data).
+
+Determinism. FFTW's ``MEASURE`` planner picks algorithms by timing, so two processes can pick
+different plans and round differently. To keep "same seed, same result" and bit-exact restarts,
+the plans' wisdom is kept: :func:`export_wisdom` returns it (checkpoints store it) and
+:func:`import_wisdom` loads it before planning; a per-user cache file makes later processes on
+the same machine reuse the first one's plans.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import platform
+import threading
+from pathlib import Path
+
+import numpy as np
+
+try:  # pragma: no cover - import guard
+    import pyfftw
+
+    HAVE_PYFFTW = True
+except ImportError:  # pragma: no cover
+    pyfftw = None
+    HAVE_PYFFTW = False
+
+__all__ = [
+    "RealFFT",
+    "available_backends",
+    "default_backend",
+    "export_wisdom",
+    "import_wisdom",
+]
+
+_LOCK = threading.Lock()
+_WISDOM_LOADED = False
+
+
+def available_backends() -> list[str]:
+    """Names of the FFT backends that import here, best first."""
+    return (["pyfftw"] if HAVE_PYFFTW else []) + ["scipy"]
+
+
+def default_backend() -> str:
+    """The best available backend (``pyfftw`` where it imports, else ``scipy``)."""
+    return available_backends()[0]
+
+
+def _cache_file() -> Path:
+    root = os.environ.get("EPMFLOW_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "epmflow"
+    )
+    return Path(root) / f"fftw-wisdom-{platform.machine()}.pkl"
+
+
+def _load_cached_wisdom() -> None:
+    global _WISDOM_LOADED
+    if _WISDOM_LOADED or not HAVE_PYFFTW:
+        return
+    _WISDOM_LOADED = True
+    path = _cache_file()
+    try:
+        with open(path, "rb") as fh:
+            pyfftw.import_wisdom(pickle.load(fh))
+    except (OSError, ValueError, EOFError, pickle.UnpicklingError):
+        pass
+
+
+def _save_cached_wisdom() -> None:
+    if not HAVE_PYFFTW:
+        return
+    path = _cache_file()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        with open(tmp, "wb") as fh:
+            pickle.dump(pyfftw.export_wisdom(), fh)
+        os.replace(tmp, path)
+    except OSError:  # a read-only home is no reason to fail a run
+        pass
+
+
+def export_wisdom() -> bytes:
+    """The FFTW wisdom of this process (empty bytes without pyfftw)."""
+    if not HAVE_PYFFTW:
+        return b""
+    return pickle.dumps(pyfftw.export_wisdom())
+
+
+def import_wisdom(blob: bytes) -> None:
+    """Load FFTW wisdom saved by :func:`export_wisdom` (no-op for empty input)."""
+    if HAVE_PYFFTW and blob:
+        pyfftw.import_wisdom(pickle.loads(blob))
+
+
+def _auto_threads(n_points: int) -> int:
+    # Measured on the 2-core development machine: a second thread pays from 64 x 64 on.
+    return min(2, os.cpu_count() or 1) if n_points >= 64 * 64 else 1
+
+
+class RealFFT:
+    """Planned real-to-complex transforms over the trailing ``ndim`` axes of a stack.
+
+    Parameters
+    ----------
+    shape
+        Shape of the real buffer, e.g. ``(2, ny, nx)``.
+    ndim
+        2: rfft2 over axes (-2, -1) (periodic geometry); 1: rfft along x only (channel).
+    backend
+        ``"pyfftw"`` or ``"scipy"``; ``None`` picks :func:`default_backend`.
+    threads
+        Threads for the transforms; ``None`` chooses by size.
+
+    Attributes
+    ----------
+    real : ndarray, shape ``shape``, float64
+    spec : ndarray, shape ``shape[:-1] + (nx // 2 + 1,)``, complex128
+    """
+
+    def __init__(self, shape: tuple[int, ...], ndim: int = 2, backend: str | None = None,
+                 threads: int | None = None):
+        self.shape = tuple(int(s) for s in shape)
+        self.axes = tuple(range(-ndim, 0))
+        self.backend = backend or default_backend()
+        if self.backend not in available_backends():
+            raise ValueError(f"FFT backend {self.backend!r} is not available here; "
+                             f"choose one of {available_backends()}")
+        self.threads = int(threads) if threads else _auto_threads(int(np.prod(self.shape[-2:])))
+        spec_shape = self.shape[:-1] + (self.shape[-1] // 2 + 1,)
+        if self.backend == "pyfftw":
+            self.real = pyfftw.empty_aligned(self.shape, dtype="float64")
+            self.spec = pyfftw.empty_aligned(spec_shape, dtype="complex128")
+            self.real[...] = 0.0
+            with _LOCK:
+                _load_cached_wisdom()
+                before = pyfftw.export_wisdom()
+                flags = ("FFTW_MEASURE",)
+                self._fwd = pyfftw.FFTW(self.real, self.spec, axes=self.axes,
+                                        direction="FFTW_FORWARD", flags=flags,
+                                        threads=self.threads)
+                self._bwd = pyfftw.FFTW(self.spec, self.real, axes=self.axes,
+                                        direction="FFTW_BACKWARD",
+                                        flags=flags + ("FFTW_DESTROY_INPUT",),
+                                        threads=self.threads)
+                if pyfftw.export_wisdom() != before:
+                    _save_cached_wisdom()
+            self.real[...] = 0.0
+            self.spec[...] = 0.0
+        else:
+            self.real = np.zeros(self.shape)
+            self.spec = np.zeros(spec_shape, dtype=complex)
+
+    def forward(self) -> None:
+        """``spec <- rfftn(real)`` over the transform axes."""
+        if self.backend == "pyfftw":
+            self._fwd.execute()
+        else:
+            import scipy.fft
+
+            self.spec[...] = scipy.fft.rfftn(self.real, axes=self.axes)
+
+    def backward(self) -> None:
+        """``real <- N * irfftn(spec)`` (unnormalised; ``spec`` may be overwritten)."""
+        if self.backend == "pyfftw":
+            self._bwd.execute()
+        else:
+            import scipy.fft
+
+            s = [self.shape[a] for a in self.axes]
+            self.real[...] = scipy.fft.irfftn(self.spec, s=s, axes=self.axes, norm="forward")

@@ -1,0 +1,209 @@
+"""Trackers: what the run loop calls at intervals (progress, recording, checkpoints).
+
+A tracker has an ``interval`` in simulated time (``None``: only at start and end) and four
+hooks: ``start(sim, end_step)``, ``next_step(step)`` (the step at which it is next due),
+``handle(sim)`` and ``finalize(sim, outcome)``. Recorders also turn what they hold into a
+Dataset (``to_dataset``) and save and restore their partial state for checkpoints
+(``get_state``/``set_state`` and ``restore`` from the data written so far). Sample times are
+aligned to multiples of the interval counted from t = 0, so a resumed run samples on the same
+grid as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+__all__ = ["Tracker", "ProgressBar", "Recorder", "Checkpointer"]
+
+
+class Tracker:
+    """Base tracker; ``interval`` in simulated time (None: start and end only)."""
+
+    interval: float | None = None
+    every_chunk = False
+
+    def start(self, sim, end_step: int) -> None:
+        self._k = None if self.interval is None else max(1, int(round(self.interval / sim.dt)))
+
+    def next_step(self, step: int) -> int | None:
+        if self._k is None:
+            return None
+        return (step // self._k + 1) * self._k
+
+    def handle(self, sim) -> None:  # pragma: no cover - interface
+        pass
+
+    def finalize(self, sim, outcome) -> None:
+        pass
+
+
+class ProgressBar(Tracker):
+    """A tqdm bar over simulated time, refreshed whenever the loop returns to Python."""
+
+    every_chunk = True
+
+    def __init__(self, enabled: bool = True, desc: str = "epmflow"):
+        self.enabled = enabled
+        self.desc = desc
+        self.bar = None
+
+    def start(self, sim, end_step: int) -> None:
+        super().start(sim, end_step)
+        if not self.enabled:
+            return
+        from tqdm.auto import tqdm
+
+        self._t0 = sim.time
+        self.bar = tqdm(total=round(end_step * sim.dt - sim.time, 6), desc=self.desc,
+                        unit="tau", leave=False, dynamic_ncols=True,
+                        bar_format="{l_bar}{bar}| {n:.4g}/{total:.4g} tau "
+                                   "[{elapsed}<{remaining}]")
+
+    def handle(self, sim) -> None:
+        if self.bar is not None:
+            self.bar.n = round(sim.time - self._t0, 6)
+            self.bar.set_postfix(plastic=f"{sim.n_plastic / sim.state.plastic.size:.3f}",
+                                 refresh=False)
+            self.bar.refresh()
+
+    def finalize(self, sim, outcome) -> None:
+        if self.bar is not None:
+            self.handle(sim)
+            self.bar.close()
+            self.bar = None
+
+
+_SERIES_META = {
+    "strain": ("1", "macroscopic shear strain gamma at the end of the sample interval"),
+    "mean_stress_xx": ("sigma_y", "lattice mean of sigma_xx over the sample interval"),
+    "mean_stress_xy": ("sigma_y", "lattice mean of sigma_xy (macroscopic shear stress) over "
+                                  "the sample interval"),
+    "plastic_fraction": ("1", "fraction of plastic blocks, mean over the sample interval"),
+    "shear_rate": ("1/tau", "macroscopic shear rate over the sample interval (imposed, or "
+                            "measured as <n sigma_xy>/(mu tau))"),
+    "plastic_shear_rate": ("1/tau", "mean plastic shear rate <n sigma_xy>/(mu tau) over the "
+                                    "sample interval"),
+}
+
+
+class Recorder(Tracker):
+    """Macroscopic time series (interval means) and, optionally, field snapshots.
+
+    Each sample covers one ``interval`` and is stamped with the time at its end. Series:
+    ``strain``, ``mean_stress_xx``, ``mean_stress_xy``, ``plastic_fraction``, ``shear_rate``,
+    ``plastic_shear_rate`` (dim ``time``). Snapshots (``snapshots=True``): ``stress_xx``,
+    ``stress_xy``, ``plastic`` at the sample times (dims ``time, y, x``).
+    """
+
+    def __init__(self, interval: float, snapshots: bool = False):
+        self.interval = float(interval)
+        self.snapshots = snapshots
+        self.times: list[float] = []
+        self.series: dict[str, list[float]] = {k: [] for k in _SERIES_META}
+        self.fields: dict[str, list[np.ndarray]] = {"stress_xx": [], "stress_xy": [],
+                                                    "plastic": []}
+        self._last_stats = None
+        self._last_step = None
+
+    def start(self, sim, end_step: int) -> None:
+        super().start(sim, end_step)
+        if self._last_stats is None:
+            self._last_stats = sim.stats.copy()
+            self._last_step = sim.state.step
+
+    def handle(self, sim) -> None:
+        steps = sim.state.step - self._last_step
+        if steps <= 0:
+            return
+        d = (sim.stats - self._last_stats) / steps
+        self._last_stats = sim.stats.copy()
+        self._last_step = sim.state.step
+        imposed = sim.protocol.imposed_rate
+        self.times.append(sim.time)
+        s = self.series
+        s["strain"].append(sim.state.strain)
+        s["mean_stress_xx"].append(d[1])
+        s["mean_stress_xy"].append(d[2])
+        s["plastic_fraction"].append(d[3])
+        s["plastic_shear_rate"].append(d[4])
+        s["shear_rate"].append(imposed if imposed is not None else d[4])
+        if self.snapshots:
+            self.fields["stress_xx"].append(sim.state.stress[0].copy())
+            self.fields["stress_xy"].append(sim.state.stress[1].copy())
+            self.fields["plastic"].append(sim.state.plastic.copy())
+
+    def to_dataset(self, sim) -> xr.Dataset:
+        from .io import lattice_coords
+
+        ly, lx = sim.shape
+        coords = {"time": xr.DataArray(np.asarray(self.times, dtype=float), dims="time",
+                                       attrs={"units": "tau",
+                                              "long_name": "time at the end of the sample "
+                                                           "interval"})}
+        coords.update(lattice_coords(ly, lx))
+        data = {}
+        for name, (units, long_name) in _SERIES_META.items():
+            data[name] = xr.DataArray(np.asarray(self.series[name], dtype=float), dims="time",
+                                      attrs={"units": units, "long_name": long_name})
+        if self.snapshots:
+            empty = np.zeros((0, ly, lx))
+            for name, units, long_name, dtype in (
+                    ("stress_xx", "sigma_y", "block stress sigma_xx", float),
+                    ("stress_xy", "sigma_y", "block stress sigma_xy", float),
+                    ("plastic", "1", "block state n (1 plastic, 0 elastic)", np.uint8)):
+                arr = np.asarray(self.fields[name], dtype=dtype) if self.fields[name] \
+                    else empty.astype(dtype)
+                data[name] = xr.DataArray(arr, dims=("time", "y", "x"),
+                                          attrs={"units": units, "long_name": long_name})
+        ds = xr.Dataset(data, coords=coords)
+        ds.attrs["sample_interval"] = self.interval
+        return ds
+
+    def get_state(self) -> dict[str, Any]:
+        return {"last_step": int(self._last_step), "last_stats": self._last_stats.tolist()}
+
+    def set_state(self, state: dict[str, Any], data: xr.Dataset) -> None:
+        self._last_step = int(state["last_step"])
+        self._last_stats = np.asarray(state["last_stats"], dtype=float)
+        if "time" in data.dims:
+            self.times = data["time"].values.tolist()
+            for name in _SERIES_META:
+                self.series[name] = data[name].values.tolist()
+            if self.snapshots and "stress_xx" in data:
+                for name in self.fields:
+                    self.fields[name] = list(data[name].values)
+
+
+class Checkpointer(Tracker):
+    """Writes a checkpoint every ``interval`` (if given) and when the run ends.
+
+    Parameters
+    ----------
+    path
+        Checkpoint file.
+    collect
+        Callable returning ``(data, tracker_state)``: the data recorded so far and the
+        recorders' partial state.
+    """
+
+    def __init__(self, path: str | Path, collect, interval: float | None = None):
+        self.path = Path(path)
+        self.collect = collect
+        self.interval = interval
+
+    def handle(self, sim) -> None:
+        self.write(sim)
+
+    def write(self, sim) -> None:
+        from .io import save_checkpoint
+
+        data, state = self.collect()
+        save_checkpoint(self.path, sim, data, state)
+
+    def finalize(self, sim, outcome) -> None:
+        if outcome.stop_reason != "error":
+            self.write(sim)
