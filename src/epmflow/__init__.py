@@ -8,6 +8,7 @@ Quick start::
     print(float(ds.mean_stress_xy.sel(time=slice(100, None)).mean()))
 """
 
+from . import plotting
 from .api import resume, simulate
 from .config import Config, ConfigError, default_config, load_config
 from .dynamics import Material, State
@@ -17,6 +18,7 @@ from .run import Simulation, run
 __version__ = "0.1.0"
 
 __all__ = [
+    "plotting",
     "Config",
     "ConfigError",
     "Material",

@@ -333,8 +333,9 @@ def euler_update(sxx, sxy, plastic, inert, clock, row_switches, wxx, wxy, n_plas
     On entry ``wxx, wxy`` hold ``G * s`` of the start-of-step state; on exit they hold the
     plastic stress rate ``s = n sigma / tau`` of the new state (the next step's source).
     ``inert`` marks blocks that never switch (walls); ``row_switches`` is scratch with one
-    entry per lattice row. ``stats`` (N_STATS,) accumulates lattice means. ``n_plastic`` is the number of plastic blocks on entry; returns
-    ``(n_plastic after the step, plastic shear rate <n sigma_xy>/(mu tau) of the step)``.
+    entry per lattice row. ``stats`` (N_STATS,) accumulates lattice means. ``n_plastic`` is
+    the number of plastic blocks on entry; returns ``(n_plastic after the step, plastic shear
+    rate <n sigma_xy>/(mu tau) of the step)``.
     """
     switching = run_clocks(sxx, sxy, plastic, inert, clock, row_switches, dt * inv_tau,
                            sigma_y, sigma_uy, 1.0 / x_loc, 1.0 / x_res)

@@ -25,5 +25,6 @@ def build_propagator(geometry: str, lx: int, ly: int, refine: int = 1, **kwargs)
     try:
         cls = GEOMETRIES[geometry]
     except KeyError:
-        raise ValueError(f"unknown geometry {geometry!r}; choose one of {sorted(GEOMETRIES)}")
+        raise ValueError(f"unknown geometry {geometry!r}; choose one of "
+                         f"{sorted(GEOMETRIES)}") from None
     return cls(lx, ly, refine=refine, **kwargs)

@@ -1,0 +1,216 @@
+"""Command line: a thin layer over the Python API (``epmflow --help``).
+
+Bad input (an invalid configuration, an unknown option value) prints one line
+``error: <field>: <what is wrong>`` and exits with status 2 before any file is written.
+Ctrl-C during a run writes the checkpoint and the data recorded so far, then exits with 130.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Elastoplastic lattice model of soft amorphous solids "
+                       "(Nicolas & Barrat, Soft Matter 2013).")
+
+ConfigArg = Annotated[Path | None, typer.Argument(
+    help="TOML configuration; omitted: the embedded default (simple shear, paper's "
+         "parameters).", show_default=False)]
+SetOpt = Annotated[list[str] | None, typer.Option(
+    "--set", "-s", help="Override a field, e.g. --set lattice.lx=32 (repeatable; values in "
+                        "TOML syntax).", show_default=False)]
+OutOpt = Annotated[Path | None, typer.Option("--output", "-o", help="Output netCDF file.",
+                                             show_default=False)]
+ProgressOpt = Annotated[bool, typer.Option("--progress/--no-progress",
+                                           help="Show a progress bar.")]
+
+
+def _fail(message: str, code: int = 2):
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(code)
+
+
+def _load(config: Path | None, overrides: list[str] | None):
+    from .config import ConfigError, load_config
+
+    try:
+        return load_config(config, overrides)
+    except ConfigError as err:
+        _fail(str(err))
+
+
+def _default_output(config: Path | None, suffix: str) -> Path:
+    return Path(f"{config.stem if config else 'epmflow'}{suffix}")
+
+
+def _summary(ds, wall: float) -> str:
+    a = ds.attrs
+    steps = int(a.get("steps_this_call", 0))
+    n_sites = ds.sizes.get("x", 0) * ds.sizes.get("y", 0)
+    lines = [f"{a.get('protocol_description', a.get('protocol'))} on {ds.sizes.get('x')} x "
+             f"{ds.sizes.get('y')} blocks (refine {a.get('propagator_refine')}), "
+             f"dt = {a.get('dt')}",
+             f"stopped by {a.get('stop_reason')} at t = {a.get('time_final'):.6g} tau, strain "
+             f"{a.get('strain_final'):.4g}, after {steps} steps in {wall:.1f} s "
+             f"({steps * n_sites / max(wall, 1e-9):.3g} block updates/s)"]
+    if ds.sizes.get("time", 0) >= 2 and "mean_stress_xy" in ds:
+        tail = ds.isel(time=slice(ds.sizes["time"] // 2, None))
+        lines.append(f"second half: <sigma_xy> = {float(tail.mean_stress_xy.mean()):.4f}, "
+                     f"plastic fraction = {float(tail.plastic_fraction.mean()):.4f}, "
+                     f"shear rate = {float(tail.shear_rate.mean()):.4g}")
+    return "\n".join(lines)
+
+
+def _run_and_report(fn, output: Path, checkpoint: Path) -> None:
+    t0 = time.perf_counter()
+    ds = fn(output)
+    wall = time.perf_counter() - t0
+    typer.echo(_summary(ds, wall))
+    typer.echo(f"wrote {output} (checkpoint {checkpoint})")
+    if ds.attrs.get("stop_reason") == "interrupted":
+        typer.echo(f"interrupted: continue with `epmflow resume {checkpoint}`", err=True)
+        raise typer.Exit(130)
+
+
+@app.command()
+def run(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None,
+        checkpoint: Annotated[Path | None, typer.Option(
+            help="Checkpoint file (default: OUTPUT with .ckpt.nc); written every "
+                 "run.checkpoint_interval, at the end and on Ctrl-C.",
+            show_default=False)] = None,
+        progress: ProgressOpt = True) -> None:
+    """Run one simulation (no CONFIG: the embedded default job) and print a summary."""
+    from .api import simulate
+
+    cfg = _load(config, set_)
+    output = output or _default_output(config, ".nc")
+    checkpoint = checkpoint or output.with_suffix(".ckpt.nc")
+    _run_and_report(lambda output: simulate(cfg, output=output, checkpoint=checkpoint,
+                                            progress=progress), output, checkpoint=checkpoint)
+
+
+@app.command()
+def resume(checkpoint: Annotated[Path, typer.Argument(help="Checkpoint written by a run.")],
+           output: OutOpt = None,
+           t_end: Annotated[float | None, typer.Option(
+               "--t-end", help="New end time (default: the run's t_end).",
+               show_default=False)] = None,
+           progress: ProgressOpt = True) -> None:
+    """Continue a run from its checkpoint; the output holds the whole run."""
+    from .api import resume as resume_run
+
+    if not checkpoint.exists():
+        _fail(f"{checkpoint}: no such file")
+    if t_end is not None and not t_end > 0:
+        _fail(f"--t-end: must be > 0 (got {t_end})")
+    name = checkpoint.name.removesuffix(".ckpt.nc").removesuffix(".nc")
+    output = output or checkpoint.with_name(f"{name}.nc")
+    try:
+        _run_and_report(lambda output: resume_run(checkpoint, output=output, t_end=t_end,
+                                                  progress=progress), output,
+                        checkpoint=checkpoint)
+    except (ValueError, KeyError) as err:
+        _fail(f"{checkpoint}: {err}")
+
+
+def _parse_rates(text: str | None) -> list[float] | None:
+    if text is None:
+        return None
+    try:
+        rates = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        _fail(f"--rates: expected comma-separated numbers (got {text!r})")
+    if not rates or any(not (r > 0 and r < float("inf")) for r in rates):
+        _fail(f"--rates: shear rates must be positive finite numbers (got {text!r})")
+    return rates
+
+
+@app.command()
+def flowcurve(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None,
+              rates: Annotated[str | None, typer.Option(
+                  help="Comma-separated shear rates, e.g. 1e-3,1e-2,0.1 (default: "
+                       "flowcurve.rates).", show_default=False)] = None,
+              seeds: Annotated[int | None, typer.Option(
+                  help="Independent runs per rate (default: flowcurve.seeds).",
+                  show_default=False, min=1)] = None,
+              workers: Annotated[int, typer.Option(
+                  help="Dask worker processes (1: run here, one after the other).",
+                  min=1)] = 1,
+              progress: ProgressOpt = True) -> None:
+    """Steady-state flow curve at imposed shear rates, with the Herschel-Bulkley fit."""
+    from .analysis.flowcurve import run_flow_curve
+    from .io import write_dataset
+
+    cfg = _load(config, set_)
+    rate_list = _parse_rates(rates)
+    output = output or _default_output(config, "-flowcurve.nc")
+    t0 = time.perf_counter()
+    if workers > 1:
+        from .sweep import local_client
+
+        with local_client(workers) as client:
+            ds = run_flow_curve(cfg, rate_list, seeds, client=client, progress=progress)
+    else:
+        ds = run_flow_curve(cfg, rate_list, seeds, progress=progress)
+    write_dataset(ds, output)
+    typer.echo(f"{'shear_rate':>12} {'stress':>10} {'sem':>9} {'plastic':>9} steady")
+    for i in range(ds.sizes["shear_rate"]):
+        typer.echo(f"{float(ds.shear_rate[i]):12.4g} {float(ds.stress[i]):10.5f} "
+                   f"{float(ds.stress_sem[i]):9.2g} {float(ds.plastic_fraction[i]):9.4f} "
+                   f"{int(ds.steady[i].min())}")
+    a = ds.attrs
+    if "hb_n" in a:
+        typer.echo(f"Herschel-Bulkley: sigma_d = {a['hb_sigma_d']:.4f} +- "
+                   f"{a['hb_sigma_d_err']:.4f}, tau_HB = {a['hb_tau_hb']:.4g} +- "
+                   f"{a['hb_tau_hb_err']:.2g}, n = {a['hb_n']:.3f} +- {a['hb_n_err']:.3f} "
+                   f"(rates {a['hb_rate_min']:g} to {a['hb_rate_max']:g})")
+    else:
+        typer.echo(f"no Herschel-Bulkley fit: {a.get('hb_error')}")
+    typer.echo(f"wrote {output} in {time.perf_counter() - t0:.1f} s")
+
+
+@app.command()
+def plot(file: Annotated[Path, typer.Argument(help="netCDF file written by epmflow.")],
+         output: Annotated[Path | None, typer.Option(
+             "--output", "-o", help="PNG file (default: FILE with .png).",
+             show_default=False)] = None) -> None:
+    """Write the standard plot of an output file as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from .io import open_dataset
+    from .plotting import plot_dataset
+
+    if not file.exists():
+        _fail(f"{file}: no such file")
+    try:
+        ds = open_dataset(file)
+        ax = plot_dataset(ds)
+    except (OSError, ValueError, KeyError) as err:
+        _fail(f"{file}: {err}")
+    output = output or file.with_suffix(".png")
+    ax.figure.savefig(output, dpi=120)
+    typer.echo(f"wrote {output}")
+
+
+@app.command("config")
+def show_config(config: ConfigArg = None, set_: SetOpt = None) -> None:
+    """Print the full configuration (default, or CONFIG with overrides) as TOML."""
+    cfg = _load(config, set_)
+    typer.echo(cfg.to_toml(), nl=False)
+
+
+def main() -> None:  # pragma: no cover - entry point
+    try:
+        app()
+    except KeyboardInterrupt:
+        sys.exit(130)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

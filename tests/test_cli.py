@@ -1,0 +1,123 @@
+"""The command line: outputs, one-line errors with exit status 2, Ctrl-C and resume."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from epmflow.cli import app
+from epmflow.config import default_config
+from epmflow.io import open_dataset
+
+runner = CliRunner()
+SMALL = ["--set", "lattice.lx=16", "--set", "lattice.ly=16", "--set", "run.t_end=40",
+         "--no-progress"]
+EPMFLOW = [sys.executable, "-m", "epmflow.cli"]
+
+
+def test_run_writes_output_and_prints_summary(tmp_path):
+    out = tmp_path / "r.nc"
+    res = runner.invoke(app, ["run", "-o", str(out), *SMALL])
+    assert res.exit_code == 0, res.output
+    assert "second half: <sigma_xy> =" in res.output and "stopped by t_end" in res.output
+    ds = open_dataset(out)
+    assert ds.sizes["time"] == 4 and ds.sizes["x"] == 16
+    assert (tmp_path / "r.ckpt.nc").exists()
+
+
+@pytest.mark.parametrize("bad", [["--set", "run.dt=0.5"], ["--set", "lattice.lx=0"],
+                                 ["--set", "material.mu=nan"], ["--set", "lattice.nope=1"],
+                                 ["--set", "lattice.lx"]])
+def test_bad_input_exit_2_one_line_no_file(tmp_path, bad):
+    out = tmp_path / "r.nc"
+    res = runner.invoke(app, ["run", "-o", str(out), *bad])
+    assert res.exit_code == 2
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ")
+    assert not any(tmp_path.iterdir())
+
+
+def test_bad_config_file_and_rates(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[run]\ndt = -1\n")
+    res = runner.invoke(app, ["run", str(cfg), "-o", str(tmp_path / "x.nc")])
+    assert res.exit_code == 2 and "run.dt" in res.output
+    res = runner.invoke(app, ["flowcurve", "--rates", "1e-2,abc", "-o", str(tmp_path / "f.nc")])
+    assert res.exit_code == 2 and "--rates" in res.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.toml"]
+
+
+def test_config_prints_full_default_toml():
+    res = runner.invoke(app, ["config"])
+    assert res.exit_code == 0
+    data = tomllib.loads(res.output)
+    assert set(data) == {"lattice", "material", "loading", "run", "flowcurve"}
+    assert data["material"]["sigma_uy"] == 0.17
+    assert default_config().model_validate(data) == default_config()
+    res = runner.invoke(app, ["config", "--set", "lattice.lx=8"])
+    assert tomllib.loads(res.output)["lattice"]["lx"] == 8
+
+
+def test_flowcurve_and_plot(tmp_path):
+    out = tmp_path / "fc.nc"
+    res = runner.invoke(app, ["flowcurve", "-o", str(out), "--rates", "0.05,0.1,0.3,1",
+                              "--seeds", "1", "--set", "lattice.lx=12", "--set",
+                              "lattice.ly=12", "--set", "flowcurve.strain_total=2",
+                              "--set", "flowcurve.strain_transient=0.5", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert "Herschel-Bulkley: sigma_d =" in res.output
+    ds = open_dataset(out)
+    np.testing.assert_allclose(ds.shear_rate, [0.05, 0.1, 0.3, 1.0])
+    png = tmp_path / "fc.png"
+    res = runner.invoke(app, ["plot", str(out), "-o", str(png)])
+    assert res.exit_code == 0 and png.stat().st_size > 1000
+    res = runner.invoke(app, ["plot", str(tmp_path / "missing.nc")])
+    assert res.exit_code == 2
+
+
+def test_help_of_every_command():
+    for cmd in ("run", "flowcurve", "resume", "plot", "config"):
+        res = runner.invoke(app, [cmd, "--help"])
+        assert res.exit_code == 0 and "Usage" in res.output
+
+
+def test_ctrl_c_writes_data_and_checkpoint_then_resume_equals_straight_run(tmp_path):
+    out = tmp_path / "long.nc"
+    args = [*EPMFLOW, "run", "-o", str(out), "--set", "lattice.lx=16", "--set",
+            "lattice.ly=16", "--set", "run.t_end=1e7", "--set", "run.record_interval=5",
+            "--set", "run.snapshots=false", "--no-progress"]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(args, cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    time.sleep(6.0)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    assert "stopped by interrupted" in stdout and "epmflow resume" in stderr
+    ds = open_dataset(out)
+    assert ds.attrs["stop_reason"] == "interrupted" and ds.sizes["time"] > 2
+    ckpt = tmp_path / "long.ckpt.nc"
+    t_stop = open_dataset(ckpt).attrs["checkpoint_step"] * 0.01
+    t_end = round(t_stop + 50.0)
+    res = subprocess.run([*EPMFLOW, "resume", str(ckpt), "--t-end", str(t_end),
+                          "--no-progress", "-o", str(tmp_path / "resumed.nc")],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    straight = tmp_path / "straight.nc"
+    res = subprocess.run([*EPMFLOW, "run", "-o", str(straight), "--set", "lattice.lx=16",
+                          "--set", "lattice.ly=16", "--set", f"run.t_end={t_end}", "--set",
+                          "run.record_interval=5", "--set", "run.snapshots=false",
+                          "--no-progress"], cwd=tmp_path, capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0, res.stderr
+    a, b = open_dataset(tmp_path / "resumed.nc"), open_dataset(straight)
+    np.testing.assert_array_equal(a.mean_stress_xy.values, b.mean_stress_xy.values)
+    np.testing.assert_array_equal(a.time.values, b.time.values)
+    assert Path(tmp_path / "resumed.nc").exists()

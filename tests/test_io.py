@@ -1,0 +1,67 @@
+"""Outputs are self-describing and atomic; checkpoints restart runs bit for bit."""
+
+import os
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import epmflow
+from epmflow.io import open_dataset, write_dataset
+
+
+def small(**run):
+    r = {"t_end": 30.0, "record_interval": 1.0, "snapshots": True, "progress": False}
+    r.update(run)
+    return epmflow.default_config().replace(lattice={"lx": 20, "ly": 16}, run=r)
+
+
+def test_run_dataset_is_self_describing(tmp_path):
+    ds = epmflow.simulate(small(), output=tmp_path / "r.nc")
+    back = open_dataset(tmp_path / "r.nc")
+    for name, var in {**back.data_vars, **back.coords}.items():
+        assert "units" in var.attrs and "long_name" in var.attrs, name
+    assert back.stress_xy.dims == ("time", "y", "x")
+    assert back.plastic.dims == ("time", "y", "x")
+    assert back.mean_stress_xy.dims == ("time",)
+    np.testing.assert_allclose(back.y.values, np.arange(16) + 0.5)
+    assert back.attrs["seed"] == 0
+    assert back.attrs["version_numpy"] == np.__version__
+    assert epmflow.load_config(None).__class__.model_validate(
+        __import__("tomllib").loads(back.attrs["config_toml"])) == small()
+    np.testing.assert_allclose(back.strain.values, 0.01 * back.time.values, rtol=1e-12)
+    xr.testing.assert_identical(back.mean_stress_xy, ds.mean_stress_xy)
+
+
+def test_atomic_write_leaves_no_partial_file(tmp_path):
+    ds = xr.Dataset({"a": ("t", [1.0], {"units": "1", "long_name": "a"})})
+    path = tmp_path / "x.nc"
+    write_dataset(ds, path)
+    umask = os.umask(0)
+    os.umask(umask)
+    assert os.stat(path).st_mode & 0o777 == 0o666 & ~umask
+    bad = xr.Dataset({"a": ("t", [1.0])})  # no units: refused before anything is written
+    with pytest.raises(ValueError, match="lacks units"):
+        write_dataset(bad, tmp_path / "y.nc")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.nc"]
+
+
+@pytest.mark.parametrize("protocol", ["shear_rate", "shear_stress"])
+def test_restart_is_bit_for_bit(tmp_path, protocol):
+    """N + M steps == N steps, checkpoint, resume, M steps (series, fields, final state)."""
+    loading = {"protocol": protocol, "shear_stress": 0.45, "shear_rate": 0.05}
+    full_cfg = small(t_end=40.0).replace(loading=loading)
+    full = epmflow.simulate(full_cfg, checkpoint=tmp_path / "full.ckpt.nc")
+    part_cfg = small(t_end=17.37).replace(loading=loading)  # not on a sample boundary
+    epmflow.simulate(part_cfg, checkpoint=tmp_path / "part.ckpt.nc")
+    resumed = epmflow.resume(tmp_path / "part.ckpt.nc", t_end=40.0)
+    for name in ("mean_stress_xy", "mean_stress_xx", "plastic_fraction", "strain",
+                 "shear_rate", "stress_xy", "stress_xx", "plastic"):
+        np.testing.assert_array_equal(resumed[name].values, full[name].values, err_msg=name)
+    np.testing.assert_array_equal(resumed.time.values, full.time.values)
+    a = open_dataset(tmp_path / "full.ckpt.nc")
+    b = open_dataset(tmp_path / "part.ckpt.nc")
+    for name in ("state_stress", "state_plastic", "state_clock", "state_pool"):
+        np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
+    assert a.attrs["rng_state"] == b.attrs["rng_state"]
+    assert a.attrs["checkpoint_strain"] == b.attrs["checkpoint_strain"]

@@ -1,0 +1,66 @@
+"""The README's quick start and command-line examples run as written."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def blocks(lang):
+    return re.findall(rf"```{lang}\n(.*?)```", README.read_text(), flags=re.S)
+
+
+def test_setup_commands_are_the_ci_script():
+    setup = blocks("bash")[0].strip().splitlines()
+    ci = (README.parent / ".ci" / "run").read_text()
+    assert len(setup) == 2
+    for line in setup:
+        assert line in ci
+
+
+def test_quickstart_five_lines(tmp_path, monkeypatch):
+    code = blocks("python")[0]
+    assert len(code.strip().splitlines()) == 5
+    monkeypatch.chdir(tmp_path)
+    ns = {}
+    exec(compile(code.replace("run={\"t_end\": 200}", "run={\"t_end\": 200, \"progress\": "
+                              "False}"), "README", "exec"), ns)
+    ds = ns["ds"]
+    tail = float(ds.mean_stress_xy.sel(time=slice(100, None)).mean())
+    assert 0.2 < tail < 0.3  # steady flow stress at rate 0.01 (docs/flowcurve.md: 0.252)
+
+
+def test_cli_examples(tmp_path):
+    lines = [ln.split("#")[0].strip() for ln in blocks("bash")[1].strip().splitlines()]
+    small = {"run": ["--set", "lattice.lx=16", "--set", "lattice.ly=16", "--set",
+                     "run.t_end=50", "--no-progress"],
+             "resume": ["--no-progress"],
+             "flowcurve": ["--set", "lattice.lx=12", "--set", "lattice.ly=12", "--set",
+                           "flowcurve.strain_total=1.5", "--set",
+                           "flowcurve.strain_transient=0.5", "--no-progress"]}
+    for line in lines:
+        words = line.split(">")[0].split()
+        assert words[0] == "epmflow"
+        cmd = words[1]
+        args = words[2:]
+        if cmd == "run":  # keep the example's options, on a small lattice
+            args = [a.replace("lattice.lx=64", "lattice.lx=16") for a in args]
+        if cmd == "resume":
+            args = ["shear.ckpt.nc", "--t-end", "80"]
+        full = [sys.executable, "-m", "epmflow.cli", cmd, *args, *small.get(cmd, [])]
+        if cmd == "config":
+            res = subprocess.run(full, cwd=tmp_path, capture_output=True, text=True,
+                                 timeout=120)
+            (tmp_path / "shear.toml").write_text(res.stdout)
+        else:
+            res = subprocess.run(full, cwd=tmp_path, capture_output=True, text=True,
+                                 timeout=300)
+        assert res.returncode == 0, (line, res.stderr)
+    for name in ("shear.toml", "shear.nc", "shear.ckpt.nc", "flowcurve.nc", "flowcurve.png"):
+        assert (tmp_path / name).exists(), name
