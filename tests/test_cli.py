@@ -58,7 +58,7 @@ def test_config_prints_full_default_toml():
     res = runner.invoke(app, ["config"])
     assert res.exit_code == 0
     data = tomllib.loads(res.output)
-    assert set(data) == {"lattice", "material", "loading", "run", "flowcurve"}
+    assert set(data) == {"lattice", "material", "loading", "run", "channel", "flowcurve"}
     assert data["material"]["sigma_uy"] == 0.17
     assert default_config().model_validate(data) == default_config()
     res = runner.invoke(app, ["config", "--set", "lattice.lx=8"])
@@ -82,8 +82,47 @@ def test_flowcurve_and_plot(tmp_path):
     assert res.exit_code == 2
 
 
+def test_response_command(tmp_path):
+    out = tmp_path / "resp.nc"
+    res = runner.invoke(app, ["response", "--geometry", "periodic", "--lx", "64", "--ly", "64",
+                              "--row", "10", "--col", "20", "--refine", "1", "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    ds = open_dataset(out)
+    assert ds.eps_xy.dims == ("y", "x") and ds.u_x.dims == ("y", "x")
+    # G(0) = -1 here (imposed strain): the kernel mean -0.570410 minus 1/N
+    assert float(ds.eps_xy[10, 20]) == pytest.approx(-0.570410 - 1 / 4096, abs=1e-6)
+    res = runner.invoke(app, ["response", "--geometry", "channel", "--lx", "32", "--ly", "8",
+                              "--row", "0", "-o", str(tmp_path / "c.nc")])
+    assert res.exit_code == 0
+    ds = open_dataset(tmp_path / "c.nc")
+    np.testing.assert_allclose(ds.eps_xy.mean("x"), -1 / (32 * 8), atol=1e-12)
+    for bad in (["--row", "99"], ["--geometry", "torus"], ["--walls", "centre",
+                                                          "--geometry", "channel",
+                                                          "--refine", "1"]):
+        res = runner.invoke(app, ["response", *bad, "-o", str(tmp_path / "bad.nc")])
+        assert res.exit_code == 2 and res.output.startswith("error: ")
+    assert not (tmp_path / "bad.nc").exists()
+
+
+def test_channel_command(tmp_path):
+    out = tmp_path / "ch.nc"
+    res = runner.invoke(app, ["channel", "--width", "8", "--wall-stress", "0.5", "--set",
+                              "lattice.lx=24", "--set", "run.t_end=60", "--set",
+                              "channel.transient=20", "--no-progress", "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    ds = open_dataset(out)
+    assert ds.velocity.dims == ("time", "y") and ds.max_velocity.dims == ("time",)
+    for name in ("line_stress_xy", "line_plastic_fraction", "shear_rate_mean",
+                 "shear_rate_fluctuation", "fluidity", "yield_angle_mean", "yield_angle_std",
+                 "yield_count"):
+        assert ds[name].dims == ("y",), name
+    assert ds.attrs["wall_stress"] == pytest.approx(0.5) and ds.sizes["y"] == 8
+    res = runner.invoke(app, ["channel", "--wall-stress", "-1"])
+    assert res.exit_code == 2 and "loading.wall_stress" in res.output
+
+
 def test_help_of_every_command():
-    for cmd in ("run", "flowcurve", "resume", "plot", "config"):
+    for cmd in ("run", "flowcurve", "resume", "plot", "config", "channel", "response"):
         res = runner.invoke(app, [cmd, "--help"])
         assert res.exit_code == 0 and "Usage" in res.output
 

@@ -82,7 +82,7 @@ def test_clock_switching_is_the_bernoulli_chain():
         pool.ensure()
         euler_update(sxx, sxy, plastic, inert, clock, rows, wxx, wxy, 0, 0.0, 0.0, dt, 1.0,
                      1.0, PAPER.sigma_y, PAPER.sigma_uy, PAPER.x_loc, PAPER.x_res,
-                     pool.values, pool.cursor, stats_acc)
+                     pool.values, pool.cursor, stats_acc, np.zeros((4, ly)), np.zeros((3, ly)))
         new = (plastic == 1) & (first == 0)
         first[new] = step
         plastic[:] = 0  # keep every block elastic: we only time the first switch

@@ -26,9 +26,7 @@ def build_trackers(sim: Simulation, progress: bool | None = None) -> list:
     """The recorders a protocol needs, then the progress bar (protocol-specific ones first)."""
     cfg = sim.config.run
     recorders = [Recorder(cfg.record_interval, snapshots=cfg.snapshots)]
-    extra = getattr(sim.protocol, "recorders", None)
-    if extra is not None:
-        recorders.extend(extra(sim))
+    recorders.extend(sim.protocol.recorders(sim))
     show = cfg.progress if progress is None else progress
     return recorders + [ProgressBar(enabled=show, desc=sim.protocol.name)]
 
@@ -68,6 +66,7 @@ def _execute(sim: Simulation, trackers: list, output, checkpoint, t_end=None) ->
         trackers = trackers + [Checkpointer(checkpoint, collect,
                                             sim.config.run.checkpoint_interval)]
     outcome = run(sim, trackers, t_end=t_end)
+    sim.sync_host()
     ds = run_dataset(sim, recs, outcome)
     if output is not None:
         write_dataset(ds, output)
@@ -105,10 +104,10 @@ def resume(checkpoint: str | Path, output: str | Path | None = None,
     The returned Dataset holds the whole run: what was recorded before the checkpoint and
     after. The checkpoint is updated in place unless ``new_checkpoint`` is given.
     """
-    config, state, rng, pool, data, tracker_state = load_checkpoint(checkpoint)
+    config, state, rng, pool, data, tracker_state, observer_state = load_checkpoint(checkpoint)
     if t_end is not None:
         config = config.replace(run={"t_end": float(t_end)})
-    sim = Simulation(config, state=state, rng=rng, pool=pool)
+    sim = Simulation(config, state=state, rng=rng, pool=pool, observer_state=observer_state)
     sim.stats[:] = tracker_state.pop("_stats")
     trackers = build_trackers(sim, progress)
     recs = [t for t in trackers if hasattr(t, "to_dataset")]

@@ -58,7 +58,17 @@ def _summary(ds, wall: float) -> str:
              f"stopped by {a.get('stop_reason')} at t = {a.get('time_final'):.6g} tau, strain "
              f"{a.get('strain_final'):.4g}, after {steps} steps in {wall:.1f} s "
              f"({steps * n_sites / max(wall, 1e-9):.3g} block updates/s)"]
-    if ds.sizes.get("time", 0) >= 2 and "mean_stress_xy" in ds:
+    if a.get("protocol") == "channel":
+        if "velocity_mean" in ds and float(a.get("profile_steps", 0)) > 0:
+            v = abs(ds.velocity_mean.values)
+            pf = ds.line_plastic_fraction.values
+            lines.append(f"after t = {a.get('profile_start_time'):g}: max |v| = {v.max():.4g} "
+                         f"a/tau (time mean), wall/centre plastic fraction = {pf[0]:.3g} / "
+                         f"{pf[pf.size // 2]:.3g}, centre shear-rate fluctuation = "
+                         f"{float(ds.shear_rate_fluctuation[pf.size // 2]):.3g}")
+        else:
+            lines.append("the run ended before channel.transient: no time-averaged profiles")
+    elif ds.sizes.get("time", 0) >= 2 and "mean_stress_xy" in ds:
         tail = ds.isel(time=slice(ds.sizes["time"] // 2, None))
         lines.append(f"second half: <sigma_xy> = {float(tail.mean_stress_xy.mean()):.4f}, "
                      f"plastic fraction = {float(tail.plastic_fraction.mean()):.4f}, "
@@ -91,7 +101,39 @@ def run(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None,
     output = output or _default_output(config, ".nc")
     checkpoint = checkpoint or output.with_suffix(".ckpt.nc")
     _run_and_report(lambda output: simulate(cfg, output=output, checkpoint=checkpoint,
-                                            progress=progress), output, checkpoint=checkpoint)
+                                            progress=progress), output, checkpoint)
+
+
+@app.command()
+def channel(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None,
+            wall_stress: Annotated[float | None, typer.Option(
+                "--wall-stress", help="Shear stress at the walls (sigma_y).",
+                show_default=False)] = None,
+            width: Annotated[int | None, typer.Option(
+                "--width", help="Channel width in blocks (lattice.ly).", show_default=False)
+            ] = None,
+            checkpoint: Annotated[Path | None, typer.Option(
+                help="Checkpoint file (default: OUTPUT with .ckpt.nc).",
+                show_default=False)] = None,
+            progress: ProgressOpt = True) -> None:
+    """Pressure-driven flow between no-slip walls (no CONFIG: the embedded channel job)."""
+    from .api import simulate
+    from .config import ConfigError, default_config, load_config
+
+    overrides = ["loading.protocol=\"channel\""] + list(set_ or [])
+    if wall_stress is not None:
+        overrides.append(f"loading.wall_stress={wall_stress!r}")
+    if width is not None:
+        overrides.append(f"lattice.ly={width}")
+    try:
+        cfg = load_config(config, overrides,
+                          base=default_config("channel") if config is None else None)
+    except ConfigError as err:
+        _fail(str(err))
+    output = output or _default_output(config, "-channel.nc")
+    checkpoint = checkpoint or output.with_suffix(".ckpt.nc")
+    _run_and_report(lambda output: simulate(cfg, output=output, checkpoint=checkpoint,
+                                            progress=progress), output, checkpoint)
 
 
 @app.command()
@@ -112,8 +154,7 @@ def resume(checkpoint: Annotated[Path, typer.Argument(help="Checkpoint written b
     output = output or checkpoint.with_name(f"{name}.nc")
     try:
         _run_and_report(lambda output: resume_run(checkpoint, output=output, t_end=t_end,
-                                                  progress=progress), output,
-                        checkpoint=checkpoint)
+                                                  progress=progress), output, checkpoint)
     except (ValueError, KeyError) as err:
         _fail(f"{checkpoint}: {err}")
 
@@ -195,6 +236,52 @@ def plot(file: Annotated[Path, typer.Argument(help="netCDF file written by epmfl
         _fail(f"{file}: {err}")
     output = output or file.with_suffix(".png")
     ax.figure.savefig(output, dpi=120)
+    typer.echo(f"wrote {output}")
+
+
+@app.command()
+def response(geometry: Annotated[str, typer.Option(
+                 help="periodic or channel (no-slip walls along x).")] = "periodic",
+             lx: Annotated[int, typer.Option(help="Blocks along x.", min=2)] = 64,
+             ly: Annotated[int, typer.Option(help="Blocks along y (channel width).",
+                                             min=2)] = 64,
+             row: Annotated[int | None, typer.Option(
+                 help="Row of the event (default: the centre).", show_default=False)] = None,
+             col: Annotated[int | None, typer.Option(
+                 help="Column of the event (default: the centre).", show_default=False)
+             ] = None,
+             component: Annotated[str, typer.Option(help="xy (shear event) or xx.")] = "xy",
+             refine: Annotated[int, typer.Option(help="Subblocks per block edge.", min=1,
+                                                 max=8)] = 2,
+             walls: Annotated[str, typer.Option(
+                 help="Channel walls: boundary (lattice edges) or centre (wall rows).")
+             ] = "boundary",
+             output: OutOpt = None) -> None:
+    """Elastic response to a single plastic event: strain change and displacement maps."""
+    from .analysis.response import single_event_response
+    from .io import write_dataset
+
+    choices = {"geometry": (geometry, ("periodic", "channel")),
+               "component": (component, ("xy", "xx")),
+               "walls": (walls, ("boundary", "centre"))}
+    for name, (value, allowed) in choices.items():
+        if value not in allowed:
+            _fail(f"--{name}: must be one of {', '.join(allowed)} (got {value!r})")
+    for name, value, size in (("row", row, ly), ("col", col, lx)):
+        if value is not None and not 0 <= value < size:
+            _fail(f"--{name}: must be in 0..{size - 1} (got {value})")
+    try:
+        ds = single_event_response(geometry, lx, ly, row, col, component, refine, walls)
+    except ValueError as err:
+        _fail(str(err))
+    output = output or Path(f"response-{geometry}.nc")
+    write_dataset(ds, output)
+    a = ds.attrs
+    j, i = a["row"], a["col"]
+    own = float(ds[f"eps_{component}"].isel(y=j, x=i))
+    typer.echo(f"unit {component} event at block (row {j}, col {i}) of a {lx} x {ly} "
+               f"{geometry} lattice (refine {refine}): self-response eps_{component} = "
+               f"{own:.6f}")
     typer.echo(f"wrote {output}")
 
 

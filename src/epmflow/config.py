@@ -28,6 +28,7 @@ __all__ = [
     "LoadingConfig",
     "RunConfig",
     "FlowCurveConfig",
+    "ChannelConfig",
     "load_config",
     "default_config",
     "apply_overrides",
@@ -74,7 +75,10 @@ class LoadingConfig(_Table):
     shear_stress: float = Field(0.6, ge=0, description="imposed shear stress (creep)")
     wall_stress: float = Field(0.48, ge=0,
                                description="channel: shear stress at the walls, "
-                                           "grad_p * ly / 2")
+                                           "|grad_p| * ly / 2")
+    grad_p: float | None = Field(None, description="channel: pressure gradient dp/dx "
+                                                   "(overrides wall_stress when set); the "
+                                                   "initial stress is grad_p (y - ly/2)")
 
 
 class RunConfig(_Table):
@@ -94,6 +98,32 @@ class RunConfig(_Table):
     progress: bool = Field(True, description="show a progress bar")
     fft_backend: Literal["auto", "pyfftw", "scipy"] = Field("auto", description="FFT library")
     fft_threads: int = Field(0, ge=0, le=64, description="FFT threads (0: by lattice size)")
+    sparse_max_plastic: int = Field(-1, ge=-1, description="most plastic blocks for the "
+                                                            "sparse step (-1: the measured "
+                                                            "crossover; 0: always dense)")
+    event_driven: bool = Field(True, description="jump to the next activation when no block "
+                                                 "is plastic (simple shear)")
+    backend: Literal["cpu", "gpu"] = Field("cpu", description="where the dense step runs: "
+                                                              "cpu, or gpu (CuPy, optional)")
+
+
+class ChannelConfig(_Table):
+    """``[channel]``: pressure-driven flow between no-slip walls (protocol ``channel``)."""
+
+    walls: Literal["boundary", "centre"] = Field(
+        "boundary", description="no-slip walls on the lattice edges (boundary) or on the "
+                                "centre lines of wall rows of inert blocks (centre)")
+    convection: bool = Field(True, description="shift rows by whole blocks as they move")
+    random_offset: bool = Field(True, description="random displacement offset common to all "
+                                                  "streamlines (no artificial pinning)")
+    offset_interval: float = Field(1.0, gt=0, description="time between redraws of the "
+                                                           "common offset")
+    shear_rate_window: float = Field(1.0, gt=0, description="averaging window of the local "
+                                                            "shear rate field")
+    transient: float = Field(100.0, ge=0, description="time-averaged profiles accumulate "
+                                                      "from this time on")
+    restore_homogeneity: bool = Field(True, description="restore the linear streamline "
+                                                        "stress profile each step")
 
 
 class FlowCurveConfig(_Table):
@@ -107,6 +137,10 @@ class FlowCurveConfig(_Table):
     strain_transient: float = Field(2.0, ge=0,
                                     description="strain discarded as the start-up transient")
     samples: int = Field(400, ge=20, description="recorded samples per run")
+    min_duration: float = Field(200.0, ge=0,
+                                description="shortest run in time: at high rates the strain "
+                                            "window would span only a few correlation "
+                                            "times (tau)")
     fit_rate_min: float | None = Field(None, gt=0, description="lowest rate in the HB fit")
     fit_rate_max: float | None = Field(None, gt=0, description="highest rate in the HB fit")
 
@@ -126,6 +160,7 @@ class Config(_Table):
     material: MaterialConfig = Field(default_factory=MaterialConfig)
     loading: LoadingConfig = Field(default_factory=LoadingConfig)
     run: RunConfig = Field(default_factory=RunConfig)
+    channel: ChannelConfig = Field(default_factory=ChannelConfig)
     flowcurve: FlowCurveConfig = Field(default_factory=FlowCurveConfig)
 
     @model_validator(mode="after")
@@ -191,9 +226,10 @@ def _validate(data: dict[str, Any]) -> Config:
         raise ConfigError(format_validation_error(err)) from None
 
 
-def default_config() -> Config:
-    """The embedded default: simple shear at the paper's parameters (about a minute)."""
-    text = resources.files("epmflow").joinpath("data/default.toml").read_text()
+def default_config(name: str = "default") -> Config:
+    """An embedded configuration: ``"default"`` (simple shear at the paper's parameters,
+    about a minute) or ``"channel"`` (pressure-driven channel flow)."""
+    text = resources.files("epmflow").joinpath(f"data/{name}.toml").read_text()
     return _validate(tomllib.loads(text))
 
 
@@ -230,6 +266,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     """
     if path is None:
         data = (base or default_config()).model_dump(exclude_none=True)
+        data = {k: dict(v) for k, v in data.items()}
     else:
         try:
             with open(path, "rb") as fh:

@@ -123,8 +123,12 @@ class State:
         Steps taken since t = 0; time is ``step * dt``.
     strain : float
         Macroscopic shear strain ``gamma`` (imposed, or integrated from the measured rate).
-    line_shift : ndarray, shape (ly,)
-        Streamline displacements (channel convection; zero elsewhere).
+    line_displacement : ndarray, shape (ly,)
+        Streamline displacements along x since t = 0 (channel convection; zero elsewhere).
+    row_shift : ndarray, shape (ly,), int64
+        Whole blocks by which each row has been shifted (convection).
+    convection_offset : float
+        The random displacement offset common to all streamlines (convection).
     """
 
     stress: np.ndarray
@@ -132,11 +136,14 @@ class State:
     clock: np.ndarray
     step: int = 0
     strain: float = 0.0
-    line_shift: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    line_displacement: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    row_shift: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    convection_offset: float = 0.0
 
     def copy(self) -> State:
         return State(self.stress.copy(), self.plastic.copy(), self.clock.copy(), self.step,
-                     self.strain, self.line_shift.copy())
+                     self.strain, self.line_displacement.copy(), self.row_shift.copy(),
+                     self.convection_offset)
 
 
 def initial_state(stress: np.ndarray, rng: np.random.Generator) -> State:
@@ -147,12 +154,14 @@ def initial_state(stress: np.ndarray, rng: np.random.Generator) -> State:
         stress=stress,
         plastic=np.zeros((ly, lx), dtype=np.uint8),
         clock=rng.standard_exponential((ly, lx)),
-        line_shift=np.zeros(ly),
+        line_displacement=np.zeros(ly),
+        row_shift=np.zeros(ly, dtype=np.int64),
     )
 
 
 class ExponentialPool:
-    """Exp(1) variates drawn from the run's generator in batches, consumed by the kernels.
+    """Exp(1) variates drawn from the run's generator in batches, consumed by the kernels
+    (switching clocks; a uniform variate is ``1 - exp(-E)``).
 
     The kernels cannot take a ``numpy.random.Generator`` cheaply (passing one to a numba
     function costs ~13 us per call), so thresholds come from this buffer, in order. It is
@@ -276,28 +285,46 @@ def run_clocks(sxx_a, sxy_a, plastic, inert, clock, row_switches, dt_over_tau, s
 
 
 @numba.njit(fastmath=_FAST, **_JIT)
-def euler_component(s, work, plastic, ext, dt, inv_tau):  # pragma: no cover - compiled
+def euler_component(s, work, plastic, ext, dt, inv_tau, row_new, row_plastic):  # pragma: no cover
     """One stress component (flat): ``s += dt (ext + work)``, then ``work <- n s / tau``.
 
-    Returns ``(sum of the new s, sum of n * old s)``."""
-    acc_s = 0.0
-    acc_p = 0.0
-    for k in range(s.size):
-        n = plastic[k] != 0
-        old = s[k]
-        acc_p += old if n else 0.0
-        v = old + dt * (ext + work[k])
-        s[k] = v
-        work[k] = v * inv_tau if n else 0.0
-        acc_s += v
-    return acc_s, acc_p
+    ``row_new[j]`` receives the sum over row ``j`` of the new ``s``, ``row_plastic[j]`` the
+    sum of ``n * s`` at the start of the step (one entry per row). Returns the lattice sums
+    ``(sum of the new s, sum of n * old s)``."""
+    ly = row_new.size
+    lx = s.size // ly
+    tot_s = 0.0
+    tot_p = 0.0
+    for j in range(ly):
+        acc_s = 0.0
+        acc_p = 0.0
+        base = j * lx
+        for i in range(lx):
+            k = base + i
+            n = plastic[k] == 1
+            old = s[k]
+            acc_p += old if n else 0.0
+            v = old + dt * (ext + work[k])
+            s[k] = v
+            work[k] = v * inv_tau if n else 0.0
+            acc_s += v
+        row_new[j] = acc_s
+        row_plastic[j] = acc_p
+        tot_s += acc_s
+        tot_p += acc_p
+    return tot_s, tot_p
 
 
 @numba.njit(**_JIT)
 def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau, pool,
-                   cursor):  # pragma: no cover - compiled
+                   cursor, yield_stats):  # pragma: no cover - compiled
     """Switch every block whose clock ran out, in raster order (only rows that have one);
-    new clocks come from ``pool[cursor[0]:]``. Returns the change in the number of plastic
+    new clocks come from ``pool[cursor[0]:]``.
+
+    For every block that yields (0 -> 1), row ``j`` of ``yield_stats`` (3, ly) accumulates
+    the count, the sum and the sum of squares of the principal direction
+    ``theta = atan2(sigma_xx, sigma_xy) / 2`` of its stress, folded into [-45, 45) degrees
+    (0 for a pure shear stress of either sign). Returns the change in the number of plastic
     blocks."""
     c = cursor[0]
     dn = 0
@@ -316,6 +343,11 @@ def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau
                     wxx[k] = sxx_a[k] * inv_tau
                     wxy[k] = sxy_a[k] * inv_tau
                     dn += 1
+                    theta = 0.5 * math.degrees(math.atan2(sxx_a[k], sxy_a[k]))
+                    theta -= 90.0 * math.floor(theta / 90.0 + 0.5)
+                    yield_stats[0, j] += 1.0
+                    yield_stats[1, j] += theta
+                    yield_stats[2, j] += theta * theta
                 else:
                     wxx[k] = 0.0
                     wxy[k] = 0.0
@@ -327,23 +359,25 @@ def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau
 @numba.njit(**_JIT)
 def euler_update(sxx, sxy, plastic, inert, clock, row_switches, wxx, wxy, n_plastic, ext_xx,
                  ext_xy, dt, inv_tau, inv_mu, sigma_y, sigma_uy, x_loc, x_res, pool, cursor,
-                 stats):  # pragma: no cover - compiled
+                 stats, rows, yield_stats):  # pragma: no cover - compiled
     """One explicit Euler step over the lattice, in place, on flat (raveled) arrays.
 
     On entry ``wxx, wxy`` hold ``G * s`` of the start-of-step state; on exit they hold the
     plastic stress rate ``s = n sigma / tau`` of the new state (the next step's source).
     ``inert`` marks blocks that never switch (walls); ``row_switches`` is scratch with one
-    entry per lattice row. ``stats`` (N_STATS,) accumulates lattice means. ``n_plastic`` is
-    the number of plastic blocks on entry; returns ``(n_plastic after the step, plastic shear
-    rate <n sigma_xy>/(mu tau) of the step)``.
+    entry per lattice row. ``stats`` (N_STATS,) accumulates lattice means. ``rows`` (4, ly)
+    receives per-row sums: new sigma_xx, n sigma_xx (start of step), new sigma_xy, n sigma_xy
+    (start of step); ``yield_stats`` (3, ly) accumulates the yield angles (see
+    :func:`apply_switches`). ``n_plastic`` is the number of plastic blocks on entry; returns
+    ``(n_plastic after the step, plastic shear rate <n sigma_xy>/(mu tau) of the step)``.
     """
     switching = run_clocks(sxx, sxy, plastic, inert, clock, row_switches, dt * inv_tau,
                            sigma_y, sigma_uy, 1.0 / x_loc, 1.0 / x_res)
-    sum_xx, _ = euler_component(sxx, wxx, plastic, ext_xx, dt, inv_tau)
-    sum_xy, sum_pl = euler_component(sxy, wxy, plastic, ext_xy, dt, inv_tau)
+    sum_xx, _ = euler_component(sxx, wxx, plastic, ext_xx, dt, inv_tau, rows[0], rows[1])
+    sum_xy, sum_pl = euler_component(sxy, wxy, plastic, ext_xy, dt, inv_tau, rows[2], rows[3])
     if switching:
         n_plastic += apply_switches(sxx, sxy, plastic, clock, row_switches, wxx, wxy,
-                                    inv_tau, pool, cursor)
+                                    inv_tau, pool, cursor, yield_stats)
     inv_n = 1.0 / sxx.size
     pl_rate = sum_pl * inv_n * inv_tau * inv_mu
     stats[0] += 1.0

@@ -152,12 +152,21 @@ def save_checkpoint(path: str | Path, sim, data: xr.Dataset,
                                      attrs={"units": "1", "long_name": "switching clock: Exp(1) "
                                             "threshold minus the rate integrated since the "
                                             "last switch"})
-    ds["state_line_shift"] = xr.DataArray(np.resize(st.line_shift, ly), dims=("y",),
-                                          attrs={"units": "a", "long_name": "streamline "
-                                                 "displacement"})
+    ds["state_line_displacement"] = xr.DataArray(
+        st.line_displacement, dims=("y",),
+        attrs={"units": "a", "long_name": "streamline displacement since t = 0"})
+    ds["state_row_shift"] = xr.DataArray(
+        st.row_shift, dims=("y",),
+        attrs={"units": "a", "long_name": "whole blocks each row has been shifted by"})
     ds["state_pool"] = xr.DataArray(sim.pool.remaining.copy(), dims=("pool",),
                                     attrs={"units": "1", "long_name": "unused Exp(1) "
                                            "thresholds drawn from the generator"})
+    if sim.observer is not None:
+        for name, arr in sim.observer.get_state().items():
+            arr = np.atleast_1d(np.asarray(arr))
+            dims = tuple(f"observer_{name}_{i}" for i in range(arr.ndim))
+            ds[f"observer_{name}"] = xr.DataArray(arr, dims=dims, attrs={
+                "units": "1", "long_name": f"running sum {name} of the protocol observer"})
     ds["state_stats"] = xr.DataArray(sim.stats, dims=("stat",),
                                      attrs={"units": "1", "long_name": "cumulative per-step "
                                             "lattice means"})
@@ -165,7 +174,7 @@ def save_checkpoint(path: str | Path, sim, data: xr.Dataset,
         "checkpoint": 1,
         "checkpoint_step": int(st.step),
         "checkpoint_strain": float(st.strain),
-        "checkpoint_has_line_shift": int(st.line_shift.size == ly),
+        "checkpoint_convection_offset": float(st.convection_offset),
         "rng_state": _rng_state_json(sim.rng),
         "fftw_wisdom": base64.b64encode(export_wisdom()).decode("ascii"),
         "tracker_state": json.dumps(tracker_state),
@@ -174,7 +183,8 @@ def save_checkpoint(path: str | Path, sim, data: xr.Dataset,
 
 
 def load_checkpoint(path: str | Path):
-    """Read a checkpoint: ``(config, state, rng, pool, data, tracker_state)``."""
+    """Read a checkpoint: ``(config, state, rng, pool, data, tracker_state,
+    observer_state)``."""
     import tomllib
 
     from .propagators.fft import import_wisdom
@@ -184,23 +194,26 @@ def load_checkpoint(path: str | Path):
         raise ValueError(f"{path} is not an epmflow checkpoint")
     config = Config.model_validate(tomllib.loads(ds.attrs["config_toml"]))
     import_wisdom(base64.b64decode(ds.attrs.get("fftw_wisdom", "")))
-    line_shift = (ds["state_line_shift"].values.copy()
-                  if int(ds.attrs.get("checkpoint_has_line_shift", 0)) else np.zeros(0))
     state = State(
         stress=np.ascontiguousarray(ds["state_stress"].values),
         plastic=np.ascontiguousarray(ds["state_plastic"].values.astype(np.uint8)),
         clock=np.ascontiguousarray(ds["state_clock"].values),
         step=int(ds.attrs["checkpoint_step"]),
         strain=float(ds.attrs["checkpoint_strain"]),
-        line_shift=line_shift,
+        line_displacement=ds["state_line_displacement"].values.copy(),
+        row_shift=ds["state_row_shift"].values.astype(np.int64),
+        convection_offset=float(ds.attrs["checkpoint_convection_offset"]),
     )
     rng = _rng_from_json(ds.attrs["rng_state"])
     pool = ds["state_pool"].values.copy()
     stats = ds["state_stats"].values.copy()
     tracker_state = json.loads(ds.attrs["tracker_state"])
     tracker_state["_stats"] = stats.tolist()
-    data = ds.drop_vars([v for v in ds.data_vars if v.startswith("state_")])
+    observer_state = {v[len("observer_"):]: ds[v].values.copy() for v in ds.data_vars
+                      if v.startswith("observer_")} or None
+    data = ds.drop_vars([v for v in ds.data_vars
+                         if v.startswith("state_") or v.startswith("observer_")])
     for key in ("checkpoint", "checkpoint_step", "checkpoint_strain", "rng_state",
-                "fftw_wisdom", "tracker_state", "checkpoint_has_line_shift"):
+                "fftw_wisdom", "tracker_state", "checkpoint_convection_offset"):
         data.attrs.pop(key, None)
-    return config, state, rng, pool, data, tracker_state
+    return config, state, rng, pool, data, tracker_state, observer_state

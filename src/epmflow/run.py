@@ -42,13 +42,15 @@ class Simulation:
     ----------
     config
         The validated configuration.
-    state, rng, pool
-        Restored state, generator and unused pool values (resume); by default a fresh
-        all-elastic state and ``default_rng(SeedSequence(config.run.seed))``.
+    state, rng, pool, observer_state
+        Restored state, generator, unused pool values and the protocol observer's running
+        sums (resume); by default a fresh all-elastic state and
+        ``default_rng(SeedSequence(config.run.seed))``.
     """
 
     def __init__(self, config: Config, state: State | None = None,
-                 rng: np.random.Generator | None = None, pool: np.ndarray | None = None):
+                 rng: np.random.Generator | None = None, pool: np.ndarray | None = None,
+                 observer_state: dict | None = None):
         self.config = config
         m = config.material
         self.material = Material(m.mu, m.tau, m.sigma_y, m.sigma_uy, m.x_loc, m.x_res)
@@ -59,19 +61,47 @@ class Simulation:
         self.propagator = build_propagator(
             self.protocol.geometry, config.lattice.lx, config.lattice.ly,
             refine=config.lattice.refine, mean_mode=self.protocol.mean_mode,
-            fft_backend=backend, fft_threads=run_cfg.fft_threads or None)
+            fft_backend=backend, fft_threads=run_cfg.fft_threads or None,
+            **self.protocol.propagator_options())
         self.rng = rng if rng is not None else np.random.default_rng(
             np.random.SeedSequence(run_cfg.seed))
         if state is None:
             state = initial_state(self.protocol.initial_stress(), self.rng)
         self.state = state
-        self.pool = ExponentialPool(self.rng, state.plastic.size, pool)
+        # reserve: one lattice of switches plus the odd protocol draw (convection offset)
+        self.pool = ExponentialPool(self.rng, state.plastic.size + 8, pool)
+        self.pool.ensure()
         self.inert = np.ascontiguousarray(self.protocol.inert_mask(), dtype=np.uint8)
-        self._row_switches = np.zeros(state.plastic.shape[0], dtype=np.int64)
+        ly = state.plastic.shape[0]
+        self._row_switches = np.zeros(ly, dtype=np.int64)
+        self.rows = np.zeros((4, ly))  # per-row sums of the last step (see euler_update)
+        self.yield_stats = np.zeros((3, ly))  # per-row yield-angle sums (apply_switches)
         self.stats = np.zeros(N_STATS)  # cumulative sums of per-step lattice means
         self.interrupted = False
         self.n_plastic = plastic_source(self.state.stress, self.state.plastic,
                                         1.0 / self.material.tau, self.propagator.buffer)
+        # per-step protocol machinery (channel: velocities, convection, local shear rates)
+        self.observer = self.protocol.observer(self)
+        # sparse steps and event-driven jumps (see epmflow.stepping)
+        from .stepping import auto_sparse_max
+
+        ly, lx = self.shape
+        self.sparse_max = (run_cfg.sparse_max_plastic if run_cfg.sparse_max_plastic >= 0
+                           else auto_sparse_max(self.protocol.geometry, ly, lx))
+        self._sparse = None
+        ext_xx, _ = self.protocol.external_rate()
+        self.event_driven = bool(run_cfg.event_driven and self.observer is None
+                                 and ext_xx == 0.0)
+        self._hazard = np.zeros(ly * lx) if self.event_driven else None
+        self.path_steps = {"dense": 0, "sparse": 0, "jump": 0, "jumps": 0}
+        # an alternative engine for the dense step (None: the CPU path of this class)
+        self.engine = None
+        if run_cfg.backend != "cpu":
+            from .backends import build_engine
+
+            self.engine = build_engine(run_cfg.backend, self)
+        if observer_state is not None and self.observer is not None:
+            self.observer.set_state(observer_state)
 
     # -- derived quantities -----------------------------------------------------------
     @property
@@ -83,8 +113,34 @@ class Simulation:
         return self.propagator.shape
 
     # -- stepping ---------------------------------------------------------------------
+    def sync_host(self) -> None:
+        """Make ``state`` (and ``stats``) current on the host. A no-op on the CPU; an engine
+        that keeps the state elsewhere (the GPU backend) copies it back here."""
+        if self.engine is not None:
+            self.engine.sync_host(self)
+
     def advance(self, n_steps: int) -> int:
         """Take up to ``n_steps`` steps (fewer if interrupted); returns the steps taken."""
+        if self.engine is not None:
+            return self.engine.advance(self, int(n_steps))
+        return self._advance_cpu(n_steps)
+
+    def _sparse_kernel(self):
+        if self._sparse is None:
+            from .stepping import SparseKernel
+
+            self._sparse = SparseKernel(self.propagator)
+        return self._sparse
+
+    def _advance_cpu(self, n_steps: int) -> int:
+        from .stepping import (
+            event_jump,
+            finish_jump,
+            gauss_legendre,
+            sparse_response,
+            sparse_steps,
+        )
+
         st = self.state
         mat = self.material
         prop = self.propagator
@@ -99,20 +155,73 @@ class Simulation:
         inv_mu = 1.0 / mat.mu
         stats = self.stats
         pool = self.pool
+        obs = self.observer
+        sparse_max = self.sparse_max
+        paths = self.path_steps
+        gl_x, gl_w = gauss_legendre()
+        strain = np.zeros(1)
+        n_steps = int(n_steps)
         done = 0
-        for _ in range(int(n_steps)):
+        while done < n_steps:
             if self.interrupted:
                 break
+            left = n_steps - done
+            if self.n_plastic == 0 and self.event_driven:
+                pool.ensure()
+                k = event_jump(left, sxx, sxy, plastic, inert, clock, ext_xy, dt, inv_tau,
+                               mat.sigma_y, mat.sigma_uy, mat.x_loc, gl_x, gl_w,
+                               self._hazard)
+                self.n_plastic = finish_jump(k, sxx, sxy, plastic, clock, self._hazard, rows,
+                                             wxx, wxy, ext_xy, dt, inv_tau, pool.values,
+                                             pool.cursor, stats, self.yield_stats)
+                st.strain += k * dt * (imposed if imposed is not None else 0.0)
+                st.step += k
+                done += k
+                paths["jump"] += k
+                paths["jumps"] += 1
+                continue
+            sparse = 0 < self.n_plastic <= sparse_max
+            if sparse and obs is None:
+                pool.ensure()
+                ker = self._sparse_kernel()
+                strain[0] = st.strain
+                k, self.n_plastic = sparse_steps(
+                    left, sparse_max, sxx, sxy, plastic, inert, clock, rows, wxx, wxy,
+                    self.n_plastic, ext_xx, ext_xy, dt, inv_tau, inv_mu, mat.sigma_y,
+                    mat.sigma_uy, mat.x_loc, mat.x_res, pool.values, pool.cursor,
+                    pool.reserve, stats, self.rows, self.yield_stats, ker.table, ker.periodic,
+                    ker.idx, ker.src, strain, imposed is not None,
+                    imposed if imposed is not None else 0.0)
+                st.strain = float(strain[0])
+                st.step += k
+                done += k
+                paths["sparse"] += k
+                if k:
+                    continue
+            # one step with the dense response (or the sparse one, with an observer)
             if self.n_plastic:
-                prop.convolve()
+                if sparse:
+                    ker = self._sparse_kernel()
+                    sparse_response(plastic, wxx, wxy, ker.table, ker.periodic, rows.size,
+                                    ker.idx, ker.src)
+                    paths["sparse"] += 1
+                else:
+                    prop.convolve()
+                    paths["dense"] += 1
+            else:
+                paths["dense"] += 1
+            if obs is not None:
+                obs.before_update(flat)
             pool.ensure()
             self.n_plastic, pl_rate = euler_update(
                 sxx, sxy, plastic, inert, clock, rows, wxx, wxy, self.n_plastic,
                 ext_xx, ext_xy, dt, inv_tau, inv_mu, mat.sigma_y, mat.sigma_uy, mat.x_loc,
-                mat.x_res, pool.values, pool.cursor, stats)
+                mat.x_res, pool.values, pool.cursor, stats, self.rows, self.yield_stats)
             st.strain += dt * (imposed if imposed is not None else pl_rate)
             st.step += 1
             done += 1
+            if obs is not None:
+                obs.after_update(flat)
         return done
 
 

@@ -132,6 +132,7 @@ class Recorder(Tracker):
         s["plastic_shear_rate"].append(d[4])
         s["shear_rate"].append(imposed if imposed is not None else d[4])
         if self.snapshots:
+            sim.sync_host()
             self.fields["stress_xx"].append(sim.state.stress[0].copy())
             self.fields["stress_xy"].append(sim.state.stress[1].copy())
             self.fields["plastic"].append(sim.state.plastic.copy())
@@ -201,6 +202,7 @@ class Checkpointer(Tracker):
     def write(self, sim) -> None:
         from .io import save_checkpoint
 
+        sim.sync_host()
         data, state = self.collect()
         save_checkpoint(self.path, sim, data, state)
 

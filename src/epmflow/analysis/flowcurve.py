@@ -1,9 +1,11 @@
 r"""Steady-state flow curves in simple shear and the Herschel-Bulkley fit.
 
 Protocol (imposed shear rate, paper section "Fitting of model parameters"): for each rate
-``gamma_dot`` and seed, start stressless and shear to ``strain_total``; discard the start-up up to
-``strain_transient``; the stress of the point is the time mean of the macroscopic shear stress
-over the rest.
+``gamma_dot`` and seed, start stressless and shear to ``strain_total`` (or for ``min_duration``,
+200 tau, whichever is longer: at high rates a few strain units are only a few stress
+correlation times, about tau, and the error bars would be meaningless); discard the start-up up
+to ``strain_transient``; the stress of the point is the time mean of the macroscopic shear
+stress over the rest.
 
 Steady-state criterion: (1) the strain criterion above, and (2) a stationarity check on the
 kept window: the means of its first and second halves must agree within
@@ -198,7 +200,7 @@ def flow_curve_configs(config: Config, rates: Sequence[float], seeds: int) -> li
     fc = config.flowcurve
     out = []
     for rate in rates:
-        t_end = fc.strain_total / rate
+        t_end = max(fc.strain_total / rate, fc.min_duration)
         interval = t_end / fc.samples
         interval = max(config.run.dt, round(interval / config.run.dt) * config.run.dt)
         for k in range(seeds):

@@ -78,8 +78,10 @@ _BY_KIND = {"run": plot_series, "flowcurve": plot_flow_curve}
 
 
 def plot_dataset(ds: xr.Dataset, ax=None):
-    """The standard plot of a Dataset, chosen by its ``kind`` attribute."""
+    """The standard plot of a Dataset, chosen by its ``kind`` (and ``protocol``) attribute."""
     kind = ds.attrs.get("kind", "run")
+    if kind == "run" and ds.attrs.get("protocol") == "channel":
+        kind = "channel"
     try:
         fn = _BY_KIND[kind]
     except KeyError:
@@ -91,3 +93,10 @@ def plot_dataset(ds: xr.Dataset, ax=None):
 def register_plot(kind: str, fn) -> None:
     """Register the standard plot of a Dataset kind (used by other modules)."""
     _BY_KIND[kind] = fn
+
+
+from . import channel  # noqa: E402,F401  (registers the channel plots)
+from . import response as _response  # noqa: E402
+
+register_plot("single_event_response", _response.plot_response_map)
+register_plot("wall_self_response_profile", _response.plot_wall_profile)

@@ -6,18 +6,23 @@
 from __future__ import annotations
 
 from .base import Propagator
+from .channel import ChannelPropagator
 from .periodic import PeriodicPropagator, eshelby_multipliers, refined_multipliers
 
 __all__ = [
     "Propagator",
     "PeriodicPropagator",
+    "ChannelPropagator",
     "eshelby_multipliers",
     "refined_multipliers",
     "build_propagator",
     "GEOMETRIES",
 ]
 
-GEOMETRIES: dict[str, type[Propagator]] = {"periodic": PeriodicPropagator}
+GEOMETRIES: dict[str, type[Propagator]] = {
+    "periodic": PeriodicPropagator,
+    "channel": ChannelPropagator,
+}
 
 
 def build_propagator(geometry: str, lx: int, ly: int, refine: int = 1, **kwargs) -> Propagator:

@@ -8,13 +8,15 @@ rate of each step. :data:`PROTOCOLS` is the registry, keyed by ``[loading] proto
 from __future__ import annotations
 
 from .base import Protocol
+from .channel import Channel
 from .shear import ShearRate, ShearStress
 
-__all__ = ["Protocol", "ShearRate", "ShearStress", "PROTOCOLS", "build_protocol"]
+__all__ = ["Protocol", "ShearRate", "ShearStress", "Channel", "PROTOCOLS", "build_protocol"]
 
 PROTOCOLS: dict[str, type[Protocol]] = {
     "shear_rate": ShearRate,
     "shear_stress": ShearStress,
+    "channel": Channel,
 }
 
 

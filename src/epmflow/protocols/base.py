@@ -40,6 +40,18 @@ class Protocol:
         """Stress at t = 0, shape (2, ly, lx)."""
         return np.zeros((2, self.ly, self.lx))
 
+    def propagator_options(self) -> dict:
+        """Extra keyword arguments of the geometry's propagator."""
+        return {}
+
+    def observer(self, sim):
+        """Per-step machinery beyond the Euler update (None: nothing)."""
+        return None
+
+    def recorders(self, sim) -> list:
+        """Protocol-specific recorders (trackers with ``to_dataset``)."""
+        return []
+
     def inert_mask(self) -> np.ndarray:
         """Blocks that never switch (uint8, shape (ly, lx)); none by default."""
         return np.zeros((self.ly, self.lx), dtype=np.uint8)

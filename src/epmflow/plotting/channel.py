@@ -1,0 +1,181 @@
+"""Channel-flow plots (paper Figs. 6-9 and 12-16). Each takes a run Dataset (or a list of
+them, for the figures that compare channels) and an optional Axes, and returns the Axes."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import xarray as xr
+
+from . import new_axes, register_plot
+
+__all__ = [
+    "bulk_velocity_profile",
+    "plot_velocity_profile",
+    "plot_yield_angles",
+    "plot_max_velocity",
+    "plot_shear_rate_fluctuation",
+    "plot_plastic_fraction_vs_fluidity",
+    "plot_fluctuation_vs_fluidity",
+    "plot_local_flow_curve",
+]
+
+
+def _many(ds) -> list[xr.Dataset]:
+    return list(ds) if isinstance(ds, Sequence) else [ds]
+
+
+def _label(ds: xr.Dataset) -> str:
+    return f"W={ds.sizes['y']}, $\\sigma_w$={ds.attrs.get('wall_stress', float('nan')):.2f}"
+
+
+def _hb(flowcurve) -> tuple[float, float, float]:
+    if isinstance(flowcurve, xr.Dataset):
+        a = flowcurve.attrs
+        return a["hb_sigma_d"], a["hb_tau_hb"], a["hb_n"]
+    return tuple(flowcurve)  # (sigma_d, tau_hb, n)
+
+
+def bulk_velocity_profile(ds: xr.Dataset, flowcurve) -> np.ndarray:
+    """Velocity profile predicted by the bulk flow curve applied to the local stress.
+
+    ``gamma_dot(y) = sign(sigma) ((|sigma| / sigma_d - 1)^(1/n)) / tau_HB`` where ``|sigma| >
+    sigma_d`` (else 0), with ``sigma(y)`` the measured ``line_stress_xy`` and the
+    Herschel-Bulkley parameters of ``flowcurve`` (a flow-curve Dataset or ``(sigma_d, tau_HB,
+    n)``), integrated from the lower wall like the streamline velocity (paper Fig. 9).
+    """
+    sd, tau, n = _hb(flowcurve)
+    sigma = ds["line_stress_xy"].values
+    excess = np.clip(np.abs(sigma) / sd - 1.0, 0.0, None)
+    rate = np.sign(sigma) * excess ** (1.0 / n) / tau
+    from ..observables.channel import streamline_velocity_coefficients
+
+    seg, part, pos, width = streamline_velocity_coefficients(sigma.size, ds.attrs.get("walls",
+                                                                                   "boundary"))
+    v = np.empty_like(rate)
+    mean = np.sum(rate * seg) / width
+    below = 0.0
+    for j in range(rate.size):
+        v[j] = below + rate[j] * part[j] - mean * pos[j]
+        below += rate[j] * seg[j]
+    return v
+
+
+def plot_velocity_profile(ds, ax=None, flowcurve=None, relative: bool = True):
+    """Time-averaged streamline velocity across the channel (Figs. 6 and 9).
+
+    ``relative``: plot ``v - v_max`` (the paper's way, independent of wall slip in
+    experiments); ``flowcurve``: also draw the bulk-flow-curve prediction (Fig. 9)."""
+    ax = new_axes(ax)
+    for i, d in enumerate(_many(ds)):
+        v = d["velocity_mean"].values
+        speed = np.abs(v)
+        y = d["y"].values
+        ref = speed.max() if relative else 0.0
+        ax.plot(y, speed - ref, "o", ms=3, color=f"C{i}", label=_label(d))
+        if flowcurve is not None:
+            pred = np.abs(bulk_velocity_profile(d, flowcurve))
+            ax.plot(y, pred - (pred.max() if relative else 0.0), "-", color=f"C{i}", lw=1)
+    ax.set_xlabel("y [a]")
+    ax.set_ylabel(r"$|v| - |v|_{max}$ [a/$\tau$]" if relative else r"$|v|$ [a/$\tau$]")
+    ax.legend(fontsize="small")
+    return ax
+
+
+def plot_yield_angles(ds, ax=None, sigma_d: float | None = None):
+    """Principal direction of the stress of yielding blocks vs position (Fig. 7), mean with
+    standard deviation; dashed lines bound the plug ``|<sigma_xy>| <= sigma_d``."""
+    ax = new_axes(ax)
+    for i, d in enumerate(_many(ds)):
+        ok = d["yield_count"].values > 0
+        y = d["y"].values[ok]
+        ax.errorbar(y, d["yield_angle_mean"].values[ok], yerr=d["yield_angle_std"].values[ok],
+                    fmt="o", ms=3, capsize=2, color=f"C{i}", label=_label(d))
+        if sigma_d is not None:
+            plug = np.abs(d["line_stress_xy"].values) <= sigma_d
+            if plug.any():
+                yy = d["y"].values[plug]
+                for edge in (yy.min() - 0.5, yy.max() + 0.5):
+                    ax.axvline(edge, ls="--", color="0.5", lw=0.8)
+    ax.set_xlabel("y [a]")
+    ax.set_ylabel(r"$\theta$ at yield [deg]")
+    ax.set_ylim(-50, 50)
+    ax.legend(fontsize="small")
+    return ax
+
+
+def plot_max_velocity(ds, ax=None):
+    """Maximal streamline speed vs time, rescaled by its time average (Fig. 8)."""
+    ax = new_axes(ax)
+    for i, d in enumerate(_many(ds)):
+        vm = d["max_velocity"]
+        t0 = d.attrs.get("profile_start_time", 0.0)
+        vm = vm.sel(time=slice(t0, None))
+        ax.plot(vm["time"], vm / vm.mean(), lw=0.8, color=f"C{i}", label=_label(d))
+    ax.set_xlabel(r"t [$\tau$]")
+    ax.set_ylabel(r"$v_{max}(t) / \langle v_{max} \rangle$")
+    ax.legend(fontsize="small")
+    return ax
+
+
+def plot_shear_rate_fluctuation(ds, ax=None):
+    """Shear-rate fluctuation profiles ``delta_gamma_dot(y)`` (Figs. 12 and 13)."""
+    ax = new_axes(ax)
+    for i, d in enumerate(_many(ds)):
+        y = d["y"].values
+        ax.plot(y - y.mean(), d["shear_rate_fluctuation"], "o-", ms=3, color=f"C{i}",
+                label=_label(d))
+    ax.set_yscale("log")
+    ax.set_xlabel("y - centre [a]")
+    ax.set_ylabel(r"$\delta\dot\gamma$ [1/$\tau$]")
+    ax.legend(fontsize="small")
+    return ax
+
+
+def plot_plastic_fraction_vs_fluidity(ds, ax=None):
+    """Time-averaged plastic fraction of each streamline vs its fluidity (Fig. 14)."""
+    ax = new_axes(ax)
+    for i, d in enumerate(_many(ds)):
+        ax.plot(d["fluidity"], d["line_plastic_fraction"], "o", ms=3, color=f"C{i}",
+                label=_label(d))
+    ax.set_xlabel(r"fluidity $f$ [1/($\sigma_y\tau$)]")
+    ax.set_ylabel("plastic fraction")
+    ax.legend(fontsize="small")
+    return ax
+
+
+def plot_fluctuation_vs_fluidity(ds, ax=None):
+    """Shear-rate fluctuation of each streamline vs its fluidity (Fig. 15)."""
+    ax = new_axes(ax)
+    for i, d in enumerate(_many(ds)):
+        ax.plot(d["fluidity"], d["shear_rate_fluctuation"], "o", ms=3, color=f"C{i}",
+                label=_label(d))
+    ax.set_xlabel(r"fluidity $f$ [1/($\sigma_y\tau$)]")
+    ax.set_ylabel(r"$\delta\dot\gamma$ [1/$\tau$]")
+    ax.legend(fontsize="small")
+    return ax
+
+
+def plot_local_flow_curve(ds, ax=None, flowcurve=None):
+    """Local shear stress vs local shear rate of the streamlines (Fig. 16), with the bulk
+    flow curve (a flow-curve Dataset) for comparison."""
+    ax = new_axes(ax)
+    for i, d in enumerate(_many(ds)):
+        ax.plot(np.abs(d["shear_rate_mean"]), np.abs(d["line_stress_xy"]), "o", ms=3,
+                color=f"C{i}", label=_label(d))
+    if isinstance(flowcurve, xr.Dataset):
+        ax.errorbar(flowcurve["shear_rate"], flowcurve["stress"], yerr=flowcurve["stress_sem"],
+                    fmt="k-", lw=1, label="bulk flow curve")
+    ax.set_xscale("log")
+    ax.set_xlabel(r"local shear rate $|\dot\gamma|$ [1/$\tau$]")
+    ax.set_ylabel(r"local shear stress $|\sigma_{xy}|$ [$\sigma_y$]")
+    ax.legend(fontsize="small")
+    return ax
+
+
+def _channel_overview(ds: xr.Dataset, ax=None):
+    return plot_velocity_profile(ds, ax=ax)
+
+
+register_plot("channel", _channel_overview)

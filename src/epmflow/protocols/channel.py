@@ -1,0 +1,82 @@
+r"""Pressure-driven flow in a channel between no-slip walls (paper: "Channel flow: general
+observations").
+
+The drive is a pressure gradient: the response of a purely elastic solid to it is a stress, not
+a strain rate, so ``Sigma_ext_dot = 0`` and the gradient enters through the initial stress
+
+.. math::
+
+    \sigma_{xy}(x, y, t = 0) = \nabla p \, (y - L_y / 2), \qquad \sigma_{xx} = 0,
+
+with ``grad_p = dp/dx`` and the wall stress ``sigma_w = |grad_p| W / 2`` (``W`` the distance
+between the walls: ``ly`` for walls on the lattice edges, ``ly - 1`` for walls on the centre
+lines of the wall rows). ``[loading] wall_stress`` sets ``grad_p = 2 sigma_w / W``; ``[loading]
+grad_p`` sets it directly. With ``grad_p > 0`` (the paper's sign) ``sigma_xy < 0`` near the lower
+wall and the material flows toward -x: streamline velocities are negative; the recorded
+``max_velocity`` is the largest speed ``max_y |v|``. Mechanical equilibrium keeps the
+streamline-averaged shear stress linear with slope ``grad_p`` (plus a uniform part set by the
+fixed walls).
+
+Geometry: x periodic (length ``lx``), walls along x (:class:`~epmflow.propagators.channel.
+ChannelPropagator`); with ``[channel] walls = "centre"`` the rows 0 and ``ly - 1`` are
+plastically inert wall rows.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Protocol
+
+__all__ = ["Channel"]
+
+
+class Channel(Protocol):
+    name = "channel"
+    geometry = "channel"
+    mean_mode = "stress"  # ignored by the channel propagator: the walls fix the strain
+
+    def __init__(self, config):
+        super().__init__(config)
+        cc = config.channel
+        self.walls = cc.walls
+        self.width = float(self.ly if cc.walls == "boundary" else self.ly - 1)
+        load = config.loading
+        if load.grad_p is not None:
+            self.grad_p = float(load.grad_p)
+        else:
+            self.grad_p = 2.0 * load.wall_stress / self.width
+        self.wall_stress = abs(self.grad_p) * self.width / 2.0
+
+    def propagator_options(self) -> dict:
+        return {"walls": self.walls}
+
+    def row_centres(self) -> np.ndarray:
+        """Block-centre heights ``y_j = j + 1/2``."""
+        return np.arange(self.ly) + 0.5
+
+    def initial_stress(self) -> np.ndarray:
+        s = np.zeros((2, self.ly, self.lx))
+        s[1] = (self.grad_p * (self.row_centres() - self.ly / 2.0))[:, None]
+        return s
+
+    def inert_mask(self) -> np.ndarray:
+        mask = np.zeros((self.ly, self.lx), dtype=np.uint8)
+        if self.walls == "centre":
+            mask[0] = 1
+            mask[-1] = 1
+        return mask
+
+    def observer(self, sim):
+        from ..observables.channel import ChannelObserver
+
+        return ChannelObserver(sim)
+
+    def recorders(self, sim):
+        from ..observables.channel import ChannelRecorder
+
+        return [ChannelRecorder(sim.config.run.record_interval)]
+
+    def describe(self) -> str:
+        return (f"channel flow, width {self.ly} ({self.walls} walls), wall stress "
+                f"{self.wall_stress:g} (grad_p = {self.grad_p:g})")

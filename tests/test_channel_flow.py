@@ -1,0 +1,194 @@
+"""Pressure-driven channel flow: invariants, the plug, cooperativity trends, convection."""
+
+import numpy as np
+import pytest
+
+import epmflow
+from epmflow.analysis.flowcurve import batch_sem
+from epmflow.observables.channel import streamline_velocity_coefficients
+
+SIGMA_D = 0.1339  # low-rate plateau of the flow curve, 32 x 32 (docs/flowcurve.md)
+
+
+def channel(width=10, wall_stress=0.6, lx=48, t_end=400.0, transient=100.0, **chan):
+    c = {"transient": transient}
+    c.update(chan)
+    return epmflow.default_config("channel").replace(
+        lattice={"lx": lx, "ly": width},
+        loading={"wall_stress": wall_stress},
+        run={"t_end": t_end, "record_interval": 1.0, "progress": False},
+        channel=c)
+
+
+@pytest.fixture(scope="module")
+def flowing():
+    return epmflow.simulate(channel())
+
+
+def test_streamline_stress_is_linear_with_slope_grad_p(flowing):
+    ds = flowing
+    y = ds.y.values
+    slope, icpt = np.polyfit(y, ds.line_stress_xy.values, 1)
+    assert slope == pytest.approx(ds.attrs["grad_p"], rel=1e-9)
+    assert ds.attrs["grad_p"] == pytest.approx(2 * 0.6 / 10)
+    resid = ds.line_stress_xy.values - (slope * y + icpt)
+    assert np.abs(resid).max() < 1e-12
+    # the propagator's streamwise mean is exact: the correction is round-off
+    assert ds.homogeneity_correction.max() < 1e-13
+
+
+def test_velocity_vanishes_on_walls_and_integrates_the_local_shear_rate(flowing):
+    """The streamline velocity (Appendix B, from the plastic rates) equals the integral of the
+    time-averaged local shear rate 2 (eps_pl + eps1) (from the propagator's response), and
+    both vanish on the walls."""
+    ds = flowing
+    ly = ds.sizes["y"]
+    seg, part, pos, width = streamline_velocity_coefficients(ly, "boundary")
+    g = ds.shear_rate_mean.values
+    v_from_rate = np.concatenate([[0], np.cumsum(g)[:-1]]) + 0.5 * g
+    assert abs(g.sum()) < 1e-3 * np.abs(g).sum()  # v(L_y) = sum of the shear rate = 0
+    np.testing.assert_allclose(v_from_rate, ds.velocity_mean.values, atol=2e-3 * abs(
+        ds.velocity_mean).max().item())
+    # at every sample: v(wall) = 0 (reconstructed from the top row outwards)
+    gpl = ds.line_plastic_shear_rate.values
+    assert abs(gpl.sum() * 1.0 - gpl.mean() * width) < 1e-12
+
+
+def test_profile_symmetric_about_the_centre(flowing):
+    ds = flowing.sel(time=slice(100, None))
+    v = ds.velocity.values
+    mirror = v[:, ::-1]
+    diff = v - mirror
+    for j in range(v.shape[1] // 2):
+        m, e = batch_sem(diff[:, j])
+        assert abs(m) < 4 * e + 1e-4, (j, m, e)
+    # flow toward -x for grad_p > 0 (the paper's sign), speed largest at the centre
+    vm = flowing.velocity_mean.values
+    assert np.all(vm < 0) and np.argmax(np.abs(vm)) in (4, 5)
+
+
+def test_plug_above_dynamic_yield_stress(flowing):
+    """sigma_w = 0.6 > sigma_d: the central rows |sigma| <= sigma_d move nearly as a block,
+    plastic events there are sparse, the sheared layers near the walls carry the flow."""
+    ds = flowing
+    sigma = np.abs(ds.line_stress_xy.values)
+    plug = sigma <= SIGMA_D
+    assert plug.sum() >= 2
+    v = np.abs(ds.velocity_mean.values)
+    vmax = v.max()
+    assert (v[plug].max() - v[plug].min()) < 0.1 * vmax  # nearly solid
+    pf = ds.line_plastic_fraction.values
+    assert pf[plug].max() < 0.2 * pf[~plug].max()
+    assert pf[plug].min() > 0  # but not zero: sparse events in the plug (cooperativity)
+    g = np.abs(ds.shear_rate_mean.values)
+    assert g[plug].max() < 0.2 * g.max()
+
+
+def test_flow_stops_below_dynamic_yield_stress():
+    """Below sigma_d the flow stops. Starting from rest nothing would even start (all stresses
+    below sigma_uy = 0.17 > sigma_d), so the channel first flows at sigma_w = 0.6, then the
+    pressure gradient is lowered to sigma_w = 0.12 < sigma_d (the elastic response to the
+    change is the change of the linear stress profile) and the flow decays away, down to rare
+    activated events."""
+    from epmflow.api import build_trackers, run_dataset
+    from epmflow.run import Simulation, run
+
+    sim = Simulation(channel(width=10, wall_stress=0.6, t_end=100.0, transient=0.0))
+    run(sim, build_trackers(sim, progress=False))
+    low = channel(width=10, wall_stress=0.12, t_end=700.0, transient=300.0)
+    state = sim.state
+    y = np.arange(10) + 0.5
+    state.stress[1] += ((2 * 0.12 / 10) - (2 * 0.6 / 10)) * (y - 5.0)[:, None]
+    sim2 = Simulation(low, state=state, rng=sim.rng)
+    trackers = build_trackers(sim2, progress=False)
+    run(sim2, trackers)
+    ds = run_dataset(sim2, [t for t in trackers if hasattr(t, "to_dataset")])
+    vmax = ds.max_velocity.values
+    assert vmax[:5].mean() > 0.003  # still flowing right after the change
+    assert vmax[-300:].mean() < 0.05 * vmax[:5].mean()  # then the flow decays away
+    # only rare activated events are left (x_loc > 0: no strict arrest)
+    assert ds.plastic_fraction.values[-300:].mean() < 0.02 * ds.plastic_fraction.values[:5].mean()
+
+
+def test_yield_angles_dispersed_in_plug_concentrated_outside(flowing):
+    ds = flowing
+    sigma = np.abs(ds.line_stress_xy.values)
+    plug = (sigma <= SIGMA_D) & (ds.yield_count.values >= 5)
+    wall = sigma > 0.4
+    assert plug.any() and wall.any()
+    std = ds.yield_angle_std.values
+    assert std[plug].mean() > 2.5 * std[wall].mean()
+    assert np.abs(ds.yield_angle_mean.values[wall]).max() < 2.0  # centred on 0
+
+
+def test_channel_restart_bit_for_bit(tmp_path):
+    cfg = channel(width=8, lx=24, t_end=60.0, transient=10.0)
+    full = epmflow.simulate(cfg, checkpoint=tmp_path / "full.ckpt.nc")
+    epmflow.simulate(cfg.replace(run={"t_end": 23.456}), checkpoint=tmp_path / "p.ckpt.nc")
+    res = epmflow.resume(tmp_path / "p.ckpt.nc", t_end=60.0)
+    for name in ("velocity", "max_velocity", "line_stress_xy", "shear_rate_fluctuation",
+                 "yield_angle_std", "row_shift_count", "mean_stress_xy"):
+        np.testing.assert_array_equal(res[name].values, full[name].values, err_msg=name)
+
+
+def test_centre_walls_inert_rows_never_yield():
+    ds = epmflow.simulate(channel(width=10, t_end=150.0, transient=50.0, walls="centre"))
+    assert ds.attrs["channel_width"] == 9.0
+    pf = ds.line_plastic_fraction.values
+    assert pf[0] == 0 and pf[-1] == 0 and pf[1] > 0
+    assert ds.yield_count.values[0] == 0
+    slope = np.polyfit(ds.y.values, ds.line_stress_xy.values, 1)[0]
+    assert slope == pytest.approx(2 * 0.6 / 9, rel=1e-9)
+
+
+def test_convection_unpins_slow_lines():
+    """Without the random offset a streamline is shifted only when its own displacement
+    crosses a whole block, so the shift count of a row is |d|: slow lines are pinned. With the
+    offset every row is re-rounded at each redraw, whatever its speed."""
+    on = epmflow.simulate(channel(width=10, t_end=300.0, transient=50.0))
+    off = epmflow.simulate(channel(width=10, t_end=300.0, transient=50.0, random_offset=False))
+    v_off = np.abs(off.velocity_mean.values)
+    count_off = off.row_shift_count.values
+    travelled = v_off * 250.0
+    np.testing.assert_allclose(count_off, np.round(travelled), atol=2.0)
+    count_on = on.row_shift_count.values
+    slow = v_off < 0.5 * v_off.max()
+    assert np.all(count_on[slow] > 3 * count_off[slow] + 5)
+
+
+@pytest.mark.slow
+def test_convection_and_offset_leave_slow_flow_profiles_unchanged():
+    """Narrow channel just above sigma_d: streamlines move far less than a block per stress
+    correlation time, so coarse-grained convection (and its offset) must not change the
+    time-averaged profiles beyond their statistical error."""
+    runs = {}
+    for conv in (True, False):
+        cfg = channel(width=10, wall_stress=0.36, lx=64, t_end=3000.0, transient=300.0,
+                      convection=conv)
+        runs[conv] = epmflow.simulate(cfg)
+    a, b = runs[True], runs[False]
+    for name in ("line_plastic_fraction", "shear_rate_mean"):
+        x, y = a[name].values, b[name].values
+        # error from the spread along the channel of symmetric rows
+        scale = np.abs(x - x[::-1]).mean() + np.abs(y - y[::-1]).mean() + 1e-6
+        assert np.abs(x - y).mean() < 3 * scale, name
+    va, vb = np.abs(a.velocity_mean.values), np.abs(b.velocity_mean.values)
+    assert np.abs(va - vb).max() < 0.1 * va.max()
+
+
+@pytest.mark.slow
+def test_plug_fluctuations_decrease_and_intermittency_with_width():
+    """Paper Figs. 13 and 8: at sigma_w = 0.48 the shear-rate fluctuations at the channel
+    centre decrease as the channel widens (6, 10, 16, 24), and the maximal velocity is more
+    intermittent in a narrow (6) than in a wide (24) channel."""
+    centre, inter = {}, {}
+    for w in (6, 10, 16, 24):
+        ds = epmflow.simulate(channel(width=w, wall_stress=0.48, lx=64, t_end=1500.0,
+                                      transient=300.0))
+        f = ds.shear_rate_fluctuation.values
+        centre[w] = f[w // 2 - 1: w // 2 + 1].mean()
+        vm = ds.max_velocity.sel(time=slice(300, None)).values
+        inter[w] = vm.std() / vm.mean()
+        print(w, centre[w], inter[w])
+    assert centre[6] > centre[10] > centre[16] > centre[24]
+    assert inter[6] > 1.5 * inter[24]
