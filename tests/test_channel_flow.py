@@ -192,3 +192,27 @@ def test_plug_fluctuations_decrease_and_intermittency_with_width():
         print(w, centre[w], inter[w])
     assert centre[6] > centre[10] > centre[16] > centre[24]
     assert inter[6] > 1.5 * inter[24]
+
+
+@pytest.mark.parametrize("walls", ["boundary", "centre"])
+def test_streamline_velocity_is_the_propagators_line_displacement(walls):
+    """The observer's streamline velocity (Appendix B from the rows' plastic rates) equals the
+    x-average of the channel solver's displacement for the same plastic strain rate field."""
+    from epmflow.propagators import ChannelPropagator
+    from epmflow.propagators.displacement import line_displacement
+
+    ly, lx = 10, 16
+    prop = ChannelPropagator(lx, ly, refine=2, walls=walls)
+    rng = np.random.default_rng(4)
+    src = rng.standard_normal((2, ly, lx))  # plastic strain rate 2 eps_pl_dot = s / mu
+    if walls == "centre":
+        src[:, [0, -1]] *= 0.0  # inert wall rows carry no plastic strain
+    from epmflow.observables.channel import _velocity
+
+    seg, part, pos, width = streamline_velocity_coefficients(ly, walls)
+    row_rate = src[1].mean(axis=1)  # gamma_pl = 2 eps_pl_xy per unit plastic stress rate
+    v = np.empty(ly)
+    _velocity(row_rate, seg, part, pos, width, v)
+    y = np.arange(ly) + 0.5
+    ux = line_displacement(prop, src / 2.0, y)[0].mean(axis=1)  # eps_pl = s / (2 mu)
+    np.testing.assert_allclose(v, ux, atol=1e-12)

@@ -45,7 +45,9 @@ def run_dataset(sim: Simulation, recorders: list, outcome: RunOutcome | None = N
         "steps_total": int(sim.state.step),
         "time_final": float(sim.time),
         "strain_final": float(sim.state.strain),
+        "backend": sim.config.run.backend,
         "fft_backend": getattr(getattr(sim.propagator, "_fft", None), "backend", "none"),
+        "stepping_paths": ", ".join(f"{k} {v}" for k, v in sim.path_steps.items()),
         "state_update_order": "rates and plastic source at step start; Euler stress update; "
                               "switches by exponential clocks (P = 1 - exp(-rate dt) per step)",
     }

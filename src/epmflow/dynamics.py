@@ -208,6 +208,7 @@ class ExponentialPool:
 # instead of ~3 ns). ``error_model="numpy"`` removes division checks that block vectorisation.
 
 _FAST = {"contract", "reassoc", "nsz", "arcp"}
+BLOCK_SITES = 8192  # blocks per cache block of the elementwise passes (64 KiB per array)
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
 
@@ -371,13 +372,34 @@ def euler_update(sxx, sxy, plastic, inert, clock, row_switches, wxx, wxy, n_plas
     :func:`apply_switches`). ``n_plastic`` is the number of plastic blocks on entry; returns
     ``(n_plastic after the step, plastic shear rate <n sigma_xy>/(mu tau) of the step)``.
     """
-    switching = run_clocks(sxx, sxy, plastic, inert, clock, row_switches, dt * inv_tau,
-                           sigma_y, sigma_uy, 1.0 / x_loc, 1.0 / x_res)
-    sum_xx, _ = euler_component(sxx, wxx, plastic, ext_xx, dt, inv_tau, rows[0], rows[1])
-    sum_xy, sum_pl = euler_component(sxy, wxy, plastic, ext_xy, dt, inv_tau, rows[2], rows[3])
-    if switching:
-        n_plastic += apply_switches(sxx, sxy, plastic, clock, row_switches, wxx, wxy,
-                                    inv_tau, pool, cursor, yield_stats)
+    # Work on blocks of whole rows (~BLOCK_SITES blocks) so that the passes of a block stay in
+    # cache: one trip through memory per step for large lattices. Blocks are visited in
+    # raster order and the switches of a block touch only its own sites, so the result (and
+    # the order in which the pool is used) is that of one pass over the whole lattice.
+    ly = row_switches.size
+    lx = sxx.size // ly
+    rb = max(1, BLOCK_SITES // lx)
+    sum_xx = 0.0
+    sum_xy = 0.0
+    sum_pl = 0.0
+    for j0 in range(0, ly, rb):
+        j1 = min(ly, j0 + rb)
+        a = j0 * lx
+        b = j1 * lx
+        switching = run_clocks(sxx[a:b], sxy[a:b], plastic[a:b], inert[a:b], clock[a:b],
+                               row_switches[j0:j1], dt * inv_tau, sigma_y, sigma_uy,
+                               1.0 / x_loc, 1.0 / x_res)
+        s_xx, _ = euler_component(sxx[a:b], wxx[a:b], plastic[a:b], ext_xx, dt, inv_tau,
+                                  rows[0, j0:j1], rows[1, j0:j1])
+        s_xy, s_pl = euler_component(sxy[a:b], wxy[a:b], plastic[a:b], ext_xy, dt, inv_tau,
+                                     rows[2, j0:j1], rows[3, j0:j1])
+        sum_xx += s_xx
+        sum_xy += s_xy
+        sum_pl += s_pl
+        if switching:
+            n_plastic += apply_switches(sxx[a:b], sxy[a:b], plastic[a:b], clock[a:b],
+                                        row_switches[j0:j1], wxx[a:b], wxy[a:b], inv_tau,
+                                        pool, cursor, yield_stats[:, j0:j1])
     inv_n = 1.0 / sxx.size
     pl_rate = sum_pl * inv_n * inv_tau * inv_mu
     stats[0] += 1.0

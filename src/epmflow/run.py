@@ -58,6 +58,8 @@ class Simulation:
         run_cfg = config.run
         self.dt = float(run_cfg.dt)
         backend = None if run_cfg.fft_backend == "auto" else run_cfg.fft_backend
+        if run_cfg.backend != "cpu" and backend is None:
+            backend = "scipy"  # the host propagator only provides multipliers: no planning
         self.propagator = build_propagator(
             self.protocol.geometry, config.lattice.lx, config.lattice.ly,
             refine=config.lattice.refine, mean_mode=self.protocol.mean_mode,

@@ -1,0 +1,93 @@
+"""Sparse steps + event-driven jumps against the dense path, on the same machine, same run.
+
+Part A (the flow curve of the paper's parameters): 32 x 32, refine 2, rates 1e-4 ... 1, one
+seed, strain 6 per rate (transient 2), each rate run twice from the same seed: dense only
+(``sparse_max_plastic = 0``, ``event_driven = false``) and the automatic choice. Prints wall
+times, speed-ups, and both steady stresses with their standard errors (they must agree within
+error; the trajectories differ because jumps integrate the rate exactly).
+
+Part B (a channel in the plug regime): width 24, sigma_w = 0.36, lx = 128, from a state
+flowed for 100 tau, 100 tau more with the dense and with the automatic path.
+
+    python benchmarks/bench_sparse.py [--part A|B|AB] [--rates 1e-4,1e-3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+import epmflow
+from epmflow.analysis.flowcurve import steady_state_stats
+from epmflow.run import Simulation
+
+DENSE = {"sparse_max_plastic": 0, "event_driven": False}
+AUTO = {"sparse_max_plastic": -1, "event_driven": True}
+
+
+def flow_curve_point(rate: float, stepping: dict):
+    cfg = epmflow.default_config().replace(
+        lattice={"lx": 32, "ly": 32},
+        flowcurve={"strain_total": 6.0, "strain_transient": 2.0, "min_duration": 0.0})
+    from epmflow.analysis.flowcurve import flow_curve_configs
+
+    (one,) = flow_curve_configs(cfg, [rate], 1)
+    one = one.replace(run=stepping)
+    t0 = time.perf_counter()
+    ds = epmflow.simulate(one)
+    wall = time.perf_counter() - t0
+    st = steady_state_stats(ds, 2.0)
+    return wall, st["stress"], st["stress_sem"]
+
+
+def part_a(rates):
+    print("# A: flow curve 32 x 32, strain 6 per rate, one seed")
+    print(f"{'rate':>8} {'dense s':>9} {'auto s':>9} {'speed-up':>9} "
+          f"{'stress dense':>16} {'stress auto':>16}")
+    tot_d = tot_a = 0.0
+    for rate in rates:
+        wd, sd, ed = flow_curve_point(rate, DENSE)
+        wa, sa, ea = flow_curve_point(rate, AUTO)
+        tot_d += wd
+        tot_a += wa
+        print(f"{rate:8.0e} {wd:9.2f} {wa:9.2f} {wd / wa:9.2f} {sd:9.5f}+-{ed:.5f} "
+              f"{sa:9.5f}+-{ea:.5f}")
+    print(f"{'total':>8} {tot_d:9.2f} {tot_a:9.2f} {tot_d / tot_a:9.2f}")
+
+
+def part_b():
+    print("# B: channel width 24, sigma_w = 0.36, lx = 128, 100 tau after 100 tau of flow")
+    cfg = epmflow.default_config("channel").replace(
+        lattice={"lx": 128, "ly": 24}, loading={"wall_stress": 0.36},
+        run={"progress": False, **DENSE}, channel={"transient": 0.0})
+    base = Simulation(cfg)
+    base.advance(10000)
+    out = {}
+    for name, stepping in (("dense", DENSE), ("auto", AUTO)):
+        rng = np.random.Generator(np.random.PCG64())
+        rng.bit_generator.state = base.rng.bit_generator.state
+        sim = Simulation(cfg.replace(run=stepping), state=base.state.copy(), rng=rng,
+                         pool=base.pool.remaining.copy())
+        t0 = time.perf_counter()
+        sim.advance(10000)
+        out[name] = time.perf_counter() - t0
+        print(f"{name:>6}: {out[name]:.2f} s for 10000 steps, paths {sim.path_steps}, "
+              f"sparse up to {sim.sparse_max} plastic blocks, plastic now {sim.n_plastic}")
+    print(f"speed-up {out['dense'] / out['auto']:.2f}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--part", default="AB")
+    ap.add_argument("--rates", default="1e-4,3e-4,1e-3,3e-3,1e-2,3e-2,0.1,0.3,1")
+    args = ap.parse_args()
+    if "A" in args.part:
+        part_a([float(r) for r in args.rates.split(",")])
+    if "B" in args.part:
+        part_b()
+
+
+if __name__ == "__main__":
+    main()
