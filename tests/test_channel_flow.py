@@ -145,7 +145,7 @@ def test_convection_unpins_slow_lines():
     """Without the random offset a streamline is shifted only when its own displacement
     crosses a whole block, so the shift count of a row is |d|: slow lines are pinned. With the
     offset every row is re-rounded at each redraw, whatever its speed."""
-    on = epmflow.simulate(channel(width=10, t_end=300.0, transient=50.0))
+    on = epmflow.simulate(channel(width=10, t_end=300.0, transient=50.0, offset_interval=1.0))
     off = epmflow.simulate(channel(width=10, t_end=300.0, transient=50.0, random_offset=False))
     v_off = np.abs(off.velocity_mean.values)
     count_off = off.row_shift_count.values
@@ -157,23 +157,32 @@ def test_convection_unpins_slow_lines():
 
 
 @pytest.mark.slow
-def test_convection_and_offset_leave_slow_flow_profiles_unchanged():
-    """Narrow channel just above sigma_d: streamlines move far less than a block per stress
-    correlation time, so coarse-grained convection (and its offset) must not change the
-    time-averaged profiles beyond their statistical error."""
+def test_random_offset_changes_no_profile_but_convection_feeds_the_plug():
+    """Width 10, sigma_w = 0.36, 3000 tau. The random offset (a device against pinning) must
+    not change the time-averaged profiles: with and without it the velocity profiles agree
+    within their statistical errors. Convection itself is physics: without it the central
+    rows of the plug never yield; with it, stress carried along by the sheared layers makes
+    them yield now and then."""
     runs = {}
-    for conv in (True, False):
-        cfg = channel(width=10, wall_stress=0.36, lx=64, t_end=3000.0, transient=300.0,
-                      convection=conv)
-        runs[conv] = epmflow.simulate(cfg)
-    a, b = runs[True], runs[False]
-    for name in ("line_plastic_fraction", "shear_rate_mean"):
-        x, y = a[name].values, b[name].values
-        # error from the spread along the channel of symmetric rows
-        scale = np.abs(x - x[::-1]).mean() + np.abs(y - y[::-1]).mean() + 1e-6
-        assert np.abs(x - y).mean() < 3 * scale, name
-    va, vb = np.abs(a.velocity_mean.values), np.abs(b.velocity_mean.values)
-    assert np.abs(va - vb).max() < 0.1 * va.max()
+    for name, extra in (("offset", {}), ("pinned", {"random_offset": False}),
+                        ("frozen", {"convection": False})):
+        runs[name] = epmflow.simulate(channel(width=10, wall_stress=0.36, lx=64, t_end=3000.0,
+                                              transient=300.0, **extra))
+
+    def profile(ds):
+        v = np.abs(ds.velocity.sel(time=slice(300, None)).values)
+        stats_ = [batch_sem(v[:, j]) for j in range(v.shape[1])]
+        return np.array([m for m, _ in stats_]), np.array([e for _, e in stats_])
+
+    (va, ea), (vb, eb) = profile(runs["offset"]), profile(runs["pinned"])
+    assert np.all(np.abs(va - vb) < 4 * np.hypot(ea, eb))
+    centre = [4, 5]
+    assert runs["frozen"].line_plastic_fraction.values[centre].max() == 0.0
+    assert runs["offset"].line_plastic_fraction.values[centre].min() > 0.0
+    # the sheared layers at the walls are the same with and without convection (within 3 %)
+    walls = [0, 9]
+    pf = {k: ds.line_plastic_fraction.values[walls] for k, ds in runs.items()}
+    np.testing.assert_allclose(pf["offset"], pf["frozen"], rtol=0.03)
 
 
 @pytest.mark.slow

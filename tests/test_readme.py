@@ -43,7 +43,11 @@ def test_cli_examples(tmp_path):
              "resume": ["--no-progress"],
              "flowcurve": ["--set", "lattice.lx=12", "--set", "lattice.ly=12", "--set",
                            "flowcurve.strain_total=1.5", "--set",
-                           "flowcurve.strain_transient=0.5", "--no-progress"]}
+                           "flowcurve.strain_transient=0.5", "--set",
+                           "flowcurve.min_duration=10", "--no-progress"],
+             "channel": ["--set", "lattice.lx=24", "--set", "run.t_end=30", "--set",
+                         "channel.transient=10", "--no-progress"],
+             "response": ["--lx", "24"]}
     for line in lines:
         words = line.split(">")[0].split()
         assert words[0] == "epmflow"
@@ -62,5 +66,6 @@ def test_cli_examples(tmp_path):
             res = subprocess.run(full, cwd=tmp_path, capture_output=True, text=True,
                                  timeout=300)
         assert res.returncode == 0, (line, res.stderr)
-    for name in ("shear.toml", "shear.nc", "shear.ckpt.nc", "flowcurve.nc", "flowcurve.png"):
+    for name in ("shear.toml", "shear.nc", "shear.ckpt.nc", "flowcurve.nc", "flowcurve.png",
+                 "channel.nc", "event.nc"):
         assert (tmp_path / name).exists(), name

@@ -116,7 +116,7 @@ class ChannelConfig(_Table):
     convection: bool = Field(True, description="shift rows by whole blocks as they move")
     random_offset: bool = Field(True, description="random displacement offset common to all "
                                                   "streamlines (no artificial pinning)")
-    offset_interval: float = Field(1.0, gt=0, description="time between redraws of the "
+    offset_interval: float = Field(10.0, gt=0, description="time between redraws of the "
                                                            "common offset")
     shear_rate_window: float = Field(1.0, gt=0, description="averaging window of the local "
                                                             "shear rate field")

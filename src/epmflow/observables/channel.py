@@ -28,7 +28,7 @@ Per step (:class:`ChannelObserver`, called by the simulation around the Euler up
   displacement ``d(y)`` integrates ``v(y)``; row ``y`` is shifted (stress, state, clock) by
   whole blocks so that its total shift is ``floor(d(y) + u)``, where ``u`` is a random offset
   common to all streamlines, redrawn uniformly in [0, 1) every ``offset_interval`` (default
-  1 tau). Without the offset (``random_offset = false``, ``u = 0``) a line slower than one
+  10 tau). Without the offset (``random_offset = false``, ``u = 0``) a line slower than one
   block per ``offset_interval`` is never shifted relative to the lattice while its neighbours
   are (artificial pinning); with it, the rounding of every line's displacement is unbiased.
 * **Yield angles**: each block that yields records the principal direction ``theta`` of its
