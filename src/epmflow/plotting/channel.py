@@ -133,28 +133,24 @@ def plot_shear_rate_fluctuation(ds, ax=None):
     return ax
 
 
-def plot_plastic_fraction_vs_fluidity(ds, ax=None):
-    """Time-averaged plastic fraction of each streamline vs its fluidity (Fig. 14)."""
+def _vs_fluidity(ds, variable: str, ylabel: str, ax=None):
     ax = new_axes(ax)
     for i, d in enumerate(_many(ds)):
-        ax.plot(d["fluidity"], d["line_plastic_fraction"], "o", ms=3, color=f"C{i}",
-                label=_label(d))
+        ax.plot(d["fluidity"], d[variable], "o", ms=3, color=f"C{i}", label=_label(d))
     ax.set_xlabel(r"fluidity $f$ [1/($\sigma_y\tau$)]")
-    ax.set_ylabel("plastic fraction")
+    ax.set_ylabel(ylabel)
     ax.legend(fontsize="small")
     return ax
+
+
+def plot_plastic_fraction_vs_fluidity(ds, ax=None):
+    """Time-averaged plastic fraction of each streamline vs its fluidity (Fig. 14)."""
+    return _vs_fluidity(ds, "line_plastic_fraction", "plastic fraction", ax)
 
 
 def plot_fluctuation_vs_fluidity(ds, ax=None):
     """Shear-rate fluctuation of each streamline vs its fluidity (Fig. 15)."""
-    ax = new_axes(ax)
-    for i, d in enumerate(_many(ds)):
-        ax.plot(d["fluidity"], d["shear_rate_fluctuation"], "o", ms=3, color=f"C{i}",
-                label=_label(d))
-    ax.set_xlabel(r"fluidity $f$ [1/($\sigma_y\tau$)]")
-    ax.set_ylabel(r"$\delta\dot\gamma$ [1/$\tau$]")
-    ax.legend(fontsize="small")
-    return ax
+    return _vs_fluidity(ds, "shear_rate_fluctuation", r"$\delta\dot\gamma$ [1/$\tau$]", ax)
 
 
 def plot_local_flow_curve(ds, ax=None, flowcurve=None):
