@@ -32,12 +32,7 @@ __all__ = [
     "save_checkpoint",
     "load_checkpoint",
     "lattice_coords",
-    "UNITS",
 ]
-
-UNITS = {"stress": "sigma_y", "time": "tau", "rate": "1/tau", "length": "a",
-         "strain": "1", "fraction": "1", "angle": "degree"}
-
 
 def package_versions() -> dict[str, str]:
     """Versions of the packages that shape the numbers."""

@@ -260,10 +260,6 @@ class _SigintFlag:
         return False
 
 
-def _steps_for(interval: float, dt: float) -> int:
-    return max(1, int(round(interval / dt)))
-
-
 def run(sim: Simulation, trackers=(), t_end: float | None = None,
         max_steps: int | None = None, wall_time: float | None = None) -> RunOutcome:
     """Advance ``sim`` until a stop condition holds; trackers are called at their intervals.
