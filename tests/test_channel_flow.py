@@ -42,16 +42,14 @@ def test_velocity_vanishes_on_walls_and_integrates_the_local_shear_rate(flowing)
     time-averaged local shear rate 2 (eps_pl + eps1) (from the propagator's response), and
     both vanish on the walls."""
     ds = flowing
-    ly = ds.sizes["y"]
-    seg, part, pos, width = streamline_velocity_coefficients(ly, "boundary")
     g = ds.shear_rate_mean.values
     v_from_rate = np.concatenate([[0], np.cumsum(g)[:-1]]) + 0.5 * g
     assert abs(g.sum()) < 1e-3 * np.abs(g).sum()  # v(L_y) = sum of the shear rate = 0
     np.testing.assert_allclose(v_from_rate, ds.velocity_mean.values, atol=2e-3 * abs(
         ds.velocity_mean).max().item())
-    # at every sample: v(wall) = 0 (reconstructed from the top row outwards)
-    gpl = ds.line_plastic_shear_rate.values
-    assert abs(gpl.sum() * 1.0 - gpl.mean() * width) < 1e-12
+    # the time-averaged samples are the time-averaged profile (same steps after the transient)
+    sampled = ds.velocity.sel(time=slice(ds.attrs["profile_start_time"] + 1, None)).mean("time")
+    np.testing.assert_allclose(sampled, ds.velocity_mean, rtol=1e-3)
 
 
 def test_profile_symmetric_about_the_centre(flowing):

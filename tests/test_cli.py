@@ -121,10 +121,18 @@ def test_channel_command(tmp_path):
     assert res.exit_code == 2 and "loading.wall_stress" in res.output
 
 
-def test_help_of_every_command():
-    for cmd in ("run", "flowcurve", "resume", "plot", "config", "channel", "response"):
-        res = runner.invoke(app, [cmd, "--help"])
-        assert res.exit_code == 0 and "Usage" in res.output
+def test_help_of_every_command_lists_its_options():
+    expected = {"run": ["--set", "--output", "--checkpoint"],
+                "flowcurve": ["--set", "--rates", "--seeds", "--workers"],
+                "resume": ["--t-end", "--output"], "plot": ["--output"], "config": ["--set"],
+                "channel": ["--wall-stress", "--width", "--set"],
+                "response": ["--geometry", "--lx", "--ly", "--row", "--col", "--component",
+                             "--refine", "--walls", "--output"]}
+    for cmd, options in expected.items():
+        res = runner.invoke(app, [cmd, "--help"], env={"COLUMNS": "200"})
+        assert res.exit_code == 0
+        for opt in options:
+            assert opt in res.output, (cmd, opt)
 
 
 def test_ctrl_c_writes_data_and_checkpoint_then_resume_equals_straight_run(tmp_path):

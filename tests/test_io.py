@@ -1,6 +1,7 @@
 """Outputs are self-describing and atomic; checkpoints restart runs bit for bit."""
 
 import os
+import tomllib
 
 import numpy as np
 import pytest
@@ -27,8 +28,7 @@ def test_run_dataset_is_self_describing(tmp_path):
     np.testing.assert_allclose(back.y.values, np.arange(16) + 0.5)
     assert back.attrs["seed"] == 0
     assert back.attrs["version_numpy"] == np.__version__
-    assert epmflow.load_config(None).__class__.model_validate(
-        __import__("tomllib").loads(back.attrs["config_toml"])) == small()
+    assert epmflow.Config.model_validate(tomllib.loads(back.attrs["config_toml"])) == small()
     np.testing.assert_allclose(back.strain.values, 0.01 * back.time.values, rtol=1e-12)
     xr.testing.assert_identical(back.mean_stress_xy, ds.mean_stress_xy)
 
