@@ -94,6 +94,7 @@ def main() -> int:
         cfg = epmflow.default_config().replace(
             lattice={"lx": n, "ly": n, "refine": args.refine},
             run={"progress": False, "sparse_max_plastic": 0, "event_driven": False,
+                 "thinned_max_plastic": 0,
                  "fft_backend": args.cpu_fft, "fft_threads": args.cpu_threads})
         t0 = time.perf_counter()
         sim = Simulation(cfg, state=flowing_state(n))

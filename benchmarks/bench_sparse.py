@@ -23,7 +23,7 @@ import epmflow
 from epmflow.analysis.flowcurve import steady_state_stats
 from epmflow.run import Simulation
 
-DENSE = {"sparse_max_plastic": 0, "event_driven": False}
+DENSE = {"sparse_max_plastic": 0, "event_driven": False, "thinned_max_plastic": 0}
 AUTO = {"sparse_max_plastic": -1, "event_driven": True}
 
 

@@ -23,7 +23,7 @@ from epmflow.dynamics import State, plastic_source
 from epmflow.run import Simulation
 
 ROOT = Path(__file__).resolve().parents[1]
-DENSE = {"sparse_max_plastic": 0, "event_driven": False}
+DENSE = {"sparse_max_plastic": 0, "event_driven": False, "thinned_max_plastic": 0}
 CASES = [("shear_rate", 16, 12, 1), ("shear_rate", 32, 32, 2),
          ("shear_stress", 16, 12, 1), ("shear_stress", 32, 32, 2)]
 

@@ -46,14 +46,19 @@ def test_atomic_write_leaves_no_partial_file(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.nc"]
 
 
-@pytest.mark.parametrize("protocol", ["shear_rate", "shear_stress"])
-def test_restart_is_bit_for_bit(tmp_path, protocol):
-    """N + M steps == N steps, checkpoint, resume, M steps (series, fields, final state)."""
+@pytest.mark.parametrize("protocol,thinned", [("shear_rate", -1), ("shear_stress", -1),
+                                              ("shear_rate", 10**6), ("shear_stress", 10**6)])
+def test_restart_is_bit_for_bit(tmp_path, protocol, thinned):
+    """N + M steps == N steps, checkpoint, resume, M steps (series, fields, final state);
+    also with every step thinned, where a segment is open at the checkpoint."""
     loading = {"protocol": protocol, "shear_stress": 0.45, "shear_rate": 0.05}
-    full_cfg = small(t_end=40.0).replace(loading=loading)
+    full_cfg = small(t_end=40.0, thinned_max_plastic=thinned).replace(loading=loading)
     full = epmflow.simulate(full_cfg, checkpoint=tmp_path / "full.ckpt.nc")
-    part_cfg = small(t_end=17.37).replace(loading=loading)  # not on a sample boundary
+    part_cfg = full_cfg.replace(run={"t_end": 17.37})  # not on a sample boundary
     epmflow.simulate(part_cfg, checkpoint=tmp_path / "part.ckpt.nc")
+    if thinned > 0:  # the resume continues an open thinned segment
+        with open_dataset(tmp_path / "part.ckpt.nc") as mid:
+            assert int(mid["segment_ints"].values[0]) == 1
     resumed = epmflow.resume(tmp_path / "part.ckpt.nc", t_end=40.0)
     for name in ("mean_stress_xy", "mean_stress_xx", "plastic_fraction", "strain",
                  "shear_rate", "stress_xy", "stress_xx", "plastic"):

@@ -10,7 +10,7 @@ from epmflow.run import Simulation
 
 
 def shear(rate=1e-3, n=24, **run):
-    r = {"progress": False, "event_driven": False}
+    r = {"progress": False, "event_driven": False, "thinned_max_plastic": 0}
     r.update(run)
     return epmflow.default_config().replace(lattice={"lx": n, "ly": n},
                                             loading={"shear_rate": rate}, run=r)

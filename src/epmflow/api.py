@@ -106,10 +106,12 @@ def resume(checkpoint: str | Path, output: str | Path | None = None,
     The returned Dataset holds the whole run: what was recorded before the checkpoint and
     after. The checkpoint is updated in place unless ``new_checkpoint`` is given.
     """
-    config, state, rng, pool, data, tracker_state, observer_state = load_checkpoint(checkpoint)
+    (config, state, rng, pool, data, tracker_state, observer_state,
+     segment_state) = load_checkpoint(checkpoint)
     if t_end is not None:
         config = config.replace(run={"t_end": float(t_end)})
-    sim = Simulation(config, state=state, rng=rng, pool=pool, observer_state=observer_state)
+    sim = Simulation(config, state=state, rng=rng, pool=pool, observer_state=observer_state,
+                     segment_state=segment_state)
     sim.stats[:] = tracker_state.pop("_stats")
     trackers = build_trackers(sim, progress)
     recs = [t for t in trackers if hasattr(t, "to_dataset")]

@@ -101,6 +101,10 @@ class RunConfig(_Table):
     sparse_max_plastic: int = Field(-1, ge=-1, description="most plastic blocks for the "
                                                             "sparse step (-1: the measured "
                                                             "crossover; 0: always dense)")
+    thinned_max_plastic: int = Field(-1, ge=-1, description="most plastic blocks for thinned "
+                                                             "steps (statistically exact, lazy "
+                                                             "far field; -1: by lattice size; "
+                                                             "0: off)")
     event_driven: bool = Field(True, description="jump to the next activation when no block "
                                                  "is plastic (simple shear)")
     backend: Literal["cpu", "gpu"] = Field("cpu", description="where the dense step runs: "

@@ -316,6 +316,18 @@ def euler_component(s, work, plastic, ext, dt, inv_tau, row_new, row_plastic):  
     return tot_s, tot_p
 
 
+@numba.njit(inline="always", **_JIT)
+def record_yield(yield_stats, j, sxx, sxy):  # pragma: no cover - compiled
+    """Add a yielding block of row ``j`` with stress ``(sxx, sxy)`` to ``yield_stats`` (3, ly):
+    count, sum and sum of squares of ``theta = atan2(sxx, sxy) / 2`` folded into [-45, 45)
+    degrees."""
+    theta = 0.5 * math.degrees(math.atan2(sxx, sxy))
+    theta -= 90.0 * math.floor(theta / 90.0 + 0.5)
+    yield_stats[0, j] += 1.0
+    yield_stats[1, j] += theta
+    yield_stats[2, j] += theta * theta
+
+
 @numba.njit(**_JIT)
 def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau, pool,
                    cursor, yield_stats):  # pragma: no cover - compiled
@@ -344,11 +356,7 @@ def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau
                     wxx[k] = sxx_a[k] * inv_tau
                     wxy[k] = sxy_a[k] * inv_tau
                     dn += 1
-                    theta = 0.5 * math.degrees(math.atan2(sxx_a[k], sxy_a[k]))
-                    theta -= 90.0 * math.floor(theta / 90.0 + 0.5)
-                    yield_stats[0, j] += 1.0
-                    yield_stats[1, j] += theta
-                    yield_stats[2, j] += theta * theta
+                    record_yield(yield_stats, j, sxx_a[k], sxy_a[k])
                 else:
                     wxx[k] = 0.0
                     wxy[k] = 0.0

@@ -162,6 +162,12 @@ def save_checkpoint(path: str | Path, sim, data: xr.Dataset,
             dims = tuple(f"observer_{name}_{i}" for i in range(arr.ndim))
             ds[f"observer_{name}"] = xr.DataArray(arr, dims=dims, attrs={
                 "units": "1", "long_name": f"running sum {name} of the protocol observer"})
+    segment = sim.segment_state()
+    if segment is not None:  # an open thinned segment continues after a resume
+        for name, arr in segment.items():
+            dims = tuple(f"segment_{name}_{i}" for i in range(arr.ndim))
+            ds[f"segment_{name}"] = xr.DataArray(arr, dims=dims, attrs={
+                "units": "1", "long_name": f"thinned segment bookkeeping: {name}"})
     ds["state_stats"] = xr.DataArray(sim.stats, dims=("stat",),
                                      attrs={"units": "1", "long_name": "cumulative per-step "
                                             "lattice means"})
@@ -178,8 +184,8 @@ def save_checkpoint(path: str | Path, sim, data: xr.Dataset,
 
 
 def load_checkpoint(path: str | Path):
-    """Read a checkpoint: ``(config, state, rng, pool, data, tracker_state,
-    observer_state)``."""
+    """Read a checkpoint: ``(config, state, rng, pool, data, tracker_state, observer_state,
+    segment_state)`` (the last two None where the run had none)."""
     import tomllib
 
     from .propagators.fft import import_wisdom
@@ -206,9 +212,11 @@ def load_checkpoint(path: str | Path):
     tracker_state["_stats"] = stats.tolist()
     observer_state = {v[len("observer_"):]: ds[v].values.copy() for v in ds.data_vars
                       if v.startswith("observer_")} or None
+    segment_state = {v[len("segment_"):]: ds[v].values.copy() for v in ds.data_vars
+                     if v.startswith("segment_")} or None
     data = ds.drop_vars([v for v in ds.data_vars
-                         if v.startswith("state_") or v.startswith("observer_")])
+                         if v.startswith(("state_", "observer_", "segment_"))])
     for key in ("checkpoint", "checkpoint_step", "checkpoint_strain", "rng_state",
                 "fftw_wisdom", "tracker_state", "checkpoint_convection_offset"):
         data.attrs.pop(key, None)
-    return config, state, rng, pool, data, tracker_state, observer_state
+    return config, state, rng, pool, data, tracker_state, observer_state, segment_state

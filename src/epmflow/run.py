@@ -42,15 +42,15 @@ class Simulation:
     ----------
     config
         The validated configuration.
-    state, rng, pool, observer_state
-        Restored state, generator, unused pool values and the protocol observer's running
-        sums (resume); by default a fresh all-elastic state and
+    state, rng, pool, observer_state, segment_state
+        Restored state, generator, unused pool values, the protocol observer's running
+        sums and an open thinned segment (resume); by default a fresh all-elastic state and
         ``default_rng(SeedSequence(config.run.seed))``.
     """
 
     def __init__(self, config: Config, state: State | None = None,
                  rng: np.random.Generator | None = None, pool: np.ndarray | None = None,
-                 observer_state: dict | None = None):
+                 observer_state: dict | None = None, segment_state: dict | None = None):
         self.config = config
         m = config.material
         self.material = Material(m.mu, m.tau, m.sigma_y, m.sigma_uy, m.x_loc, m.x_res)
@@ -70,8 +70,9 @@ class Simulation:
         if state is None:
             state = initial_state(self.protocol.initial_stress(), self.rng)
         self.state = state
-        # reserve: one lattice of switches plus the odd protocol draw (convection offset)
-        self.pool = ExponentialPool(self.rng, state.plastic.size + 8, pool)
+        # reserve: the most a step can draw (thinned steps: two values per firing clock and
+        # one per switch) plus the odd protocol draw (convection offset)
+        self.pool = ExponentialPool(self.rng, 3 * state.plastic.size + 16, pool)
         self.pool.ensure()
         self.inert = np.ascontiguousarray(self.protocol.inert_mask(), dtype=np.uint8)
         ly = state.plastic.shape[0]
@@ -95,7 +96,17 @@ class Simulation:
         self.event_driven = bool(run_cfg.event_driven and self.observer is None
                                  and ext_xx == 0.0)
         self._hazard = np.zeros(ly * lx) if self.event_driven else None
-        self.path_steps = {"dense": 0, "sparse": 0, "jump": 0, "jumps": 0}
+        # thinned segments (see epmflow.thinned): protocols without per-step observers
+        from .thinned import auto_thinned_max
+
+        self.thinned_max = 0
+        if self.observer is None:
+            self.thinned_max = (run_cfg.thinned_max_plastic if run_cfg.thinned_max_plastic >= 0
+                                else auto_thinned_max(ly, lx))
+        self._segment = None
+        if segment_state is not None:
+            self._segment_kernel().set_state(segment_state)
+        self.path_steps = {"dense": 0, "sparse": 0, "jump": 0, "jumps": 0, "thinned": 0}
         # an alternative engine for the dense step (None: the CPU path of this class)
         self.engine = None
         if run_cfg.backend != "cpu":
@@ -134,7 +145,32 @@ class Simulation:
             self._sparse = SparseKernel(self.propagator)
         return self._sparse
 
+    def _segment_kernel(self):
+        if self._segment is None:
+            from .thinned import Segment
+
+            ker = self._sparse_kernel()
+            ly, lx = self.shape
+            self._segment = Segment(ker.table, ker.periodic, ly, lx, self.thinned_max)
+        return self._segment
+
+    def segment_state(self) -> dict | None:
+        """The open thinned segment's arrays (for checkpoints), or None."""
+        return None if self._segment is None else self._segment.get_state()
+
     def _advance_cpu(self, n_steps: int) -> int:
+        done = self._advance_cpu_paths(n_steps)
+        seg = self._segment
+        if seg is not None and seg.open:  # keep the state current between calls
+            from .thinned import peek_segment
+
+            st = self.state
+            ext_xx, ext_xy = self.protocol.external_rate()
+            flat = [a.reshape(-1) for a in (st.stress[0], st.stress[1], st.plastic, st.clock)]
+            peek_segment(*flat, *seg.args(), ext_xx, ext_xy, self.dt)
+        return done
+
+    def _advance_cpu_paths(self, n_steps: int) -> int:
         from .stepping import (
             event_jump,
             finish_jump,
@@ -142,6 +178,7 @@ class Simulation:
             sparse_response,
             sparse_steps,
         )
+        from .thinned import thinned_steps
 
         st = self.state
         mat = self.material
@@ -168,6 +205,25 @@ class Simulation:
             if self.interrupted:
                 break
             left = n_steps - done
+            seg = self._segment
+            if self.thinned_max and ((seg is not None and seg.open)
+                                     or self.n_plastic <= self.thinned_max):
+                pool.ensure()
+                seg = self._segment_kernel()
+                strain[0] = st.strain
+                k, self.n_plastic = thinned_steps(
+                    left, sxx, sxy, plastic, inert, clock, self.n_plastic, *seg.args(), ext_xx,
+                    ext_xy, dt, inv_tau, inv_mu, mat.sigma_y, mat.sigma_uy, mat.x_loc,
+                    mat.x_res, pool.values, pool.cursor, pool.reserve, stats, self.yield_stats,
+                    strain, imposed is not None, imposed if imposed is not None else 0.0)
+                st.strain = float(strain[0])
+                st.step += k
+                done += k
+                paths["thinned"] += k
+                if not seg.open:  # the dense and sparse steps take the source from the buffer
+                    self.n_plastic = plastic_source(st.stress, st.plastic, inv_tau, prop.buffer)
+                if k:
+                    continue
             if self.n_plastic == 0 and self.event_driven:
                 pool.ensure()
                 k = event_jump(left, sxx, sxy, plastic, inert, clock, ext_xy, dt, inv_tau,

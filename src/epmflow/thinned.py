@@ -1,0 +1,550 @@
+r"""Thinned steps: the dense step's Markov chain at a cost set by the plastic blocks alone.
+
+At low shear rates (and in quiet periods of any run) only a handful of blocks are plastic.
+Their stresses must be followed step by step, but every other block only receives the
+propagator's far field, and only its *yield rate* ever needs that stress. A thinned segment
+follows the few plastic blocks exactly and leaves the elastic ones lazy, with their switches
+drawn by Poisson thinning against a bound of their rate. The result is the same Markov chain
+as dense stepping (the same law, not the same trajectory), with a cost per step of
+``O(n_plastic^2)`` and ``O(N n_plastic)`` only at the ends of segments.
+
+Linearity
+---------
+Within a segment that starts at step ``k0`` the set ``P`` of plastic blocks is fixed (it ends
+at the first switch). The explicit Euler step is linear in the sources, so every block obeys,
+exactly in exact arithmetic,
+
+.. math::
+
+    \sigma_i(t_m) = \sigma_i(t_{k0}) + \dot\Sigma^{\rm ext} (t_m - t_{k0})
+                    + \sum_{l \in P} G_{il} A_l(m), \qquad
+    A_l(m) = \sum_{k0 \le k < m} dt\, \sigma_l(t_k) / \tau,
+
+with ``G_il`` the real-space propagator (the sparse step's columns, see
+:mod:`epmflow.stepping`). The plastic blocks' stresses are stepped explicitly
+(``sigma_P += dt (ext + G_PP s_P)``, ``O(n_p^2)``); any other block's stress is evaluated from
+the formula only when it is needed, and the whole field once at the end of the segment.
+
+Thinning (why the switches are exact)
+-------------------------------------
+Dense stepping switches an elastic block in step ``m`` with probability
+``p_m = 1 - exp(-l(sigma_i(t_m)) dt)``. Suppose ``l(sigma_i(t_m)) <= Lbar_i`` for every step of
+the segment. Let a *dominating* chain fire with probability ``pbar = 1 - exp(-Lbar_i dt)`` per
+step (the block's exponential clock run down by ``Lbar_i dt`` per step) and accept a firing in
+step ``m`` with probability ``p_m / pbar``. Given the past, the block then switches in step
+``m`` with probability ``pbar (p_m / pbar) = p_m``, independently of everything else: the same
+chain (Lewis-Shedler thinning, in discrete time). The firing steps of the dominating chain are
+known at the start of the segment (``ceil(clock / (Lbar dt))``), so nothing is done for a block
+until its firing step; only then is its stress evaluated (``O(n_p)``) and the acceptance drawn.
+A rejected firing draws a fresh clock (memorylessness); at the end of a segment a block's
+clock is its dominating clock minus what the dominating chain consumed, which is again an
+Exp(1) threshold independent of the past, so it is a valid clock for the next segment or for
+dense steps.
+
+The bound
+---------
+``Lbar_i = l(Sbar_i)`` with (triangle inequality and convexity of the norm in ``t``)
+
+.. math::
+
+    |\sigma_i(t_m)| \le \bar S_i = \max(|\sigma_i(t_{k0})|,
+        |\sigma_i(t_{k0}) + \dot\Sigma^{\rm ext} H dt|) + \sum_{l \in P} \|G_{il}\| a_l,
+
+valid while ``m - k0 <= H`` and ``|A_l(m)| <= a_l`` for every ``l`` (``||G_il||`` the spectral
+norm of the 2 x 2 block). The segment checks both at the start of every step and ends
+(re-bounds) before a step that would break them. Choices (they change only the cost, never
+the law): the horizon ``H`` keeps the drive's share ``|Sigma_ext_dot| H dt`` below
+``DRIFT_TOL = 0.02`` (a rate inflation ``exp(0.02 / x_loc) = 1.08``); the budgets are
+``a_l = (|sigma_l| + BUDGET_FLOOR) BUDGET_TIME / tau`` (``BUDGET_TIME = 1``, the length of an
+event; ``BUDGET_FLOOR = 0.05``). With no plastic block the segment jumps straight to the next
+firing step (this replaces the event-driven jump and needs no quadrature).
+
+Determinism and restarts
+------------------------
+A segment's bookkeeping (its start stresses, accumulated sources, bounds, dominating clocks and
+firing steps) lives in the :class:`Segment` beside the state and is checkpointed with it, so a
+segment does not end where a call or a run ends: the same seed gives the same trajectory
+whatever the chunking, and a restart continues bit for bit. Between calls the
+:class:`~epmflow.dynamics.State` is kept current (stresses evaluated, elastic clocks set to
+their remaining values), so it is always a complete state from which dense stepping, or a new
+Simulation, may continue.
+
+Scope: protocols without per-step observers (simple shear at imposed rate or stress); the
+channel's observers need every block every step. Random numbers: two pool values per firing
+of a dominating clock, one per switch.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from .dynamics import _FAST, _JIT, record_yield, vexp
+
+__all__ = ["Segment", "auto_thinned_max", "thinned_steps", "peek_segment", "DRIFT_TOL",
+           "BUDGET_TIME", "BUDGET_FLOOR"]
+
+DRIFT_TOL = 0.02
+BUDGET_TIME = 1.0
+BUDGET_FLOOR = 0.05
+NEVER = 1 << 60  # a firing step that never comes
+MAX_CAP = 1024
+
+# ints: segment integers; flts: segment floats
+OPEN, STEP, HORIZON, NEXT, COUNT, VIOLATIONS, OPENS, FIRINGS = range(8)
+N_INTS = 8
+N_FLTS = 4  # lattice means of sigma_xx, sigma_xy: running, and at the segment's start
+
+
+def auto_thinned_max(ly: int, lx: int) -> int:
+    """Plastic blocks up to which thinned segments are used (``run.thinned_max_plastic = -1``).
+
+    Measured on the reference machine (``benchmarks/bench_thinned.py``): a thinned step costs
+    ~ ``n_p^2`` ns, and each switch ends a segment at ~ ``N n_p`` ns, against a dense step of
+    ~3 us + FFTs. Deterministic in the lattice size, so that a configuration always takes the
+    same path."""
+    n = ly * lx
+    return int(min(64, max(4, 2 * math.sqrt(max(1.0, math.log2(n))) * 2)))
+
+
+class Segment:
+    """The bookkeeping of a thinned segment (arrays used in place by the kernels).
+
+    ``cap`` is the largest number of plastic blocks a segment may hold (at most the lattice,
+    and at most ``MAX_CAP``: beyond a few dozen a dense step is cheaper anyway)."""
+
+    FIELDS = ("base", "sclock", "ref", "fire", "bound", "idx", "pst", "acc", "budget", "ints",
+              "flts")
+
+    def __init__(self, table, periodic: bool, ly: int, lx: int, cap: int):
+        n = ly * lx
+        self.table = table
+        self.periodic = periodic
+        self.ly = ly
+        self.cap = int(min(cap, n, MAX_CAP))
+        self.gnorm = _block_norms(table)
+        self.colsum = _column_sums(table, periodic, ly)
+        self.base = np.zeros((2, n))
+        self.sclock = np.zeros(n)
+        self.ref = np.zeros(n, dtype=np.int64)
+        self.fire = np.full(n, NEVER, dtype=np.int64)
+        self.bound = np.zeros(n)
+        self.idx = np.zeros(max(1, self.cap), dtype=np.int64)
+        self.pst = np.zeros((2, max(1, self.cap)))
+        self.acc = np.zeros((2, max(1, self.cap)))
+        self.budget = np.zeros(max(1, self.cap))
+        self.gpp = np.zeros((max(1, self.cap), max(1, self.cap), 4))
+        self.ints = np.zeros(N_INTS, dtype=np.int64)
+        self.flts = np.zeros(N_FLTS)
+        self.cand = np.zeros(n, dtype=np.int64)
+        self.scratch = np.zeros(n)
+        self.work = np.zeros((2, max(1, self.cap)))
+
+    @property
+    def open(self) -> bool:
+        return bool(self.ints[OPEN])
+
+    @property
+    def violations(self) -> int:
+        """Evaluated rates found above their bound (0 unless the bound is wrong)."""
+        return int(self.ints[VIOLATIONS])
+
+    def get_state(self) -> dict[str, np.ndarray] | None:
+        """The arrays to checkpoint (None when no segment is open)."""
+        if not self.open:
+            return None
+        return {name: getattr(self, name).copy() for name in self.FIELDS}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        for name in self.FIELDS:
+            getattr(self, name)[...] = state[name]
+        _pair_matrix(self.idx, int(self.ints[COUNT]), self.gpp, self.table, self.periodic,
+                     self.ly)
+
+    def args(self):
+        """The arrays the kernels take, in their order."""
+        return (self.base, self.sclock, self.ref, self.fire, self.bound, self.idx, self.pst,
+                self.acc, self.budget, self.gpp, self.ints, self.flts, self.cand,
+                self.scratch, self.work, self.table, self.gnorm, self.colsum, self.periodic,
+                self.ly)
+
+
+def _block_norms(table: np.ndarray) -> np.ndarray:
+    """Spectral norms of the 2 x 2 blocks ``table[t, :, d]``: shape (n_tab, lx)."""
+    a, b, c, d = (table[:, k, :] for k in range(4))
+    fro2 = a * a + b * b + c * c + d * d
+    det = a * d - b * c
+    disc = np.sqrt(np.maximum(fro2 * fro2 - 4.0 * det * det, 0.0))
+    # a hair above the exact norm, so that round-off never makes the bound too small
+    return np.sqrt(0.5 * (fro2 + disc)) * (1.0 + 1e-12) + 1e-300
+
+
+def _column_sums(table: np.ndarray, periodic: bool, ly: int) -> np.ndarray:
+    """``colsum[r, c]``: the response component ``c // 2`` summed over the lattice for a unit
+    source of component ``c % 2`` on row ``r`` (periodic: one row)."""
+    if periodic:
+        return np.ascontiguousarray(table.sum(axis=(0, 2))[None, :])
+    out = np.zeros((ly, 4))
+    for jb in range(ly):
+        out[jb] = table[jb::ly].sum(axis=(0, 2))
+    return out
+
+
+@numba.njit(inline="always", **_JIT)
+def _tab_index(k, l, lx, ly, periodic):  # pragma: no cover - compiled
+    """Table row and x offset of the response at block ``k`` to a source at block ``l``."""
+    j = k // lx
+    jb = l // lx
+    t = (j - jb) % ly if periodic else j * ly + jb
+    return t, (k - j * lx - (l - jb * lx)) % lx
+
+
+@numba.njit(**_JIT)
+def _pair_matrix(idx, count, gpp, table, periodic, ly):  # pragma: no cover - compiled
+    lx = table.shape[2]
+    for a in range(count):
+        for b in range(count):
+            t, d = _tab_index(idx[a], idx[b], lx, ly, periodic)
+            for c in range(4):
+                gpp[a, b, c] = table[t, c, d]
+
+
+@numba.njit(fastmath=_FAST, **_JIT)
+def _add_columns(oxx, oxy, idx, axx, axy, count, table, periodic, ly):  # pragma: no cover
+    """``o += sum_l G(., idx_l) a_l`` over the lattice (flat arrays)."""
+    lx = oxx.size // ly
+    for p in range(count):
+        k = idx[p]
+        jb = k // lx
+        ib = k - jb * lx
+        a = axx[p]
+        b = axy[p]
+        for j in range(ly):
+            t = (j - jb) % ly if periodic else j * ly + jb
+            row = table[t]
+            base = j * lx
+            for i in range(ib, lx):
+                d = i - ib
+                oxx[base + i] += row[0, d] * a + row[1, d] * b
+                oxy[base + i] += row[2, d] * a + row[3, d] * b
+            for i in range(ib):
+                d = i - ib + lx
+                oxx[base + i] += row[0, d] * a + row[1, d] * b
+                oxy[base + i] += row[2, d] * a + row[3, d] * b
+
+
+@numba.njit(fastmath=_FAST, **_JIT)
+def _add_norms(out, idx, budget, count, gnorm, periodic, ly):  # pragma: no cover - compiled
+    """``out += sum_l ||G(., idx_l)|| a_l`` (flat)."""
+    lx = out.size // ly
+    for p in range(count):
+        k = idx[p]
+        jb = k // lx
+        ib = k - jb * lx
+        a = budget[p]
+        for j in range(ly):
+            t = (j - jb) % ly if periodic else j * ly + jb
+            row = gnorm[t]
+            base = j * lx
+            for i in range(ib, lx):
+                out[base + i] += row[i - ib] * a
+            for i in range(ib):
+                out[base + i] += row[i - ib + lx] * a
+
+
+@numba.njit(inline="always", **_JIT)
+def _first_fire(clock, per_step):  # pragma: no cover - compiled
+    """Steps after which a clock run down by ``per_step`` a step fires: the least ``q >= 0``
+    with ``(q + 1) per_step >= clock``."""
+    if per_step <= 0.0:
+        return NEVER
+    x = clock / per_step
+    if x >= 1e18:
+        return NEVER
+    return max(np.int64(0), np.int64(math.ceil(x)) - 1)
+
+
+@numba.njit(fastmath=_FAST, **_JIT)
+def _bound_pass(sxx, sxy, base, scratch, dxx, dxy):  # pragma: no cover - compiled
+    """Copy the stresses to ``base``; ``scratch <- max(|sigma|, |sigma + drift|)``."""
+    for k in range(sxx.size):
+        a = sxx[k]
+        b = sxy[k]
+        base[0, k] = a
+        base[1, k] = b
+        s0 = math.sqrt(a * a + b * b)
+        a += dxx
+        b += dxy
+        s1 = math.sqrt(a * a + b * b)
+        scratch[k] = max(s0, s1)
+
+
+@numba.njit(**_JIT)
+def open_segment(sxx, sxy, plastic, inert, clock, base, sclock, ref, fire, bound, idx, pst,
+                 acc, budget, gpp, ints, flts, cand, scratch, work, table, gnorm, colsum,
+                 periodic, ly, ext_xx, ext_xy, dt, inv_tau, sigma_y, sigma_uy,
+                 x_loc):  # pragma: no cover - compiled
+    """Start a segment at the current state. Returns False (nothing done) if more than
+    ``cap`` blocks are plastic."""
+    n = sxx.size
+    cap = idx.size
+    count = 0
+    for k in range(n):
+        if plastic[k]:
+            if count == cap:
+                return False
+            idx[count] = k
+            count += 1
+    for a in range(count):
+        k = idx[a]
+        pst[0, a] = sxx[k]
+        pst[1, a] = sxy[k]
+        acc[0, a] = 0.0
+        acc[1, a] = 0.0
+        budget[a] = (math.sqrt(sxx[k] ** 2 + sxy[k] ** 2) + BUDGET_FLOOR) * BUDGET_TIME * inv_tau
+    ext = math.sqrt(ext_xx * ext_xx + ext_xy * ext_xy)
+    horizon = NEVER
+    if ext > 0.0:
+        horizon = max(np.int64(1), np.int64(min(1e15, DRIFT_TOL / (ext * dt))))
+    dxx = 0.0
+    dxy = 0.0
+    if ext > 0.0:
+        dxx = ext_xx * horizon * dt
+        dxy = ext_xy * horizon * dt
+    _bound_pass(sxx, sxy, base, scratch, dxx, dxy)
+    _add_norms(scratch, idx, budget, count, gnorm, periodic, ly)
+    inv_x_loc = 1.0 / x_loc
+    dto = dt * inv_tau
+    nxt = NEVER
+    for k in range(n):
+        sclock[k] = clock[k]
+        ref[k] = 0
+        s = scratch[k]
+        if plastic[k] or inert[k] or s <= sigma_uy:
+            bound[k] = 0.0
+            fire[k] = NEVER
+        else:
+            b = dto * vexp((s - sigma_y) * inv_x_loc)
+            bound[k] = b
+            f = _first_fire(clock[k], b)
+            fire[k] = f
+            nxt = min(nxt, f)
+    _pair_matrix(idx, count, gpp, table, periodic, ly)
+    sum_xx = 0.0
+    sum_xy = 0.0
+    for k in range(n):
+        sum_xx += sxx[k]
+        sum_xy += sxy[k]
+    flts[0] = flts[2] = sum_xx / n
+    flts[1] = flts[3] = sum_xy / n
+    ints[OPEN] = 1
+    ints[OPENS] += 1
+    ints[STEP] = 0
+    ints[HORIZON] = horizon
+    ints[NEXT] = nxt
+    ints[COUNT] = count
+    return True
+
+
+@numba.njit(**_JIT)
+def peek_segment(sxx, sxy, plastic, clock, base, sclock, ref, fire, bound, idx, pst, acc,
+                 budget, gpp, ints, flts, cand, scratch, work, table, gnorm, colsum, periodic,
+                 ly, ext_xx, ext_xy, dt):  # pragma: no cover - compiled
+    """Write the current state of an open segment into the state arrays (stresses of every
+    block, remaining clocks of the elastic ones); the segment itself is not changed."""
+    n = sxx.size
+    m = ints[STEP]
+    t = m * dt
+    for k in range(n):
+        sxx[k] = base[0, k] + ext_xx * t
+        sxy[k] = base[1, k] + ext_xy * t
+    count = ints[COUNT]
+    _add_columns(sxx, sxy, idx, acc[0], acc[1], count, table, periodic, ly)
+    for a in range(count):
+        k = idx[a]
+        sxx[k] = pst[0, a]
+        sxy[k] = pst[1, a]
+    for k in range(n):
+        if plastic[k] == 0:
+            b = bound[k]
+            if b > 0.0:
+                v = sclock[k] - (m - ref[k]) * b
+                clock[k] = v if v > 0.0 else 1e-300
+            else:
+                clock[k] = sclock[k]
+
+
+@numba.njit(**_JIT)
+def thinned_steps(max_steps, sxx, sxy, plastic, inert, clock, n_plastic, base, sclock, ref,
+                  fire, bound, idx, pst, acc, budget, gpp, ints, flts, cand, scratch, work,
+                  table, gnorm, colsum, periodic, ly, ext_xx, ext_xy, dt, inv_tau, inv_mu,
+                  sigma_y, sigma_uy, x_loc, x_res, pool, cursor, reserve, stats, yield_stats,
+                  strain, imposed, imposed_rate):  # pragma: no cover - compiled
+    """Up to ``max_steps`` steps by thinned segments (flat state arrays, in place).
+
+    Stops early when more blocks are plastic than a segment holds (the segment is then
+    closed, for the dense path to take over) or when fewer than ``reserve`` pool values are
+    left (the segment stays open). ``stats``, ``yield_stats`` and ``strain`` (1,) accumulate
+    as in :func:`epmflow.dynamics.euler_update`. Returns ``(steps, n_plastic)``."""
+    n = sxx.size
+    lx = n // ly
+    inv_n = 1.0 / n
+    inv_x_loc = 1.0 / x_loc
+    inv_x_res = 1.0 / x_res
+    dto = dt * inv_tau
+    done = 0
+    while done < max_steps:
+        if ints[OPEN] == 0:
+            if not open_segment(sxx, sxy, plastic, inert, clock, base, sclock, ref, fire,
+                                bound, idx, pst, acc, budget, gpp, ints, flts, cand, scratch,
+                                work, table, gnorm, colsum, periodic, ly, ext_xx, ext_xy, dt,
+                                inv_tau, sigma_y, sigma_uy, x_loc):
+                break
+        if pool.size - cursor[0] < reserve:
+            break
+        m = ints[STEP]
+        count = ints[COUNT]
+        # the bound holds for step m only inside the horizon and the budgets
+        ok = m < ints[HORIZON]
+        for a in range(count):
+            if math.sqrt(acc[0, a] ** 2 + acc[1, a] ** 2) > budget[a]:
+                ok = False
+        if not ok:
+            peek_segment(sxx, sxy, plastic, clock, base, sclock, ref, fire, bound, idx, pst,
+                         acc, budget, gpp, ints, flts, cand, scratch, work, table, gnorm,
+                         colsum, periodic, ly, ext_xx, ext_xy, dt)
+            ints[OPEN] = 0
+            continue
+        nxt = ints[NEXT]
+        if count == 0 and nxt > m:
+            # nothing plastic, no firing before step nxt: the drive alone
+            # (step by step, so that the sums do not depend on where calls end)
+            k = min(min(nxt, ints[HORIZON]) - m, max_steps - done)
+            for q in range(m + 1, m + k + 1):
+                stats[0] += 1.0
+                stats[1] += flts[2] + q * dt * ext_xx
+                stats[2] += flts[3] + q * dt * ext_xy
+                strain[0] += dt * imposed_rate
+            flts[0] = flts[2] + (m + k) * dt * ext_xx
+            flts[1] = flts[3] + (m + k) * dt * ext_xy
+            ints[STEP] = m + k
+            done += k
+            continue
+        # -- one step at offset m: firings of the dominating clocks -----------------------
+        t_m = m * dt
+        nc = 0
+        if nxt == m:
+            for k in range(n):
+                if fire[k] == m:
+                    cand[nc] = k
+                    nc += 1
+        c = cursor[0]
+        switches = 0
+        for q in range(nc):
+            k = cand[q]
+            vxx = base[0, k] + ext_xx * t_m
+            vxy = base[1, k] + ext_xy * t_m
+            for a in range(count):
+                t, d = _tab_index(k, idx[a], lx, ly, periodic)
+                vxx += table[t, 0, d] * acc[0, a] + table[t, 1, d] * acc[1, a]
+                vxy += table[t, 2, d] * acc[0, a] + table[t, 3, d] * acc[1, a]
+            norm = math.sqrt(vxx * vxx + vxy * vxy)
+            b = bound[k]
+            e_accept = pool[c]
+            fresh = pool[c + 1]
+            c += 2
+            accept = False
+            if norm > sigma_uy:
+                r = dto * vexp((norm - sigma_y) * inv_x_loc)
+                if r > b * (1.0 + 1e-9):
+                    ints[VIOLATIONS] += 1
+                # accept with probability p / pbar: Exp(1) >= ln(pbar / p)
+                accept = e_accept >= math.log(-math.expm1(-b) / -math.expm1(-r))
+            sclock[k] = fresh
+            ref[k] = m + 1
+            if accept:
+                fire[k] = NEVER
+                switches += 1
+            else:
+                fire[k] = m + 1 + _first_fire(fresh, b)
+                cand[q] = -1
+        cursor[0] = c
+        if nc:
+            ints[FIRINGS] += nc
+            nxt = NEVER
+            for k in range(n):
+                nxt = min(nxt, fire[k])
+            ints[NEXT] = nxt
+        # recoveries, with the rates at the start of the step
+        for a in range(count):
+            k = idx[a]
+            norm = math.sqrt(pst[0, a] ** 2 + pst[1, a] ** 2)
+            v = clock[k] - vexp((sigma_uy - norm) * inv_x_res) * dto
+            clock[k] = v
+            if v <= 0.0:
+                switches += 1
+        # explicit Euler for the plastic blocks; accumulated sources; lattice means
+        for a in range(count):
+            rx = 0.0
+            ry = 0.0
+            for b in range(count):
+                sx = pst[0, b] * inv_tau
+                sy = pst[1, b] * inv_tau
+                rx += gpp[a, b, 0] * sx + gpp[a, b, 1] * sy
+                ry += gpp[a, b, 2] * sx + gpp[a, b, 3] * sy
+            work[0, a] = rx
+            work[1, a] = ry
+        pl_xy = 0.0
+        dmx = 0.0
+        dmy = 0.0
+        for a in range(count):
+            sx = pst[0, a] * inv_tau
+            sy = pst[1, a] * inv_tau
+            pl_xy += pst[1, a]
+            r = 0 if periodic else idx[a] // lx
+            dmx += colsum[r, 0] * sx + colsum[r, 1] * sy
+            dmy += colsum[r, 2] * sx + colsum[r, 3] * sy
+            acc[0, a] += dt * sx
+            acc[1, a] += dt * sy
+            pst[0, a] += dt * (ext_xx + work[0, a])
+            pst[1, a] += dt * (ext_xy + work[1, a])
+        if count:
+            flts[0] += dt * (ext_xx + dmx * inv_n)
+            flts[1] += dt * (ext_xy + dmy * inv_n)
+        else:  # the same expression as in the skip above
+            flts[0] = flts[2] + (m + 1) * dt * ext_xx
+            flts[1] = flts[3] + (m + 1) * dt * ext_xy
+        ints[STEP] = m + 1
+        pl_rate = pl_xy * inv_n * inv_tau * inv_mu
+        stats[0] += 1.0
+        stats[1] += flts[0]
+        stats[2] += flts[1]
+        stats[4] += pl_rate
+        if switches:
+            # end of the segment: the field at the end of the step, then the switches
+            peek_segment(sxx, sxy, plastic, clock, base, sclock, ref, fire, bound, idx, pst,
+                         acc, budget, gpp, ints, flts, cand, scratch, work, table, gnorm,
+                         colsum, periodic, ly, ext_xx, ext_xy, dt)
+            ints[OPEN] = 0
+            for q in range(nc):
+                k = cand[q]
+                if k >= 0:
+                    plastic[k] = 1
+                    clock[k] = sclock[k]
+                    n_plastic += 1
+                    record_yield(yield_stats, k // lx, sxx[k], sxy[k])
+            c = cursor[0]
+            for a in range(count):
+                k = idx[a]
+                if clock[k] <= 0.0:
+                    plastic[k] = 0
+                    clock[k] = pool[c]
+                    c += 1
+                    n_plastic -= 1
+            cursor[0] = c
+        stats[3] += n_plastic * inv_n
+        strain[0] += dt * (imposed_rate if imposed else pl_rate)
+        done += 1
+    return done, n_plastic

@@ -1,0 +1,178 @@
+"""Thinned steps are the dense step's Markov chain: without switches the lazy field is the
+dense field up to round-off; with them, activation times, and the steady state, follow the law
+of dense stepping; and a trajectory does not depend on how the run is cut into calls."""
+
+import numpy as np
+import pytest
+from scipy import stats
+
+import epmflow
+from epmflow.analysis.flowcurve import batch_sem
+from epmflow.run import Simulation
+
+DENSE = {"thinned_max_plastic": 0, "sparse_max_plastic": 0, "event_driven": False}
+THINNED = {"thinned_max_plastic": 10**6}
+
+
+def shear(rate, n=16, protocol="shear_rate", **run):
+    r = {"progress": False}
+    r.update(run)
+    return epmflow.default_config().replace(
+        lattice={"lx": n, "ly": n}, run=r,
+        loading={"protocol": protocol, "shear_rate": rate, "shear_stress": 0.3})
+
+
+def fork(sim, **run):
+    rng = np.random.Generator(np.random.PCG64())
+    rng.bit_generator.state = sim.rng.bit_generator.state
+    return Simulation(sim.config.replace(run=run), state=sim.state.copy(), rng=rng,
+                      pool=sim.pool.remaining.copy())
+
+
+def flowing(rate=1e-2, n=16, steps=3000, seed=0):
+    sim = Simulation(shear(rate, n, seed=seed, **DENSE))
+    sim.advance(steps)
+    return sim
+
+
+@pytest.mark.parametrize("protocol", ["shear_rate", "shear_stress"])
+def test_lazy_field_equals_dense_field_without_switches(protocol):
+    """Clocks that never run out: the plastic blocks' explicit steps and the elastic blocks'
+    field evaluated at the ends of segments (several, as budgets run out) are the dense
+    stresses up to round-off, and the lattice means accumulate alike."""
+    base = flowing()
+    if protocol != "shear_rate":
+        base = Simulation(base.config.replace(loading={"protocol": protocol}),
+                          state=base.state.copy())
+    assert 3 <= base.n_plastic <= 40
+    base.state.clock[...] = 1e300
+    dense, thin = fork(base, **DENSE), fork(base, **THINNED)
+    for sim in (dense, thin):
+        sim.advance(450)
+    assert thin.path_steps["thinned"] == 450 and dense.path_steps["dense"] == 450
+    assert thin._segment.ints[6] >= 3  # segments re-bounded on the way
+    np.testing.assert_array_equal(thin.state.plastic, dense.state.plastic)
+    np.testing.assert_allclose(thin.state.stress, dense.state.stress, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(thin.stats, dense.stats, rtol=1e-12, atol=1e-12)
+    assert thin.state.strain == pytest.approx(dense.state.strain, rel=1e-12, abs=1e-15)
+
+
+def quiet(rate, seed, n=16, sigma=0.16, **run):
+    """An all-elastic lattice with a fixed stress field (the same in every replica) and the
+    seed's clocks."""
+    if rate == 0:
+        cfg = shear(1.0, n, protocol="shear_stress", seed=seed, **run).replace(
+            loading={"shear_stress": sigma})
+    else:
+        cfg = shear(rate, n, seed=seed, **run)
+    sim = Simulation(cfg)
+    g = np.random.default_rng(1234)
+    sim.state.stress[0] = 0.05 * g.standard_normal((n, n))
+    sim.state.stress[1] = sigma + 0.08 * g.standard_normal((n, n))
+    return sim
+
+
+def first_activation(sim):
+    start = sim.state.step
+    while sim.n_plastic == 0:
+        sim.advance(1)
+    return sim.state.step - start, int(np.flatnonzero(sim.state.plastic.ravel())[0])
+
+
+def test_constant_rates_activate_on_the_dense_step():
+    """Creep, no plastic block: the bound is the rate itself, so the first firing is accepted
+    and lands on the step where dense stepping activates the same block, with the same
+    clocks (up to round-off in the clocks' run-down)."""
+    same = 0
+    for seed in range(30):
+        kd, bd = first_activation(quiet(0.0, seed, **DENSE))
+        kt, bt = first_activation(quiet(0.0, seed, **THINNED))
+        same += (kd == kt) and (bd == bt)
+    assert same >= 28
+
+
+@pytest.mark.parametrize("rate", [1e-3, 3e-2])
+def test_activation_times_follow_the_dense_law(rate):
+    """Distribution test under shear (the rates rise during the wait, the bound is above
+    them and firings are thinned): first-activation times of independent replicas by dense
+    and by thinned steps are samples of one law (two-sample KS)."""
+    dense = [first_activation(quiet(rate, s, **DENSE))[0] for s in range(150)]
+    thin = [first_activation(quiet(rate, 10_000 + s, **THINNED))[0] for s in range(150)]
+    assert stats.ks_2samp(dense, thin).pvalue > 1e-3
+    assert np.mean(thin) == pytest.approx(np.mean(dense), rel=0.2)
+
+
+def test_event_lifetimes_and_avalanches_follow_the_dense_law():
+    """From one flowing state with a few plastic blocks, the first switch of any block (a
+    recovery, or a yield loaded by the plastic ones: thinning against budgets) happens after
+    the same law of waiting times, and is a yield as often."""
+    base = flowing(rate=3e-3, steps=6000)
+    waits = {"dense": [], "thin": []}
+    kinds = {"dense": 0, "thin": 0}
+    for s in range(200):
+        for name, run in (("dense", DENSE), ("thin", THINNED)):
+            sim = fork(base, seed=s, **run)
+            sim.rng = np.random.default_rng([s, name == "thin"])
+            sim.pool.rng = sim.rng
+            sim.pool.cursor[0] = sim.pool.values.size  # fresh draws for this replica
+            sim.pool.ensure()
+            flat = sim.state.clock.reshape(-1)
+            flat[:] = sim.rng.standard_exponential(flat.size)  # fresh clocks
+            before = sim.state.plastic.copy()
+            steps = 0
+            while np.array_equal(sim.state.plastic, before):
+                sim.advance(1)
+                steps += 1
+            waits[name].append(steps)
+            kinds[name] += int(sim.state.plastic.sum() > before.sum())
+    assert stats.ks_2samp(waits["dense"], waits["thin"]).pvalue > 1e-3
+    p = (kinds["dense"] + kinds["thin"]) / 400
+    assert abs(kinds["dense"] - kinds["thin"]) / 200 < 4 * np.sqrt(2 * p * (1 - p) / 200) + 1e-9
+
+
+def window_means(sim, windows, steps):
+    out = []
+    for _ in range(windows):
+        s0 = sim.stats.copy()
+        sim.advance(steps)
+        d = sim.stats - s0
+        out.append(d[1:] / d[0])
+    return np.array(out)
+
+
+def test_low_rate_steady_state_equals_dense():
+    """A whole low-rate run, mostly thinned, against pure dense stepping: the same steady
+    stress and plastic fraction within their statistical errors; no bound is ever wrong."""
+    res = {}
+    for name, run in (("dense", DENSE), ("auto", {})):
+        sim = Simulation(shear(3e-3, 16, seed=5, **run))
+        sim.advance(70000)
+        res[name] = window_means(sim, 80, 1000)
+        if name == "auto":
+            assert sim.path_steps["thinned"] > 0.3 * sim.state.step
+            assert sim.path_steps["dense"] > 0
+            assert sim._segment.violations == 0
+    for col in (1, 2):  # mean sigma_xy, plastic fraction
+        (m1, e1), (m2, e2) = batch_sem(res["auto"][:, col]), batch_sem(res["dense"][:, col])
+        assert abs(m1 - m2) < 4 * np.hypot(e1, e2), (col, m1, e1, m2, e2)
+
+
+def test_trajectory_does_not_depend_on_the_chunking():
+    """Segments live across calls: one call of N steps, or N steps in random pieces, give
+    the same trajectory bit for bit."""
+    base = flowing(rate=1e-3, steps=2000)
+    one, many = (fork(base, thinned_max_plastic=-1, event_driven=True) for _ in range(2))
+    one.advance(30000)
+    g = np.random.default_rng(7)
+    left = 30000
+    while left:
+        k = int(min(left, g.integers(1, 1500)))
+        many.advance(k)
+        left -= k
+    assert one.path_steps["thinned"] > 10000
+    np.testing.assert_array_equal(many.state.stress, one.state.stress)
+    np.testing.assert_array_equal(many.state.clock, one.state.clock)
+    np.testing.assert_array_equal(many.state.plastic, one.state.plastic)
+    np.testing.assert_array_equal(many.stats, one.stats)
+    assert many.state.strain == one.state.strain
+    assert many.pool.cursor[0] == one.pool.cursor[0]
