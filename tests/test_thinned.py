@@ -176,3 +176,29 @@ def test_trajectory_does_not_depend_on_the_chunking():
     np.testing.assert_array_equal(many.stats, one.stats)
     assert many.state.strain == one.state.strain
     assert many.pool.cursor[0] == one.pool.cursor[0]
+
+
+def test_replayed_switches_give_the_thinned_field():
+    """Independent check of the lazy field through segments that take switches on the way
+    (recovered blocks kept as frozen sources, yielded ones added): replay the thinned run's
+    sequence of plastic sets with plain explicit Euler steps and FFT convolutions; the
+    stresses agree to round-off."""
+    base = flowing(rate=1e-2, steps=3000, seed=2)
+    thin = Simulation(base.config.replace(loading={"shear_rate": 2e-3},
+                                          run={"thinned_max_plastic": 10**6}),
+                      state=base.state.copy())
+    stress = base.state.stress.copy()
+    sets = [thin.state.plastic.copy()]
+    for _ in range(4000):
+        thin.advance(1)  # one step per call: the segment carries on (see the chunking test)
+        sets.append(thin.state.plastic.copy())
+    counts = thin._segment.counters()
+    assert thin.path_steps["thinned"] == 4000
+    assert counts["incremental_switches"] >= 10 and counts["segments"] >= 3
+    assert any(not np.array_equal(a, b) for a, b in zip(sets[:-1], sets[1:], strict=True))
+    ext = np.array(thin.protocol.external_rate())[:, None, None]
+    prop = thin.propagator
+    dt = thin.dt
+    for plastic in sets[:-1]:
+        stress = stress + dt * (ext + prop.apply(stress * plastic))
+    np.testing.assert_allclose(thin.state.stress, stress, rtol=0, atol=1e-10)

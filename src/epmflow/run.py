@@ -212,7 +212,8 @@ class Simulation:
                 seg = self._segment_kernel()
                 strain[0] = st.strain
                 k, self.n_plastic = thinned_steps(
-                    left, sxx, sxy, plastic, inert, clock, self.n_plastic, *seg.args(), ext_xx,
+                    left, seg.n_max, sxx, sxy, plastic, inert, clock, self.n_plastic,
+                    *seg.args(), ext_xx,
                     ext_xy, dt, inv_tau, inv_mu, mat.sigma_y, mat.sigma_uy, mat.x_loc,
                     mat.x_res, pool.values, pool.cursor, pool.reserve, stats, self.yield_stats,
                     strain, imposed is not None, imposed if imposed is not None else 0.0)

@@ -86,16 +86,20 @@ from .dynamics import _FAST, _JIT, record_yield, vexp
 __all__ = ["Segment", "auto_thinned_max", "thinned_steps", "peek_segment", "DRIFT_TOL",
            "BUDGET_TIME", "BUDGET_FLOOR"]
 
-DRIFT_TOL = 0.02
+DRIFT_TOL = 0.005
 BUDGET_TIME = 1.0
 BUDGET_FLOOR = 0.05
 NEVER = 1 << 60  # a firing step that never comes
 MAX_CAP = 1024
+FROZEN_MAX = 2  # recovered sources a segment keeps before it is renewed
+CHUNK = 64  # blocks per chunk of the firing steps' running minima
 
 # ints: segment integers; flts: segment floats
-OPEN, STEP, HORIZON, NEXT, COUNT, VIOLATIONS, OPENS, FIRINGS = range(8)
-N_INTS = 8
-N_FLTS = 4  # lattice means of sigma_xx, sigma_xy: running, and at the segment's start
+OPEN, STEP, HORIZON, COUNT, LIVE, VIOLATIONS, OPENS, FIRINGS, INCREMENTAL = range(9)
+N_INTS = 9
+# flts: lattice means of sigma_xx, sigma_xy (running, and the drive-only reference), and the
+# next firing step (a float holding an integer; inf for none)
+N_FLTS = 5
 
 
 def auto_thinned_max(ly: int, lx: int) -> int:
@@ -112,35 +116,39 @@ def auto_thinned_max(ly: int, lx: int) -> int:
 class Segment:
     """The bookkeeping of a thinned segment (arrays used in place by the kernels).
 
-    ``cap`` is the largest number of plastic blocks a segment may hold (at most the lattice,
-    and at most ``MAX_CAP``: beyond a few dozen a dense step is cheaper anyway)."""
+    ``n_max`` is the most plastic blocks a segment follows (beyond, dense steps take over);
+    its list of sources (plastic blocks, and those that recovered during the segment, whose
+    accumulated source is frozen) holds up to ``4 n_max`` entries, at most ``MAX_CAP``."""
 
-    FIELDS = ("base", "sclock", "ref", "fire", "bound", "idx", "pst", "acc", "budget", "ints",
-              "flts")
+    FIELDS = ("base", "sclock", "ref", "fire", "bound", "sbar", "idx", "live", "pst", "acc",
+              "budget", "ints", "flts")  # cmin and gpp follow from them
 
-    def __init__(self, table, periodic: bool, ly: int, lx: int, cap: int):
+    def __init__(self, table, periodic: bool, ly: int, lx: int, n_max: int):
         n = ly * lx
         self.table = table
         self.periodic = periodic
         self.ly = ly
-        self.cap = int(min(cap, n, MAX_CAP))
+        self.n_max = int(min(n_max, n, MAX_CAP))
+        cap = max(1, min(4 * self.n_max, n, MAX_CAP))
         self.gnorm = _block_norms(table)
         self.colsum = _column_sums(table, periodic, ly)
         self.base = np.zeros((2, n))
         self.sclock = np.zeros(n)
         self.ref = np.zeros(n, dtype=np.int64)
-        self.fire = np.full(n, NEVER, dtype=np.int64)
+        self.fire = np.full(n, np.inf)
+        self.cmin = np.full((n + CHUNK - 1) // CHUNK, np.inf)
         self.bound = np.zeros(n)
-        self.idx = np.zeros(max(1, self.cap), dtype=np.int64)
-        self.pst = np.zeros((2, max(1, self.cap)))
-        self.acc = np.zeros((2, max(1, self.cap)))
-        self.budget = np.zeros(max(1, self.cap))
-        self.gpp = np.zeros((max(1, self.cap), max(1, self.cap), 4))
+        self.sbar = np.zeros(n)
+        self.idx = np.zeros(cap, dtype=np.int64)
+        self.live = np.zeros(cap, dtype=np.uint8)
+        self.pst = np.zeros((2, cap))
+        self.acc = np.zeros((2, cap))
+        self.budget = np.zeros(cap)
+        self.gpp = np.zeros((cap, cap, 4))
         self.ints = np.zeros(N_INTS, dtype=np.int64)
         self.flts = np.zeros(N_FLTS)
         self.cand = np.zeros(n, dtype=np.int64)
-        self.scratch = np.zeros(n)
-        self.work = np.zeros((2, max(1, self.cap)))
+        self.work = np.zeros((4, cap))
 
     @property
     def open(self) -> bool:
@@ -150,6 +158,12 @@ class Segment:
     def violations(self) -> int:
         """Evaluated rates found above their bound (0 unless the bound is wrong)."""
         return int(self.ints[VIOLATIONS])
+
+    def counters(self) -> dict[str, int]:
+        """Segments opened, firings of dominating clocks, switches taken without a new
+        segment."""
+        return {"segments": int(self.ints[OPENS]), "firings": int(self.ints[FIRINGS]),
+                "incremental_switches": int(self.ints[INCREMENTAL])}
 
     def get_state(self) -> dict[str, np.ndarray] | None:
         """The arrays to checkpoint (None when no segment is open)."""
@@ -162,13 +176,14 @@ class Segment:
             getattr(self, name)[...] = state[name]
         _pair_matrix(self.idx, int(self.ints[COUNT]), self.gpp, self.table, self.periodic,
                      self.ly)
+        _chunk_mins(self.fire, self.cmin)
 
     def args(self):
         """The arrays the kernels take, in their order."""
-        return (self.base, self.sclock, self.ref, self.fire, self.bound, self.idx, self.pst,
-                self.acc, self.budget, self.gpp, self.ints, self.flts, self.cand,
-                self.scratch, self.work, self.table, self.gnorm, self.colsum, self.periodic,
-                self.ly)
+        return (self.base, self.sclock, self.ref, self.fire, self.cmin, self.bound, self.sbar,
+                self.idx, self.live, self.pst, self.acc, self.budget, self.gpp, self.ints,
+                self.flts, self.cand, self.work, self.table, self.gnorm, self.colsum,
+                self.periodic, self.ly)
 
 
 def _block_norms(table: np.ndarray) -> np.ndarray:
@@ -236,160 +251,203 @@ def _add_columns(oxx, oxy, idx, axx, axy, count, table, periodic, ly):  # pragma
 
 
 @numba.njit(fastmath=_FAST, **_JIT)
-def _add_norms(out, idx, budget, count, gnorm, periodic, ly):  # pragma: no cover - compiled
-    """``out += sum_l ||G(., idx_l)|| a_l`` (flat)."""
+def _add_norms(out, k, a, gnorm, periodic, ly):  # pragma: no cover - compiled
+    """``out += ||G(., k)|| a`` (flat)."""
     lx = out.size // ly
-    for p in range(count):
-        k = idx[p]
-        jb = k // lx
-        ib = k - jb * lx
-        a = budget[p]
-        for j in range(ly):
-            t = (j - jb) % ly if periodic else j * ly + jb
-            row = gnorm[t]
-            base = j * lx
-            for i in range(ib, lx):
-                out[base + i] += row[i - ib] * a
-            for i in range(ib):
-                out[base + i] += row[i - ib + lx] * a
+    jb = k // lx
+    ib = k - jb * lx
+    for j in range(ly):
+        t = (j - jb) % ly if periodic else j * ly + jb
+        row = gnorm[t]
+        base = j * lx
+        for i in range(ib, lx):
+            out[base + i] += row[i - ib] * a
+        for i in range(ib):
+            out[base + i] += row[i - ib + lx] * a
 
 
 @numba.njit(inline="always", **_JIT)
 def _first_fire(clock, per_step):  # pragma: no cover - compiled
     """Steps after which a clock run down by ``per_step`` a step fires: the least ``q >= 0``
-    with ``(q + 1) per_step >= clock``."""
-    if per_step <= 0.0:
-        return NEVER
-    x = clock / per_step
-    if x >= 1e18:
-        return NEVER
-    return max(np.int64(0), np.int64(math.ceil(x)) - 1)
+    with ``(q + 1) per_step >= clock`` (a float holding an integer; inf for ``per_step = 0``).
+    """
+    return max(math.ceil(clock / per_step) - 1.0, 0.0) if per_step > 0.0 else np.inf
 
 
 @numba.njit(fastmath=_FAST, **_JIT)
-def _bound_pass(sxx, sxy, base, scratch, dxx, dxy):  # pragma: no cover - compiled
-    """Copy the stresses to ``base``; ``scratch <- max(|sigma|, |sigma + drift|)``."""
+def _bound_pass(sxx, sxy, base, sbar, dxx, dxy):  # pragma: no cover - compiled
+    """Copy the stresses to ``base``; ``sbar <- max(|sigma|, |sigma + drift|)``. Returns
+    the lattice sums of the two components."""
+    sum_xx = 0.0
+    sum_xy = 0.0
     for k in range(sxx.size):
         a = sxx[k]
         b = sxy[k]
         base[0, k] = a
         base[1, k] = b
-        s0 = math.sqrt(a * a + b * b)
+        sum_xx += a
+        sum_xy += b
+        s0 = a * a + b * b
         a += dxx
         b += dxy
-        s1 = math.sqrt(a * a + b * b)
-        scratch[k] = max(s0, s1)
+        sbar[k] = math.sqrt(max(s0, a * a + b * b))
+    return sum_xx, sum_xy
+
+
+@numba.njit(fastmath={"contract", "arcp", "nsz"}, **_JIT)
+def _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin, m, dto, sigma_y,
+                 sigma_uy, inv_x_loc):  # pragma: no cover - compiled
+    """New dominating hazards from the bound stresses ``sbar``, from step ``m`` on: every
+    elastic block's dominating clock is run down to step ``m`` with its old hazard and its
+    firing step recomputed with the new one. Returns the earliest firing step. Branch-free
+    (it vectorises); ``m = 0`` with zero hazards opens a segment."""
+    for k in range(sbar.size):
+        s = sbar[k]
+        live = (plastic[k] == 0) & (inert[k] == 0) & (s > sigma_uy)
+        c = max(sclock[k] - (m - ref[k]) * bound[k], 1e-300)
+        b = dto * vexp((s - sigma_y) * inv_x_loc) if live else 0.0
+        sclock[k] = c
+        ref[k] = m
+        bound[k] = b
+        f = m + max(math.ceil(c / b) - 1.0, 0.0) if live else np.inf
+        fire[k] = f
+    return _chunk_mins(fire, cmin)
+
+
+@numba.njit(fastmath={"contract", "arcp", "nsz", "nnan", "ninf"}, **_JIT)
+def _chunk_min(fire, lo, hi):  # pragma: no cover - compiled
+    v = np.inf
+    for k in range(lo, hi):
+        v = min(v, fire[k])
+    return v
 
 
 @numba.njit(**_JIT)
-def open_segment(sxx, sxy, plastic, inert, clock, base, sclock, ref, fire, bound, idx, pst,
-                 acc, budget, gpp, ints, flts, cand, scratch, work, table, gnorm, colsum,
-                 periodic, ly, ext_xx, ext_xy, dt, inv_tau, sigma_y, sigma_uy,
+def _chunk_mins(fire, cmin):  # pragma: no cover - compiled
+    """``cmin[c]``: the earliest firing step of chunk ``c`` (``CHUNK`` blocks); returns the
+    earliest of all."""
+    n = fire.size
+    nxt = np.inf
+    for c in range(cmin.size):
+        v = _chunk_min(fire, c * CHUNK, min(n, (c + 1) * CHUNK))
+        cmin[c] = v
+        nxt = min(nxt, v)
+    return nxt
+
+
+@numba.njit(**_JIT)
+def open_segment(n_max, sxx, sxy, plastic, inert, clock, base, sclock, ref, fire, cmin, bound, sbar,
+                 idx, live, pst, acc, budget, gpp, ints, flts, cand, work, table, gnorm,
+                 colsum, periodic, ly, ext_xx, ext_xy, dt, inv_tau, sigma_y, sigma_uy,
                  x_loc):  # pragma: no cover - compiled
     """Start a segment at the current state. Returns False (nothing done) if more than
-    ``cap`` blocks are plastic."""
+    ``n_max`` blocks are plastic."""
     n = sxx.size
-    cap = idx.size
     count = 0
     for k in range(n):
         if plastic[k]:
-            if count == cap:
+            if count == n_max:
                 return False
             idx[count] = k
             count += 1
+    ext = math.sqrt(ext_xx * ext_xx + ext_xy * ext_xy)
+    horizon = NEVER
+    dxx = 0.0
+    dxy = 0.0
+    if ext > 0.0:
+        horizon = max(np.int64(1), np.int64(min(1e15, DRIFT_TOL / (ext * dt))))
+        dxx = ext_xx * horizon * dt
+        dxy = ext_xy * horizon * dt
+    sum_xx, sum_xy = _bound_pass(sxx, sxy, base, sbar, dxx, dxy)
     for a in range(count):
         k = idx[a]
+        live[a] = 1
         pst[0, a] = sxx[k]
         pst[1, a] = sxy[k]
         acc[0, a] = 0.0
         acc[1, a] = 0.0
         budget[a] = (math.sqrt(sxx[k] ** 2 + sxy[k] ** 2) + BUDGET_FLOOR) * BUDGET_TIME * inv_tau
-    ext = math.sqrt(ext_xx * ext_xx + ext_xy * ext_xy)
-    horizon = NEVER
-    if ext > 0.0:
-        horizon = max(np.int64(1), np.int64(min(1e15, DRIFT_TOL / (ext * dt))))
-    dxx = 0.0
-    dxy = 0.0
-    if ext > 0.0:
-        dxx = ext_xx * horizon * dt
-        dxy = ext_xy * horizon * dt
-    _bound_pass(sxx, sxy, base, scratch, dxx, dxy)
-    _add_norms(scratch, idx, budget, count, gnorm, periodic, ly)
-    inv_x_loc = 1.0 / x_loc
-    dto = dt * inv_tau
-    nxt = NEVER
-    for k in range(n):
-        sclock[k] = clock[k]
-        ref[k] = 0
-        s = scratch[k]
-        if plastic[k] or inert[k] or s <= sigma_uy:
-            bound[k] = 0.0
-            fire[k] = NEVER
-        else:
-            b = dto * vexp((s - sigma_y) * inv_x_loc)
-            bound[k] = b
-            f = _first_fire(clock[k], b)
-            fire[k] = f
-            nxt = min(nxt, f)
+        _add_norms(sbar, k, budget[a], gnorm, periodic, ly)
+    sclock[:] = clock
+    bound[:] = 0.0
+    ref[:] = 0
+    nxt = _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin, 0, dt * inv_tau,
+                       sigma_y, sigma_uy, 1.0 / x_loc)
     _pair_matrix(idx, count, gpp, table, periodic, ly)
-    sum_xx = 0.0
-    sum_xy = 0.0
-    for k in range(n):
-        sum_xx += sxx[k]
-        sum_xy += sxy[k]
     flts[0] = flts[2] = sum_xx / n
     flts[1] = flts[3] = sum_xy / n
+    flts[4] = nxt
     ints[OPEN] = 1
     ints[OPENS] += 1
     ints[STEP] = 0
     ints[HORIZON] = horizon
-    ints[NEXT] = nxt
     ints[COUNT] = count
+    ints[LIVE] = count
     return True
 
 
-@numba.njit(**_JIT)
-def peek_segment(sxx, sxy, plastic, clock, base, sclock, ref, fire, bound, idx, pst, acc,
-                 budget, gpp, ints, flts, cand, scratch, work, table, gnorm, colsum, periodic,
-                 ly, ext_xx, ext_xy, dt):  # pragma: no cover - compiled
-    """Write the current state of an open segment into the state arrays (stresses of every
-    block, remaining clocks of the elastic ones); the segment itself is not changed."""
-    n = sxx.size
-    m = ints[STEP]
-    t = m * dt
-    for k in range(n):
+@numba.njit(fastmath=_FAST, **_JIT)
+def _drift_pass(sxx, sxy, base, ext_xx, ext_xy, t):  # pragma: no cover - compiled
+    for k in range(sxx.size):
         sxx[k] = base[0, k] + ext_xx * t
         sxy[k] = base[1, k] + ext_xy * t
+
+
+@numba.njit(fastmath=_FAST, **_JIT)
+def _clock_pass(clock, plastic, sclock, ref, bound, m):  # pragma: no cover - compiled
+    """Remaining clocks of the elastic blocks after ``m`` steps of the segment."""
+    for k in range(clock.size):
+        v = max(sclock[k] - (m - ref[k]) * bound[k], 1e-300)
+        clock[k] = v if plastic[k] == 0 else clock[k]
+
+
+@numba.njit(**_JIT)
+def peek_segment(sxx, sxy, plastic, clock, base, sclock, ref, fire, cmin, bound, sbar, idx, live,
+                 pst, acc, budget, gpp, ints, flts, cand, work, table, gnorm, colsum,
+                 periodic, ly, ext_xx, ext_xy, dt):  # pragma: no cover - compiled
+    """Write the current state of an open segment into the state arrays (stresses of every
+    block, remaining clocks of the elastic ones); the segment itself is not changed."""
+    m = ints[STEP]
+    _drift_pass(sxx, sxy, base, ext_xx, ext_xy, m * dt)
     count = ints[COUNT]
     _add_columns(sxx, sxy, idx, acc[0], acc[1], count, table, periodic, ly)
     for a in range(count):
-        k = idx[a]
-        sxx[k] = pst[0, a]
-        sxy[k] = pst[1, a]
-    for k in range(n):
-        if plastic[k] == 0:
-            b = bound[k]
-            if b > 0.0:
-                v = sclock[k] - (m - ref[k]) * b
-                clock[k] = v if v > 0.0 else 1e-300
-            else:
-                clock[k] = sclock[k]
+        if live[a]:
+            k = idx[a]
+            sxx[k] = pst[0, a]
+            sxy[k] = pst[1, a]
+    _clock_pass(clock, plastic, sclock, ref, bound, m)
 
 
-@numba.njit(**_JIT)
-def thinned_steps(max_steps, sxx, sxy, plastic, inert, clock, n_plastic, base, sclock, ref,
-                  fire, bound, idx, pst, acc, budget, gpp, ints, flts, cand, scratch, work,
-                  table, gnorm, colsum, periodic, ly, ext_xx, ext_xy, dt, inv_tau, inv_mu,
-                  sigma_y, sigma_uy, x_loc, x_res, pool, cursor, reserve, stats, yield_stats,
-                  strain, imposed, imposed_rate):  # pragma: no cover - compiled
+@numba.njit(inline="always", **_JIT)
+def _lazy_stress(k, t, base, idx, acc, count, table, periodic, ly, lx, ext_xx,
+                 ext_xy):  # pragma: no cover - compiled
+    """Stress of block ``k`` at segment time ``t`` from the linear formula."""
+    vxx = base[0, k] + ext_xx * t
+    vxy = base[1, k] + ext_xy * t
+    for a in range(count):
+        r, d = _tab_index(k, idx[a], lx, ly, periodic)
+        vxx += table[r, 0, d] * acc[0, a] + table[r, 1, d] * acc[1, a]
+        vxy += table[r, 2, d] * acc[0, a] + table[r, 3, d] * acc[1, a]
+    return vxx, vxy
+
+
+@numba.njit(fastmath=_FAST, **_JIT)
+def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, base, sclock,
+                  ref, fire, cmin, bound, sbar, idx, live, pst, acc, budget, gpp, ints, flts,
+                  cand,
+                  work, table, gnorm, colsum, periodic, ly, ext_xx, ext_xy, dt, inv_tau,
+                  inv_mu, sigma_y, sigma_uy, x_loc, x_res, pool, cursor, reserve, stats,
+                  yield_stats, strain, imposed, imposed_rate):  # pragma: no cover - compiled
     """Up to ``max_steps`` steps by thinned segments (flat state arrays, in place).
 
-    Stops early when more blocks are plastic than a segment holds (the segment is then
-    closed, for the dense path to take over) or when fewer than ``reserve`` pool values are
-    left (the segment stays open). ``stats``, ``yield_stats`` and ``strain`` (1,) accumulate
-    as in :func:`epmflow.dynamics.euler_update`. Returns ``(steps, n_plastic)``."""
+    Stops early when more than ``n_max`` blocks are plastic (the segment is then closed, for
+    the dense path to take over) or when fewer than ``reserve`` pool values are left (the
+    segment stays open). ``stats``, ``yield_stats`` and ``strain`` (1,) accumulate as in
+    :func:`epmflow.dynamics.euler_update`. Returns ``(steps, n_plastic)``."""
     n = sxx.size
     lx = n // ly
+    cap = idx.size
     inv_n = 1.0 / n
     inv_x_loc = 1.0 / x_loc
     inv_x_res = 1.0 / x_res
@@ -397,31 +455,35 @@ def thinned_steps(max_steps, sxx, sxy, plastic, inert, clock, n_plastic, base, s
     done = 0
     while done < max_steps:
         if ints[OPEN] == 0:
-            if not open_segment(sxx, sxy, plastic, inert, clock, base, sclock, ref, fire,
-                                bound, idx, pst, acc, budget, gpp, ints, flts, cand, scratch,
-                                work, table, gnorm, colsum, periodic, ly, ext_xx, ext_xy, dt,
-                                inv_tau, sigma_y, sigma_uy, x_loc):
+            if not open_segment(n_max, sxx, sxy, plastic, inert, clock, base, sclock, ref,
+                                fire, cmin, bound, sbar, idx, live, pst, acc, budget, gpp,
+                                ints,
+                                flts, cand, work, table, gnorm, colsum, periodic, ly, ext_xx,
+                                ext_xy, dt, inv_tau, sigma_y, sigma_uy, x_loc):
                 break
         if pool.size - cursor[0] < reserve:
             break
         m = ints[STEP]
         count = ints[COUNT]
-        # the bound holds for step m only inside the horizon and the budgets
-        ok = m < ints[HORIZON]
-        for a in range(count):
-            if math.sqrt(acc[0, a] ** 2 + acc[1, a] ** 2) > budget[a]:
+        horizon = ints[HORIZON]
+        # the bound holds for step m only inside the horizon and the live budgets
+        ok = m < horizon
+        for a in range(count):  # (frozen sources too: their last step may have overrun)
+            if acc[0, a] * acc[0, a] + acc[1, a] * acc[1, a] > budget[a] * budget[a]:
                 ok = False
         if not ok:
-            peek_segment(sxx, sxy, plastic, clock, base, sclock, ref, fire, bound, idx, pst,
-                         acc, budget, gpp, ints, flts, cand, scratch, work, table, gnorm,
+            peek_segment(sxx, sxy, plastic, clock, base, sclock, ref, fire, cmin, bound, sbar, idx,
+                         live, pst, acc, budget, gpp, ints, flts, cand, work, table, gnorm,
                          colsum, periodic, ly, ext_xx, ext_xy, dt)
             ints[OPEN] = 0
             continue
-        nxt = ints[NEXT]
-        if count == 0 and nxt > m:
-            # nothing plastic, no firing before step nxt: the drive alone
-            # (step by step, so that the sums do not depend on where calls end)
-            k = min(min(nxt, ints[HORIZON]) - m, max_steps - done)
+        nxt = flts[4]
+        n_live = ints[LIVE]
+        if n_live == 0 and nxt > m:
+            # nothing plastic, no firing before step nxt: the drive alone (step by step, so
+            # that the sums do not depend on where calls end)
+            k = min(min(nxt, horizon) - m, max_steps - done)
+            k = np.int64(k)
             for q in range(m + 1, m + k + 1):
                 stats[0] += 1.0
                 stats[1] += flts[2] + q * dt * ext_xx
@@ -436,20 +498,18 @@ def thinned_steps(max_steps, sxx, sxy, plastic, inert, clock, n_plastic, base, s
         t_m = m * dt
         nc = 0
         if nxt == m:
-            for k in range(n):
-                if fire[k] == m:
-                    cand[nc] = k
-                    nc += 1
+            for ci in range(cmin.size):
+                if cmin[ci] == m:
+                    for k in range(ci * CHUNK, min(n, (ci + 1) * CHUNK)):
+                        if fire[k] == m:
+                            cand[nc] = k
+                            nc += 1
         c = cursor[0]
-        switches = 0
+        yields = 0
         for q in range(nc):
             k = cand[q]
-            vxx = base[0, k] + ext_xx * t_m
-            vxy = base[1, k] + ext_xy * t_m
-            for a in range(count):
-                t, d = _tab_index(k, idx[a], lx, ly, periodic)
-                vxx += table[t, 0, d] * acc[0, a] + table[t, 1, d] * acc[1, a]
-                vxy += table[t, 2, d] * acc[0, a] + table[t, 3, d] * acc[1, a]
+            vxx, vxy = _lazy_stress(k, t_m, base, idx, acc, count, table, periodic, ly, lx,
+                                    ext_xx, ext_xy)
             norm = math.sqrt(vxx * vxx + vxy * vxy)
             b = bound[k]
             e_accept = pool[c]
@@ -465,85 +525,170 @@ def thinned_steps(max_steps, sxx, sxy, plastic, inert, clock, n_plastic, base, s
             sclock[k] = fresh
             ref[k] = m + 1
             if accept:
-                fire[k] = NEVER
-                switches += 1
+                fire[k] = np.inf
+                yields += 1
             else:
                 fire[k] = m + 1 + _first_fire(fresh, b)
                 cand[q] = -1
         cursor[0] = c
         if nc:
             ints[FIRINGS] += nc
-            nxt = NEVER
-            for k in range(n):
-                nxt = min(nxt, fire[k])
-            ints[NEXT] = nxt
+            nxt = np.inf
+            for ci in range(cmin.size):
+                if cmin[ci] == m:
+                    cmin[ci] = _chunk_min(fire, ci * CHUNK, min(n, (ci + 1) * CHUNK))
+                nxt = min(nxt, cmin[ci])
+            flts[4] = nxt
         # recoveries, with the rates at the start of the step
+        recoveries = 0
         for a in range(count):
-            k = idx[a]
-            norm = math.sqrt(pst[0, a] ** 2 + pst[1, a] ** 2)
-            v = clock[k] - vexp((sigma_uy - norm) * inv_x_res) * dto
-            clock[k] = v
-            if v <= 0.0:
-                switches += 1
+            if live[a]:
+                k = idx[a]
+                norm = math.sqrt(pst[0, a] ** 2 + pst[1, a] ** 2)
+                v = clock[k] - vexp((sigma_uy - norm) * inv_x_res) * dto
+                clock[k] = v
+                recoveries += v <= 0.0
         # explicit Euler for the plastic blocks; accumulated sources; lattice means
+        for a in range(count):
+            work[2, a] = pst[0, a] * inv_tau if live[a] else 0.0
+            work[3, a] = pst[1, a] * inv_tau if live[a] else 0.0
         for a in range(count):
             rx = 0.0
             ry = 0.0
             for b in range(count):
-                sx = pst[0, b] * inv_tau
-                sy = pst[1, b] * inv_tau
-                rx += gpp[a, b, 0] * sx + gpp[a, b, 1] * sy
-                ry += gpp[a, b, 2] * sx + gpp[a, b, 3] * sy
+                rx += gpp[a, b, 0] * work[2, b] + gpp[a, b, 1] * work[3, b]
+                ry += gpp[a, b, 2] * work[2, b] + gpp[a, b, 3] * work[3, b]
             work[0, a] = rx
             work[1, a] = ry
         pl_xy = 0.0
         dmx = 0.0
         dmy = 0.0
         for a in range(count):
-            sx = pst[0, a] * inv_tau
-            sy = pst[1, a] * inv_tau
-            pl_xy += pst[1, a]
-            r = 0 if periodic else idx[a] // lx
-            dmx += colsum[r, 0] * sx + colsum[r, 1] * sy
-            dmy += colsum[r, 2] * sx + colsum[r, 3] * sy
-            acc[0, a] += dt * sx
-            acc[1, a] += dt * sy
-            pst[0, a] += dt * (ext_xx + work[0, a])
-            pst[1, a] += dt * (ext_xy + work[1, a])
-        if count:
+            if live[a]:
+                sx = work[2, a]
+                sy = work[3, a]
+                pl_xy += pst[1, a]
+                r = 0 if periodic else idx[a] // lx
+                dmx += colsum[r, 0] * sx + colsum[r, 1] * sy
+                dmy += colsum[r, 2] * sx + colsum[r, 3] * sy
+                acc[0, a] += dt * sx
+                acc[1, a] += dt * sy
+                pst[0, a] += dt * (ext_xx + work[0, a])
+                pst[1, a] += dt * (ext_xy + work[1, a])
+        if n_live:
             flts[0] += dt * (ext_xx + dmx * inv_n)
             flts[1] += dt * (ext_xy + dmy * inv_n)
         else:  # the same expression as in the skip above
             flts[0] = flts[2] + (m + 1) * dt * ext_xx
             flts[1] = flts[3] + (m + 1) * dt * ext_xy
-        ints[STEP] = m + 1
+        m1 = m + 1
+        ints[STEP] = m1
         pl_rate = pl_xy * inv_n * inv_tau * inv_mu
         stats[0] += 1.0
         stats[1] += flts[0]
         stats[2] += flts[1]
         stats[4] += pl_rate
-        if switches:
-            # end of the segment: the field at the end of the step, then the switches
-            peek_segment(sxx, sxy, plastic, clock, base, sclock, ref, fire, bound, idx, pst,
-                         acc, budget, gpp, ints, flts, cand, scratch, work, table, gnorm,
-                         colsum, periodic, ly, ext_xx, ext_xy, dt)
-            ints[OPEN] = 0
-            for q in range(nc):
-                k = cand[q]
-                if k >= 0:
-                    plastic[k] = 1
-                    clock[k] = sclock[k]
-                    n_plastic += 1
-                    record_yield(yield_stats, k // lx, sxx[k], sxy[k])
-            c = cursor[0]
-            for a in range(count):
-                k = idx[a]
-                if clock[k] <= 0.0:
-                    plastic[k] = 0
-                    clock[k] = pool[c]
-                    c += 1
-                    n_plastic -= 1
-            cursor[0] = c
+        if recoveries or yields:
+            n_after = n_plastic + yields - recoveries
+            frozen = count - n_live + recoveries
+            if count + yields > cap or n_after > n_max or frozen > FROZEN_MAX:
+                # end of the segment: the field at the end of the step, then the switches
+                peek_segment(sxx, sxy, plastic, clock, base, sclock, ref, fire, cmin, bound, sbar,
+                             idx, live, pst, acc, budget, gpp, ints, flts, cand, work, table,
+                             gnorm, colsum, periodic, ly, ext_xx, ext_xy, dt)
+                ints[OPEN] = 0
+                for q in range(nc):
+                    k = cand[q]
+                    if k >= 0:
+                        plastic[k] = 1
+                        clock[k] = sclock[k]
+                        record_yield(yield_stats, k // lx, sxx[k], sxy[k])
+                c = cursor[0]
+                for a in range(count):
+                    k = idx[a]
+                    if live[a] and clock[k] <= 0.0:
+                        plastic[k] = 0
+                        clock[k] = pool[c]
+                        c += 1
+                cursor[0] = c
+            else:
+                # the segment goes on: recovered blocks keep their (frozen) sources and get
+                # a bound as elastic blocks; yielded blocks join as new sources, which raises
+                # every elastic block's bound
+                ints[INCREMENTAL] += recoveries + yields
+                c = cursor[0]
+                rest = (horizon - m1) * dt
+                for a in range(count):
+                    k = idx[a]
+                    if live[a] and clock[k] <= 0.0:
+                        live[a] = 0
+                        plastic[k] = 0
+                        clock[k] = pool[c]
+                        c += 1
+                        ax = pst[0, a]
+                        ay = pst[1, a]
+                        s_now = math.sqrt(ax * ax + ay * ay)
+                        s_end = math.sqrt((ax + ext_xx * rest) ** 2 + (ay + ext_xy * rest) ** 2)
+                        s = max(s_now, s_end)
+                        for b in range(count):
+                            if live[b]:
+                                r, d = _tab_index(k, idx[b], lx, ly, periodic)
+                                s += gnorm[r, d] * (budget[b] + math.sqrt(
+                                    acc[0, b] ** 2 + acc[1, b] ** 2))
+                        sbar[k] = s
+                        sclock[k] = clock[k]
+                        ref[k] = m1
+                        bound[k] = 0.0
+                cursor[0] = c
+                for q in range(nc):
+                    k = cand[q]
+                    if k >= 0:
+                        vxx, vxy = _lazy_stress(k, m1 * dt, base, idx, acc, count, table,
+                                                periodic, ly, lx, ext_xx, ext_xy)
+                        a = count
+                        count += 1
+                        idx[a] = k
+                        live[a] = 1
+                        pst[0, a] = vxx
+                        pst[1, a] = vxy
+                        acc[0, a] = 0.0
+                        acc[1, a] = 0.0
+                        budget[a] = ((math.sqrt(vxx * vxx + vxy * vxy) + BUDGET_FLOOR)
+                                     * BUDGET_TIME * inv_tau)
+                        for b in range(count):
+                            r, d = _tab_index(k, idx[b], lx, ly, periodic)
+                            r2, d2 = _tab_index(idx[b], k, lx, ly, periodic)
+                            for e in range(4):
+                                gpp[a, b, e] = table[r, e, d]
+                                gpp[b, a, e] = table[r2, e, d2]
+                        plastic[k] = 1
+                        clock[k] = sclock[k]
+                        record_yield(yield_stats, k // lx, vxx, vxy)
+                        _add_norms(sbar, k, budget[a], gnorm, periodic, ly)
+                ints[COUNT] = count
+                ints[LIVE] = n_after
+                if n_after == 0:  # the drive alone from here: the reference for the means
+                    flts[2] = flts[0] - m1 * dt * ext_xx
+                    flts[3] = flts[1] - m1 * dt * ext_xy
+                if yields:
+                    flts[4] = _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin,
+                                           m1, dto, sigma_y, sigma_uy, inv_x_loc)
+                else:
+                    nxt = flts[4]
+                    for a in range(count):
+                        k = idx[a]
+                        if plastic[k] == 0 and ref[k] == m1 and bound[k] == 0.0:
+                            s = sbar[k]
+                            if s > sigma_uy and inert[k] == 0:
+                                b = dto * vexp((s - sigma_y) * inv_x_loc)
+                                bound[k] = b
+                                fire[k] = m1 + _first_fire(sclock[k], b)
+                                cmin[k // CHUNK] = min(cmin[k // CHUNK], fire[k])
+                                nxt = min(nxt, fire[k])
+                            else:
+                                fire[k] = np.inf
+                    flts[4] = nxt
+            n_plastic = n_after
         stats[3] += n_plastic * inv_n
         strain[0] += dt * (imposed_rate if imposed else pl_rate)
         done += 1
