@@ -1,10 +1,12 @@
-"""Sparse steps + event-driven jumps against the dense path, on the same machine, same run.
+"""Thinned steps, sparse steps and jumps against the dense path, same machine, same run.
 
 Part A (the flow curve of the paper's parameters): 32 x 32, refine 2, rates 1e-4 ... 1, one
 seed, strain 6 per rate (transient 2), each rate run twice from the same seed: dense only
-(``sparse_max_plastic = 0``, ``event_driven = false``) and the automatic choice. Prints wall
-times, speed-ups, and both steady stresses with their standard errors (they must agree within
-error; the trajectories differ because jumps integrate the rate exactly).
+(``thinned_max_plastic = 0``, ``sparse_max_plastic = 0``, ``event_driven = false``) and the
+automatic choice (thinned segments while few blocks are plastic, see ``epmflow.thinned``).
+Every kernel is loaded once before the timing. Prints wall times, speed-ups, and both steady
+stresses with their standard errors (they must agree within error; the trajectories differ,
+thinning gives the same law, not the same path).
 
 Part B (a channel in the plug regime): width 24, sigma_w = 0.36, lx = 128, from a state
 flowed for 100 tau, 100 tau more with the dense and with the automatic path.
@@ -24,13 +26,13 @@ from epmflow.analysis.flowcurve import steady_state_stats
 from epmflow.run import Simulation
 
 DENSE = {"sparse_max_plastic": 0, "event_driven": False, "thinned_max_plastic": 0}
-AUTO = {"sparse_max_plastic": -1, "event_driven": True}
+AUTO = {"sparse_max_plastic": -1, "event_driven": True, "thinned_max_plastic": -1}
 
 
-def flow_curve_point(rate: float, stepping: dict):
+def flow_curve_point(rate: float, stepping: dict, strain: float = 6.0):
     cfg = epmflow.default_config().replace(
         lattice={"lx": 32, "ly": 32},
-        flowcurve={"strain_total": 6.0, "strain_transient": 2.0, "min_duration": 0.0})
+        flowcurve={"strain_total": strain, "strain_transient": strain / 3, "min_duration": 0.0})
     from epmflow.analysis.flowcurve import flow_curve_configs
 
     (one,) = flow_curve_configs(cfg, [rate], 1)
@@ -38,11 +40,18 @@ def flow_curve_point(rate: float, stepping: dict):
     t0 = time.perf_counter()
     ds = epmflow.simulate(one)
     wall = time.perf_counter() - t0
-    st = steady_state_stats(ds, 2.0)
+    st = steady_state_stats(ds, strain / 3)
     return wall, st["stress"], st["stress_sem"]
 
 
+def warm_up():
+    """Load (or compile, after an edit) every kernel before anything is timed."""
+    for stepping in (DENSE, AUTO):
+        flow_curve_point(3e-3, stepping, strain=0.3)
+
+
 def part_a(rates):
+    warm_up()
     print("# A: flow curve 32 x 32, strain 6 per rate, one seed")
     print(f"{'rate':>8} {'dense s':>9} {'auto s':>9} {'speed-up':>9} "
           f"{'stress dense':>16} {'stress auto':>16}")

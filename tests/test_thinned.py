@@ -144,16 +144,16 @@ def test_low_rate_steady_state_equals_dense():
     """A whole low-rate run, mostly thinned, against pure dense stepping: the same steady
     stress and plastic fraction within their statistical errors; no bound is ever wrong."""
     res = {}
-    for name, run in (("dense", DENSE), ("auto", {})):
+    for name, run in (("dense", DENSE), ("mixed", {"thinned_max_plastic": 8})):
         sim = Simulation(shear(3e-3, 16, seed=5, **run))
         sim.advance(70000)
         res[name] = window_means(sim, 80, 1000)
-        if name == "auto":
+        if name == "mixed":  # thinned, with dense stretches when more than 8 are plastic
             assert sim.path_steps["thinned"] > 0.3 * sim.state.step
             assert sim.path_steps["dense"] > 0
             assert sim._segment.violations == 0
     for col in (1, 2):  # mean sigma_xy, plastic fraction
-        (m1, e1), (m2, e2) = batch_sem(res["auto"][:, col]), batch_sem(res["dense"][:, col])
+        (m1, e1), (m2, e2) = batch_sem(res["mixed"][:, col]), batch_sem(res["dense"][:, col])
         assert abs(m1 - m2) < 4 * np.hypot(e1, e2), (col, m1, e1, m2, e2)
 
 

@@ -89,7 +89,8 @@ __all__ = ["Segment", "auto_thinned_max", "thinned_steps", "peek_segment", "DRIF
 DRIFT_TOL = 0.005
 BUDGET_TIME = 1.0
 BUDGET_FLOOR = 0.05
-NEVER = 1 << 60  # a firing step that never comes
+NEVER = 1 << 60  # a horizon that never comes
+LATER = 1e300  # a firing step that never comes (finite: the minima are taken with fastmath)
 MAX_CAP = 1024
 FROZEN_MAX = 2  # recovered sources a segment keeps before it is renewed
 CHUNK = 64  # blocks per chunk of the firing steps' running minima
@@ -105,12 +106,14 @@ N_FLTS = 5
 def auto_thinned_max(ly: int, lx: int) -> int:
     """Plastic blocks up to which thinned segments are used (``run.thinned_max_plastic = -1``).
 
-    Measured on the reference machine (``benchmarks/bench_thinned.py``): a thinned step costs
-    ~ ``n_p^2`` ns, and each switch ends a segment at ~ ``N n_p`` ns, against a dense step of
-    ~3 us + FFTs. Deterministic in the lattice size, so that a configuration always takes the
-    same path."""
+    Measured on the reference machine (``benchmarks/bench_sparse.py``, 32 x 32): a thinned
+    step with ``n_p`` plastic blocks costs ~6 us at ``n_p = 21`` and ~30 us at ``n_p = 49``,
+    a dense step ~12 us. Beyond a few plastic blocks the cost is dominated by the renewals of
+    segments, ``~ N n_p`` each at a rate ``~ n_p``, against the dense ``~ N log N``: the
+    crossover grows like ``sqrt(log N)``, ``9.5 sqrt(log2 N)`` (30 at 32 x 32). Deterministic in
+    the lattice size, so that a configuration always takes the same path."""
     n = ly * lx
-    return int(min(64, max(4, 2 * math.sqrt(max(1.0, math.log2(n))) * 2)))
+    return int(min(128, max(4, 9.5 * math.sqrt(math.log2(max(n, 2))))))
 
 
 class Segment:
@@ -135,8 +138,8 @@ class Segment:
         self.base = np.zeros((2, n))
         self.sclock = np.zeros(n)
         self.ref = np.zeros(n, dtype=np.int64)
-        self.fire = np.full(n, np.inf)
-        self.cmin = np.full((n + CHUNK - 1) // CHUNK, np.inf)
+        self.fire = np.full(n, LATER)
+        self.cmin = np.full((n + CHUNK - 1) // CHUNK, LATER)
         self.bound = np.zeros(n)
         self.sbar = np.zeros(n)
         self.idx = np.zeros(cap, dtype=np.int64)
@@ -144,7 +147,7 @@ class Segment:
         self.pst = np.zeros((2, cap))
         self.acc = np.zeros((2, cap))
         self.budget = np.zeros(cap)
-        self.gpp = np.zeros((cap, cap, 4))
+        self.gpp = np.zeros((4, cap, cap))
         self.ints = np.zeros(N_INTS, dtype=np.int64)
         self.flts = np.zeros(N_FLTS)
         self.cand = np.zeros(n, dtype=np.int64)
@@ -223,7 +226,7 @@ def _pair_matrix(idx, count, gpp, table, periodic, ly):  # pragma: no cover - co
         for b in range(count):
             t, d = _tab_index(idx[a], idx[b], lx, ly, periodic)
             for c in range(4):
-                gpp[a, b, c] = table[t, c, d]
+                gpp[c, a, b] = table[t, c, d]
 
 
 @numba.njit(fastmath=_FAST, **_JIT)
@@ -271,7 +274,9 @@ def _first_fire(clock, per_step):  # pragma: no cover - compiled
     """Steps after which a clock run down by ``per_step`` a step fires: the least ``q >= 0``
     with ``(q + 1) per_step >= clock`` (a float holding an integer; inf for ``per_step = 0``).
     """
-    return max(math.ceil(clock / per_step) - 1.0, 0.0) if per_step > 0.0 else np.inf
+    if per_step <= 0.0:
+        return LATER
+    return min(max(math.ceil(clock / per_step) - 1.0, 0.0), LATER)
 
 
 @numba.njit(fastmath=_FAST, **_JIT)
@@ -295,30 +300,31 @@ def _bound_pass(sxx, sxy, base, sbar, dxx, dxy):  # pragma: no cover - compiled
 
 
 @numba.njit(fastmath={"contract", "arcp", "nsz"}, **_JIT)
-def _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin, m, dto, sigma_y,
-                 sigma_uy, inv_x_loc):  # pragma: no cover - compiled
-    """New dominating hazards from the bound stresses ``sbar``, from step ``m`` on: every
-    elastic block's dominating clock is run down to step ``m`` with its old hazard and its
-    firing step recomputed with the new one. Returns the earliest firing step. Branch-free
-    (it vectorises); ``m = 0`` with zero hazards opens a segment."""
+def _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin, m, m_new, dto,
+                 sigma_y, sigma_uy, inv_x_loc):  # pragma: no cover - compiled
+    """New dominating hazards from the bound stresses ``sbar``: every elastic block's
+    dominating clock is run down to step ``m`` with its old hazard, and its firing step
+    recomputed with the new one, counting steps from ``m_new`` on (``m_new = 0``: a renewed
+    segment). Returns the earliest firing step. Branch-free, so that it vectorises."""
     for k in range(sbar.size):
         s = sbar[k]
         live = (plastic[k] == 0) & (inert[k] == 0) & (s > sigma_uy)
         c = max(sclock[k] - (m - ref[k]) * bound[k], 1e-300)
         b = dto * vexp((s - sigma_y) * inv_x_loc) if live else 0.0
         sclock[k] = c
-        ref[k] = m
+        ref[k] = m_new
         bound[k] = b
-        f = m + max(math.ceil(c / b) - 1.0, 0.0) if live else np.inf
+        f = min(m_new + max(math.ceil(c / b) - 1.0, 0.0), LATER) if live else LATER
         fire[k] = f
     return _chunk_mins(fire, cmin)
 
 
-@numba.njit(fastmath={"contract", "arcp", "nsz", "nnan", "ninf"}, **_JIT)
+@numba.njit(fastmath={"contract", "arcp", "nsz", "nnan", "ninf", "reassoc"}, **_JIT)
 def _chunk_min(fire, lo, hi):  # pragma: no cover - compiled
-    v = np.inf
+    v = LATER
     for k in range(lo, hi):
-        v = min(v, fire[k])
+        x = fire[k]
+        v = x if x < v else v
     return v
 
 
@@ -327,12 +333,91 @@ def _chunk_mins(fire, cmin):  # pragma: no cover - compiled
     """``cmin[c]``: the earliest firing step of chunk ``c`` (``CHUNK`` blocks); returns the
     earliest of all."""
     n = fire.size
-    nxt = np.inf
+    nxt = LATER
     for c in range(cmin.size):
         v = _chunk_min(fire, c * CHUNK, min(n, (c + 1) * CHUNK))
         cmin[c] = v
         nxt = min(nxt, v)
     return nxt
+
+
+@numba.njit(inline="always", **_JIT)
+def _horizon(ext_xx, ext_xy, dt):  # pragma: no cover - compiled
+    """Steps in a segment (the drive's share of the bound below ``DRIFT_TOL``) and the
+    drive's stress change over them."""
+    ext = math.sqrt(ext_xx * ext_xx + ext_xy * ext_xy)
+    if ext == 0.0:
+        return NEVER, 0.0, 0.0
+    horizon = max(np.int64(1), np.int64(min(1e15, DRIFT_TOL / (ext * dt))))
+    return horizon, ext_xx * horizon * dt, ext_xy * horizon * dt
+
+
+@numba.njit(fastmath=_FAST, **_JIT)
+def _shift_pass(base, dxx, dxy):  # pragma: no cover - compiled
+    for k in range(base.shape[1]):
+        base[0, k] += dxx
+        base[1, k] += dxy
+
+
+@numba.njit(fastmath=_FAST, **_JIT)
+def _renew_bound_pass(base, sbar, dxx, dxy):  # pragma: no cover - compiled
+    """``sbar <- max(|base|, |base + drift|)``; returns the sums of the two components."""
+    sum_xx = 0.0
+    sum_xy = 0.0
+    for k in range(sbar.size):
+        a = base[0, k]
+        b = base[1, k]
+        sum_xx += a
+        sum_xy += b
+        s0 = a * a + b * b
+        a += dxx
+        b += dxy
+        sbar[k] = math.sqrt(max(s0, a * a + b * b))
+    return sum_xx, sum_xy
+
+
+@numba.njit(**_JIT)
+def renew_segment(plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, idx, live, pst,
+                  acc, budget, gpp, ints, flts, table, gnorm, periodic, ly, ext_xx, ext_xy, dt,
+                  inv_tau, sigma_y, sigma_uy, x_loc):  # pragma: no cover - compiled
+    """Start a new segment where the open one stands (same law, fresh bounds), without
+    going through the state arrays: the start stresses become the current field, the
+    frozen sources are dropped, the live ones start again from zero, the dominating clocks
+    are run down and re-bounded."""
+    m = ints[STEP]
+    count = ints[COUNT]
+    _shift_pass(base, ext_xx * m * dt, ext_xy * m * dt)
+    _add_columns(base[0], base[1], idx, acc[0], acc[1], count, table, periodic, ly)
+    new = 0
+    for a in range(count):
+        if live[a]:
+            k = idx[a]
+            base[0, k] = pst[0, a]
+            base[1, k] = pst[1, a]
+            idx[new] = k
+            pst[0, new] = pst[0, a]
+            pst[1, new] = pst[1, a]
+            live[new] = 1
+            new += 1
+    horizon, dxx, dxy = _horizon(ext_xx, ext_xy, dt)
+    sum_xx, sum_xy = _renew_bound_pass(base, sbar, dxx, dxy)
+    for a in range(new):
+        acc[0, a] = 0.0
+        acc[1, a] = 0.0
+        norm = math.sqrt(pst[0, a] ** 2 + pst[1, a] ** 2)
+        budget[a] = (norm + BUDGET_FLOOR) * BUDGET_TIME * inv_tau
+        _add_norms(sbar, idx[a], budget[a], gnorm, periodic, ly)
+    n = sbar.size
+    flts[4] = _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin, m, 0,
+                           dt * inv_tau, sigma_y, sigma_uy, 1.0 / x_loc)
+    _pair_matrix(idx, new, gpp, table, periodic, ly)
+    flts[0] = flts[2] = sum_xx / n
+    flts[1] = flts[3] = sum_xy / n
+    ints[OPENS] += 1
+    ints[STEP] = 0
+    ints[HORIZON] = horizon
+    ints[COUNT] = new
+    ints[LIVE] = new
 
 
 @numba.njit(**_JIT)
@@ -350,14 +435,7 @@ def open_segment(n_max, sxx, sxy, plastic, inert, clock, base, sclock, ref, fire
                 return False
             idx[count] = k
             count += 1
-    ext = math.sqrt(ext_xx * ext_xx + ext_xy * ext_xy)
-    horizon = NEVER
-    dxx = 0.0
-    dxy = 0.0
-    if ext > 0.0:
-        horizon = max(np.int64(1), np.int64(min(1e15, DRIFT_TOL / (ext * dt))))
-        dxx = ext_xx * horizon * dt
-        dxy = ext_xy * horizon * dt
+    horizon, dxx, dxy = _horizon(ext_xx, ext_xy, dt)
     sum_xx, sum_xy = _bound_pass(sxx, sxy, base, sbar, dxx, dxy)
     for a in range(count):
         k = idx[a]
@@ -371,7 +449,7 @@ def open_segment(n_max, sxx, sxy, plastic, inert, clock, base, sclock, ref, fire
     sclock[:] = clock
     bound[:] = 0.0
     ref[:] = 0
-    nxt = _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin, 0, dt * inv_tau,
+    nxt = _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin, 0, 0, dt * inv_tau,
                        sigma_y, sigma_uy, 1.0 / x_loc)
     _pair_matrix(idx, count, gpp, table, periodic, ly)
     flts[0] = flts[2] = sum_xx / n
@@ -472,10 +550,9 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
             if acc[0, a] * acc[0, a] + acc[1, a] * acc[1, a] > budget[a] * budget[a]:
                 ok = False
         if not ok:
-            peek_segment(sxx, sxy, plastic, clock, base, sclock, ref, fire, cmin, bound, sbar, idx,
-                         live, pst, acc, budget, gpp, ints, flts, cand, work, table, gnorm,
-                         colsum, periodic, ly, ext_xx, ext_xy, dt)
-            ints[OPEN] = 0
+            renew_segment(plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, idx, live,
+                          pst, acc, budget, gpp, ints, flts, table, gnorm, periodic, ly, ext_xx,
+                          ext_xy, dt, inv_tau, sigma_y, sigma_uy, x_loc)
             continue
         nxt = flts[4]
         n_live = ints[LIVE]
@@ -525,7 +602,7 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
             sclock[k] = fresh
             ref[k] = m + 1
             if accept:
-                fire[k] = np.inf
+                fire[k] = LATER
                 yields += 1
             else:
                 fire[k] = m + 1 + _first_fire(fresh, b)
@@ -533,7 +610,7 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
         cursor[0] = c
         if nc:
             ints[FIRINGS] += nc
-            nxt = np.inf
+            nxt = LATER
             for ci in range(cmin.size):
                 if cmin[ci] == m:
                     cmin[ci] = _chunk_min(fire, ci * CHUNK, min(n, (ci + 1) * CHUNK))
@@ -556,8 +633,8 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
             rx = 0.0
             ry = 0.0
             for b in range(count):
-                rx += gpp[a, b, 0] * work[2, b] + gpp[a, b, 1] * work[3, b]
-                ry += gpp[a, b, 2] * work[2, b] + gpp[a, b, 3] * work[3, b]
+                rx += gpp[0, a, b] * work[2, b] + gpp[1, a, b] * work[3, b]
+                ry += gpp[2, a, b] * work[2, b] + gpp[3, a, b] * work[3, b]
             work[0, a] = rx
             work[1, a] = ry
         pl_xy = 0.0
@@ -590,8 +667,7 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
         stats[4] += pl_rate
         if recoveries or yields:
             n_after = n_plastic + yields - recoveries
-            frozen = count - n_live + recoveries
-            if count + yields > cap or n_after > n_max or frozen > FROZEN_MAX:
+            if count + yields > cap or n_after > n_max:
                 # end of the segment: the field at the end of the step, then the switches
                 peek_segment(sxx, sxy, plastic, clock, base, sclock, ref, fire, cmin, bound, sbar,
                              idx, live, pst, acc, budget, gpp, ints, flts, cand, work, table,
@@ -659,8 +735,8 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
                             r, d = _tab_index(k, idx[b], lx, ly, periodic)
                             r2, d2 = _tab_index(idx[b], k, lx, ly, periodic)
                             for e in range(4):
-                                gpp[a, b, e] = table[r, e, d]
-                                gpp[b, a, e] = table[r2, e, d2]
+                                gpp[e, a, b] = table[r, e, d]
+                                gpp[e, b, a] = table[r2, e, d2]
                         plastic[k] = 1
                         clock[k] = sclock[k]
                         record_yield(yield_stats, k // lx, vxx, vxy)
@@ -670,9 +746,14 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
                 if n_after == 0:  # the drive alone from here: the reference for the means
                     flts[2] = flts[0] - m1 * dt * ext_xx
                     flts[3] = flts[1] - m1 * dt * ext_xy
-                if yields:
+                if count - n_after > FROZEN_MAX:  # too many frozen sources: renew
+                    renew_segment(plastic, inert, base, sclock, ref, fire, cmin, bound, sbar,
+                                  idx, live, pst, acc, budget, gpp, ints, flts, table, gnorm,
+                                  periodic, ly, ext_xx, ext_xy, dt, inv_tau, sigma_y, sigma_uy,
+                                  x_loc)
+                elif yields:
                     flts[4] = _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin,
-                                           m1, dto, sigma_y, sigma_uy, inv_x_loc)
+                                           m1, m1, dto, sigma_y, sigma_uy, inv_x_loc)
                 else:
                     nxt = flts[4]
                     for a in range(count):
@@ -686,7 +767,7 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
                                 cmin[k // CHUNK] = min(cmin[k // CHUNK], fire[k])
                                 nxt = min(nxt, fire[k])
                             else:
-                                fire[k] = np.inf
+                                fire[k] = LATER
                     flts[4] = nxt
             n_plastic = n_after
         stats[3] += n_plastic * inv_n
