@@ -92,12 +92,12 @@ BUDGET_FLOOR = 0.05
 NEVER = 1 << 60  # a horizon that never comes
 LATER = 1e300  # a firing step that never comes (finite: the minima are taken with fastmath)
 MAX_CAP = 1024
-FROZEN_MAX = 2  # recovered sources a segment keeps before it is renewed
+RETIRED_MAX = 6  # recovered sources folded into a segment's start field before it is renewed
 CHUNK = 64  # blocks per chunk of the firing steps' running minima
 
 # ints: segment integers; flts: segment floats
-OPEN, STEP, HORIZON, COUNT, LIVE, VIOLATIONS, OPENS, FIRINGS, INCREMENTAL = range(9)
-N_INTS = 9
+OPEN, STEP, HORIZON, COUNT, LIVE, VIOLATIONS, OPENS, FIRINGS, INCREMENTAL, RETIRED = range(10)
+N_INTS = 10
 # flts: lattice means of sigma_xx, sigma_xy (running, and the drive-only reference), and the
 # next firing step (a float holding an integer; inf for none)
 N_FLTS = 5
@@ -128,12 +128,14 @@ class Segment:
 
     def __init__(self, table, periodic: bool, ly: int, lx: int, n_max: int):
         n = ly * lx
-        self.table = table
+        # the columns twice along x, so that a circular shift is one contiguous slice
+        self.table = np.ascontiguousarray(np.concatenate([table, table], axis=2))
         self.periodic = periodic
         self.ly = ly
         self.n_max = int(min(n_max, n, MAX_CAP))
         cap = max(1, min(4 * self.n_max, n, MAX_CAP))
-        self.gnorm = _block_norms(table)
+        gnorm = _block_norms(table)
+        self.gnorm = np.ascontiguousarray(np.concatenate([gnorm, gnorm], axis=1))
         self.colsum = _column_sums(table, periodic, ly)
         self.base = np.zeros((2, n))
         self.sclock = np.zeros(n)
@@ -221,7 +223,7 @@ def _tab_index(k, l, lx, ly, periodic):  # pragma: no cover - compiled
 
 @numba.njit(**_JIT)
 def _pair_matrix(idx, count, gpp, table, periodic, ly):  # pragma: no cover - compiled
-    lx = table.shape[2]
+    lx = table.shape[2] // 2
     for a in range(count):
         for b in range(count):
             t, d = _tab_index(idx[a], idx[b], lx, ly, periodic)
@@ -231,7 +233,8 @@ def _pair_matrix(idx, count, gpp, table, periodic, ly):  # pragma: no cover - co
 
 @numba.njit(fastmath=_FAST, **_JIT)
 def _add_columns(oxx, oxy, idx, axx, axy, count, table, periodic, ly):  # pragma: no cover
-    """``o += sum_l G(., idx_l) a_l`` over the lattice (flat arrays)."""
+    """``o += sum_l G(., idx_l) a_l`` over the lattice (flat arrays; ``table`` doubled along
+    x, see :class:`Segment`)."""
     lx = oxx.size // ly
     for p in range(count):
         k = idx[p]
@@ -241,32 +244,28 @@ def _add_columns(oxx, oxy, idx, axx, axy, count, table, periodic, ly):  # pragma
         b = axy[p]
         for j in range(ly):
             t = (j - jb) % ly if periodic else j * ly + jb
-            row = table[t]
+            r0 = table[t, 0, lx - ib:2 * lx - ib]
+            r1 = table[t, 1, lx - ib:2 * lx - ib]
+            r2 = table[t, 2, lx - ib:2 * lx - ib]
+            r3 = table[t, 3, lx - ib:2 * lx - ib]
             base = j * lx
-            for i in range(ib, lx):
-                d = i - ib
-                oxx[base + i] += row[0, d] * a + row[1, d] * b
-                oxy[base + i] += row[2, d] * a + row[3, d] * b
-            for i in range(ib):
-                d = i - ib + lx
-                oxx[base + i] += row[0, d] * a + row[1, d] * b
-                oxy[base + i] += row[2, d] * a + row[3, d] * b
+            for i in range(lx):
+                oxx[base + i] += r0[i] * a + r1[i] * b
+                oxy[base + i] += r2[i] * a + r3[i] * b
 
 
 @numba.njit(fastmath=_FAST, **_JIT)
 def _add_norms(out, k, a, gnorm, periodic, ly):  # pragma: no cover - compiled
-    """``out += ||G(., k)|| a`` (flat)."""
+    """``out += ||G(., k)|| a`` (flat; ``gnorm`` doubled along x)."""
     lx = out.size // ly
     jb = k // lx
     ib = k - jb * lx
     for j in range(ly):
         t = (j - jb) % ly if periodic else j * ly + jb
-        row = gnorm[t]
+        row = gnorm[t, lx - ib:2 * lx - ib]
         base = j * lx
-        for i in range(ib, lx):
-            out[base + i] += row[i - ib] * a
-        for i in range(ib):
-            out[base + i] += row[i - ib + lx] * a
+        for i in range(lx):
+            out[base + i] += row[i] * a
 
 
 @numba.njit(inline="always", **_JIT)
@@ -418,6 +417,7 @@ def renew_segment(plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, id
     ints[HORIZON] = horizon
     ints[COUNT] = new
     ints[LIVE] = new
+    ints[RETIRED] = 0
 
 
 @numba.njit(**_JIT)
@@ -461,6 +461,7 @@ def open_segment(n_max, sxx, sxy, plastic, inert, clock, base, sclock, ref, fire
     ints[HORIZON] = horizon
     ints[COUNT] = count
     ints[LIVE] = count
+    ints[RETIRED] = 0
     return True
 
 
@@ -688,12 +689,14 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
                         c += 1
                 cursor[0] = c
             else:
-                # the segment goes on: recovered blocks keep their (frozen) sources and get
-                # a bound as elastic blocks; yielded blocks join as new sources, which raises
-                # every elastic block's bound
+                # the segment goes on: a recovered block's accumulated source is folded into
+                # the start field and it gets a bound as an elastic block; yielded blocks join
+                # as new sources, which raises every elastic block's bound
                 ints[INCREMENTAL] += recoveries + yields
                 c = cursor[0]
                 rest = (horizon - m1) * dt
+                nrec = 0
+                overrun = False
                 for a in range(count):
                     k = idx[a]
                     if live[a] and clock[k] <= 0.0:
@@ -701,6 +704,8 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
                         plastic[k] = 0
                         clock[k] = pool[c]
                         c += 1
+                        # (its last step may have taken it past the budget others rely on)
+                        overrun |= acc[0, a] ** 2 + acc[1, a] ** 2 > budget[a] ** 2
                         ax = pst[0, a]
                         ay = pst[1, a]
                         s_now = math.sqrt(ax * ax + ay * ay)
@@ -715,7 +720,27 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
                         sclock[k] = clock[k]
                         ref[k] = m1
                         bound[k] = 0.0
+                        cand[nc + nrec] = k
+                        nrec += 1
                 cursor[0] = c
+                if nrec:
+                    new = 0
+                    for a in range(count):
+                        if live[a]:
+                            idx[new] = idx[a]
+                            pst[0, new] = pst[0, a]
+                            pst[1, new] = pst[1, a]
+                            acc[0, new] = acc[0, a]
+                            acc[1, new] = acc[1, a]
+                            budget[new] = budget[a]
+                            live[new] = 1
+                            new += 1
+                        else:
+                            _add_columns(base[0], base[1], idx[a:a + 1], acc[0, a:a + 1],
+                                         acc[1, a:a + 1], 1, table, periodic, ly)
+                    count = new
+                    _pair_matrix(idx, count, gpp, table, periodic, ly)
+                    ints[RETIRED] += nrec
                 for q in range(nc):
                     k = cand[q]
                     if k >= 0:
@@ -746,7 +771,7 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
                 if n_after == 0:  # the drive alone from here: the reference for the means
                     flts[2] = flts[0] - m1 * dt * ext_xx
                     flts[3] = flts[1] - m1 * dt * ext_xy
-                if count - n_after > FROZEN_MAX:  # too many frozen sources: renew
+                if overrun or ints[RETIRED] > RETIRED_MAX:  # fresh bounds
                     renew_segment(plastic, inert, base, sclock, ref, fire, cmin, bound, sbar,
                                   idx, live, pst, acc, budget, gpp, ints, flts, table, gnorm,
                                   periodic, ly, ext_xx, ext_xy, dt, inv_tau, sigma_y, sigma_uy,
@@ -756,18 +781,17 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
                                            m1, m1, dto, sigma_y, sigma_uy, inv_x_loc)
                 else:
                     nxt = flts[4]
-                    for a in range(count):
-                        k = idx[a]
-                        if plastic[k] == 0 and ref[k] == m1 and bound[k] == 0.0:
-                            s = sbar[k]
-                            if s > sigma_uy and inert[k] == 0:
-                                b = dto * vexp((s - sigma_y) * inv_x_loc)
-                                bound[k] = b
-                                fire[k] = m1 + _first_fire(sclock[k], b)
-                                cmin[k // CHUNK] = min(cmin[k // CHUNK], fire[k])
-                                nxt = min(nxt, fire[k])
-                            else:
-                                fire[k] = LATER
+                    for r in range(nrec):
+                        k = cand[nc + r]
+                        s = sbar[k]
+                        if s > sigma_uy and inert[k] == 0:
+                            b = dto * vexp((s - sigma_y) * inv_x_loc)
+                            bound[k] = b
+                            fire[k] = m1 + _first_fire(sclock[k], b)
+                            cmin[k // CHUNK] = min(cmin[k // CHUNK], fire[k])
+                            nxt = min(nxt, fire[k])
+                        else:
+                            fire[k] = LATER
                     flts[4] = nxt
             n_plastic = n_after
         stats[3] += n_plastic * inv_n
