@@ -10,20 +10,23 @@ as dense stepping (the same law, not the same trajectory), with a cost per step 
 
 Linearity
 ---------
-Within a segment that starts at step ``k0`` the set ``P`` of plastic blocks is fixed (it ends
-at the first switch). The explicit Euler step is linear in the sources, so every block obeys,
-exactly in exact arithmetic,
+A segment starts at step ``k0`` from the field ``sigma(t_k0)`` with the list ``P`` of its
+sources (the plastic blocks). The explicit Euler step is linear in the sources, so every block
+obeys, exactly in exact arithmetic,
 
 .. math::
 
     \sigma_i(t_m) = \sigma_i(t_{k0}) + \dot\Sigma^{\rm ext} (t_m - t_{k0})
                     + \sum_{l \in P} G_{il} A_l(m), \qquad
-    A_l(m) = \sum_{k0 \le k < m} dt\, \sigma_l(t_k) / \tau,
+    A_l(m) = \sum_{k0 \le k < m} dt\, n_l(t_k) \sigma_l(t_k) / \tau,
 
 with ``G_il`` the real-space propagator (the sparse step's columns, see
 :mod:`epmflow.stepping`). The plastic blocks' stresses are stepped explicitly
 (``sigma_P += dt (ext + G_PP s_P)``, ``O(n_p^2)``); any other block's stress is evaluated from
-the formula only when it is needed, and the whole field once at the end of the segment.
+the formula only when it is needed (``O(n_p)``), and the whole field at the end of the segment
+(``O(N n_p)``). Switches do not end a segment: a block that yields joins ``P`` with ``A = 0``;
+a block that recovers stops accumulating, and its (now constant) column ``G_{.l} A_l`` is
+folded into the start field (``O(N)``).
 
 Thinning (why the switches are exact)
 -------------------------------------
@@ -34,12 +37,13 @@ step (the block's exponential clock run down by ``Lbar_i dt`` per step) and acce
 step ``m`` with probability ``p_m / pbar``. Given the past, the block then switches in step
 ``m`` with probability ``pbar (p_m / pbar) = p_m``, independently of everything else: the same
 chain (Lewis-Shedler thinning, in discrete time). The firing steps of the dominating chain are
-known at the start of the segment (``ceil(clock / (Lbar dt))``), so nothing is done for a block
-until its firing step; only then is its stress evaluated (``O(n_p)``) and the acceptance drawn.
-A rejected firing draws a fresh clock (memorylessness); at the end of a segment a block's
-clock is its dominating clock minus what the dominating chain consumed, which is again an
-Exp(1) threshold independent of the past, so it is a valid clock for the next segment or for
-dense steps.
+known in advance (``ceil(clock / (Lbar dt))``), so nothing is done for a block until its
+firing step; only then is its stress evaluated and the acceptance drawn. A rejected firing
+draws a fresh clock (memorylessness). Whenever a bound changes (a new source, a new segment),
+the block's dominating clock is first run down by what the old chain consumed: the remainder is
+again an Exp(1) threshold independent of the past, so the new chain may start from it; the same
+holds when the run leaves thinned steps for dense ones. Plastic blocks' recoveries are run
+exactly, as in the dense step (their clocks run down by ``e(sigma) dt`` every step).
 
 The bound
 ---------
@@ -48,16 +52,20 @@ The bound
 .. math::
 
     |\sigma_i(t_m)| \le \bar S_i = \max(|\sigma_i(t_{k0})|,
-        |\sigma_i(t_{k0}) + \dot\Sigma^{\rm ext} H dt|) + \sum_{l \in P} \|G_{il}\| a_l,
+        |\sigma_i(t_{k0}) + \dot\Sigma^{\rm ext} H dt|) + \sum_{l} \|G_{il}\| a_l,
 
-valid while ``m - k0 <= H`` and ``|A_l(m)| <= a_l`` for every ``l`` (``||G_il||`` the spectral
-norm of the 2 x 2 block). The segment checks both at the start of every step and ends
-(re-bounds) before a step that would break them. Choices (they change only the cost, never
-the law): the horizon ``H`` keeps the drive's share ``|Sigma_ext_dot| H dt`` below
-``DRIFT_TOL = 0.02`` (a rate inflation ``exp(0.02 / x_loc) = 1.08``); the budgets are
-``a_l = (|sigma_l| + BUDGET_FLOOR) BUDGET_TIME / tau`` (``BUDGET_TIME = 1``, the length of an
-event; ``BUDGET_FLOOR = 0.05``). With no plastic block the segment jumps straight to the next
-firing step (this replaces the event-driven jump and needs no quadrature).
+the sum over every source the segment has held, valid while ``m - k0 <= H`` and
+``|A_l(m)| <= a_l`` for every ``l`` (``||G_il||`` the spectral norm of the 2 x 2 block). The
+segment checks both at the start of every step, and a recovering block's last step, and is
+renewed (fresh start field, fresh bounds) before a step that would break them; it is also
+renewed after ``RETIRED_MAX`` recoveries, whose budgets still inflate the bounds. A yielding
+block adds its term to every ``Sbar_i`` (``O(N)``); a recovered block gets the bound of its
+own stress plus the budgets still running. Choices (they change only the cost, never the law):
+the horizon ``H`` keeps the drive's share ``|Sigma_ext_dot| H dt`` below ``DRIFT_TOL``; the
+budgets are ``a_l = (|sigma_l| + BUDGET_FLOOR) BUDGET_TIME / tau`` (``BUDGET_TIME = 1``, the
+length of an event). With no plastic block the segment jumps straight to the next firing step
+(this replaces the event-driven jump and needs no quadrature; with a constant drive the bound
+is the rate itself and the first firing is the dense step's activation).
 
 Determinism and restarts
 ------------------------
@@ -71,7 +79,9 @@ Simulation, may continue.
 
 Scope: protocols without per-step observers (simple shear at imposed rate or stress); the
 channel's observers need every block every step. Random numbers: two pool values per firing
-of a dominating clock, one per switch.
+of a dominating clock, one per recovery. Tests: ``tests/test_thinned.py`` (the lazy field
+against dense steps and against a replay of the switches with FFT steps, activation-time
+laws, the steady state, independence of the chunking, restarts in ``tests/test_io.py``).
 """
 
 from __future__ import annotations
@@ -120,8 +130,7 @@ class Segment:
     """The bookkeeping of a thinned segment (arrays used in place by the kernels).
 
     ``n_max`` is the most plastic blocks a segment follows (beyond, dense steps take over);
-    its list of sources (plastic blocks, and those that recovered during the segment, whose
-    accumulated source is frozen) holds up to ``4 n_max`` entries, at most ``MAX_CAP``."""
+    its list of sources holds up to ``4 n_max`` entries, at most ``MAX_CAP``."""
 
     FIELDS = ("base", "sclock", "ref", "fire", "bound", "sbar", "idx", "live", "pst", "acc",
               "budget", "ints", "flts")  # cmin and gpp follow from them
