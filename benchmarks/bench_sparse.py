@@ -11,7 +11,10 @@ thinning gives the same law, not the same path).
 Part B (a channel in the plug regime): width 24, sigma_w = 0.36, lx = 128, from a state
 flowed for 100 tau, 100 tau more with the dense and with the automatic path.
 
-    python benchmarks/bench_sparse.py [--part A|B|AB] [--rates 1e-4,1e-3]
+Part C (a larger lattice at a low rate): 128 x 128, rate 1e-4, the cost of a step, dense and
+automatic, after 20 000 steps from a stressed state (about 11 blocks plastic).
+
+    python benchmarks/bench_sparse.py [--part A|B|C|ABC] [--rates 1e-4,1e-3]
 """
 
 from __future__ import annotations
@@ -87,15 +90,37 @@ def part_b():
     print(f"speed-up {out['dense'] / out['auto']:.2f}")
 
 
+def part_c(n=128, rate=1e-4, steps=20000):
+    print(f"# C: {n} x {n}, rate {rate:g}, per step, from a stressed state after {steps} steps")
+    for name, stepping in (("dense", DENSE), ("auto", AUTO)):
+        cfg = epmflow.default_config().replace(
+            lattice={"lx": n, "ly": n}, loading={"shear_rate": rate},
+            run={"progress": False, "snapshots": False, **stepping})
+        sim = Simulation(cfg)
+        g = np.random.default_rng(0)
+        sim.state.stress[0] = 0.04 * g.standard_normal((n, n))
+        sim.state.stress[1] = 0.13 + 0.04 * g.standard_normal((n, n))
+        sim.advance(steps)
+        s0 = sim.stats.copy()
+        t0 = time.perf_counter()
+        sim.advance(steps)
+        wall = time.perf_counter() - t0
+        d = sim.stats - s0
+        print(f"{name:>6}: {wall / steps * 1e6:8.2f} us/step, plastic fraction "
+              f"{d[3] / d[0]:.2e}, paths {sim.path_steps}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--part", default="AB")
+    ap.add_argument("--part", default="ABC")
     ap.add_argument("--rates", default="1e-4,3e-4,1e-3,3e-3,1e-2,3e-2,0.1,0.3,1")
     args = ap.parse_args()
     if "A" in args.part:
         part_a([float(r) for r in args.rates.split(",")])
     if "B" in args.part:
         part_b()
+    if "C" in args.part:
+        part_c()
 
 
 if __name__ == "__main__":
