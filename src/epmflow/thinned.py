@@ -287,26 +287,6 @@ def _first_fire(clock, per_step):  # pragma: no cover - compiled
     return min(max(math.ceil(clock / per_step) - 1.0, 0.0), LATER)
 
 
-@numba.njit(fastmath=_FAST, **_JIT)
-def _bound_pass(sxx, sxy, base, sbar, dxx, dxy):  # pragma: no cover - compiled
-    """Copy the stresses to ``base``; ``sbar <- max(|sigma|, |sigma + drift|)``. Returns
-    the lattice sums of the two components."""
-    sum_xx = 0.0
-    sum_xy = 0.0
-    for k in range(sxx.size):
-        a = sxx[k]
-        b = sxy[k]
-        base[0, k] = a
-        base[1, k] = b
-        sum_xx += a
-        sum_xy += b
-        s0 = a * a + b * b
-        a += dxx
-        b += dxy
-        sbar[k] = math.sqrt(max(s0, a * a + b * b))
-    return sum_xx, sum_xy
-
-
 @numba.njit(fastmath={"contract", "arcp", "nsz"}, **_JIT)
 def _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin, m, m_new, dto,
                  sigma_y, sigma_uy, inv_x_loc):  # pragma: no cover - compiled
@@ -368,7 +348,7 @@ def _shift_pass(base, dxx, dxy):  # pragma: no cover - compiled
 
 
 @numba.njit(fastmath=_FAST, **_JIT)
-def _renew_bound_pass(base, sbar, dxx, dxy):  # pragma: no cover - compiled
+def _bound_pass(base, sbar, dxx, dxy):  # pragma: no cover - compiled
     """``sbar <- max(|base|, |base + drift|)``; returns the sums of the two components."""
     sum_xx = 0.0
     sum_xy = 0.0
@@ -385,85 +365,27 @@ def _renew_bound_pass(base, sbar, dxx, dxy):  # pragma: no cover - compiled
 
 
 @numba.njit(**_JIT)
-def renew_segment(plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, idx, live, pst,
-                  acc, budget, gpp, ints, flts, table, gnorm, periodic, ly, ext_xx, ext_xy, dt,
-                  inv_tau, sigma_y, sigma_uy, x_loc):  # pragma: no cover - compiled
-    """Start a new segment where the open one stands (same law, fresh bounds), without
-    going through the state arrays: the start stresses become the current field, the
-    frozen sources are dropped, the live ones start again from zero, the dominating clocks
-    are run down and re-bounded."""
-    m = ints[STEP]
-    count = ints[COUNT]
-    _shift_pass(base, ext_xx * m * dt, ext_xy * m * dt)
-    _add_columns(base[0], base[1], idx, acc[0], acc[1], count, table, periodic, ly)
-    new = 0
-    for a in range(count):
-        if live[a]:
-            k = idx[a]
-            base[0, k] = pst[0, a]
-            base[1, k] = pst[1, a]
-            idx[new] = k
-            pst[0, new] = pst[0, a]
-            pst[1, new] = pst[1, a]
-            live[new] = 1
-            new += 1
+def _start_segment(count, m, plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, idx,
+                   live, pst, acc, budget, gpp, ints, flts, table, gnorm, periodic, ly, ext_xx,
+                   ext_xy, dt, inv_tau, sigma_y, sigma_uy, x_loc):  # pragma: no cover
+    """Bounds, budgets and dominating clocks of a segment that starts from the field
+    ``base`` with the ``count`` sources ``idx`` (stresses ``pst``); the clocks are first run
+    down to step ``m`` of the previous segment (0 for a fresh one)."""
     horizon, dxx, dxy = _horizon(ext_xx, ext_xy, dt)
-    sum_xx, sum_xy = _renew_bound_pass(base, sbar, dxx, dxy)
-    for a in range(new):
+    sum_xx, sum_xy = _bound_pass(base, sbar, dxx, dxy)
+    for a in range(count):
+        live[a] = 1
         acc[0, a] = 0.0
         acc[1, a] = 0.0
         norm = math.sqrt(pst[0, a] ** 2 + pst[1, a] ** 2)
         budget[a] = (norm + BUDGET_FLOOR) * BUDGET_TIME * inv_tau
         _add_norms(sbar, idx[a], budget[a], gnorm, periodic, ly)
-    n = sbar.size
     flts[4] = _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin, m, 0,
                            dt * inv_tau, sigma_y, sigma_uy, 1.0 / x_loc)
-    _pair_matrix(idx, new, gpp, table, periodic, ly)
-    flts[0] = flts[2] = sum_xx / n
-    flts[1] = flts[3] = sum_xy / n
-    ints[OPENS] += 1
-    ints[STEP] = 0
-    ints[HORIZON] = horizon
-    ints[COUNT] = new
-    ints[LIVE] = new
-    ints[RETIRED] = 0
-
-
-@numba.njit(**_JIT)
-def open_segment(n_max, sxx, sxy, plastic, inert, clock, base, sclock, ref, fire, cmin, bound, sbar,
-                 idx, live, pst, acc, budget, gpp, ints, flts, cand, work, table, gnorm,
-                 colsum, periodic, ly, ext_xx, ext_xy, dt, inv_tau, sigma_y, sigma_uy,
-                 x_loc):  # pragma: no cover - compiled
-    """Start a segment at the current state. Returns False (nothing done) if more than
-    ``n_max`` blocks are plastic."""
-    n = sxx.size
-    count = 0
-    for k in range(n):
-        if plastic[k]:
-            if count == n_max:
-                return False
-            idx[count] = k
-            count += 1
-    horizon, dxx, dxy = _horizon(ext_xx, ext_xy, dt)
-    sum_xx, sum_xy = _bound_pass(sxx, sxy, base, sbar, dxx, dxy)
-    for a in range(count):
-        k = idx[a]
-        live[a] = 1
-        pst[0, a] = sxx[k]
-        pst[1, a] = sxy[k]
-        acc[0, a] = 0.0
-        acc[1, a] = 0.0
-        budget[a] = (math.sqrt(sxx[k] ** 2 + sxy[k] ** 2) + BUDGET_FLOOR) * BUDGET_TIME * inv_tau
-        _add_norms(sbar, k, budget[a], gnorm, periodic, ly)
-    sclock[:] = clock
-    bound[:] = 0.0
-    ref[:] = 0
-    nxt = _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin, 0, 0, dt * inv_tau,
-                       sigma_y, sigma_uy, 1.0 / x_loc)
     _pair_matrix(idx, count, gpp, table, periodic, ly)
+    n = sbar.size
     flts[0] = flts[2] = sum_xx / n
     flts[1] = flts[3] = sum_xy / n
-    flts[4] = nxt
     ints[OPEN] = 1
     ints[OPENS] += 1
     ints[STEP] = 0
@@ -471,6 +393,52 @@ def open_segment(n_max, sxx, sxy, plastic, inert, clock, base, sclock, ref, fire
     ints[COUNT] = count
     ints[LIVE] = count
     ints[RETIRED] = 0
+
+
+@numba.njit(**_JIT)
+def renew_segment(plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, idx, live, pst,
+                  acc, budget, gpp, ints, flts, table, gnorm, periodic, ly, ext_xx, ext_xy, dt,
+                  inv_tau, sigma_y, sigma_uy, x_loc):  # pragma: no cover - compiled
+    """Start a new segment where the open one stands (same law, fresh bounds), without
+    going through the state arrays: the start field becomes the current field, the sources
+    start again from zero, the dominating clocks are run down and re-bounded."""
+    m = ints[STEP]
+    count = ints[COUNT]
+    _shift_pass(base, ext_xx * m * dt, ext_xy * m * dt)
+    _add_columns(base[0], base[1], idx, acc[0], acc[1], count, table, periodic, ly)
+    for a in range(count):
+        k = idx[a]
+        base[0, k] = pst[0, a]
+        base[1, k] = pst[1, a]
+    _start_segment(count, m, plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, idx,
+                   live, pst, acc, budget, gpp, ints, flts, table, gnorm, periodic, ly, ext_xx,
+                   ext_xy, dt, inv_tau, sigma_y, sigma_uy, x_loc)
+
+
+@numba.njit(**_JIT)
+def open_segment(n_max, sxx, sxy, plastic, inert, clock, base, sclock, ref, fire, cmin, bound,
+                 sbar, idx, live, pst, acc, budget, gpp, ints, flts, cand, work, table, gnorm,
+                 colsum, periodic, ly, ext_xx, ext_xy, dt, inv_tau, sigma_y, sigma_uy,
+                 x_loc):  # pragma: no cover - compiled
+    """Start a segment at the current state. Returns False (nothing done) if more than
+    ``n_max`` blocks are plastic."""
+    count = 0
+    for k in range(sxx.size):
+        if plastic[k]:
+            if count == n_max:
+                return False
+            idx[count] = k
+            pst[0, count] = sxx[k]
+            pst[1, count] = sxy[k]
+            count += 1
+    base[0] = sxx
+    base[1] = sxy
+    sclock[:] = clock
+    bound[:] = 0.0
+    ref[:] = 0
+    _start_segment(count, 0, plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, idx,
+                   live, pst, acc, budget, gpp, ints, flts, table, gnorm, periodic, ly, ext_xx,
+                   ext_xy, dt, inv_tau, sigma_y, sigma_uy, x_loc)
     return True
 
 
