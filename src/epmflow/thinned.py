@@ -121,8 +121,15 @@ def auto_thinned_max(ly: int, lx: int) -> int:
     a dense step ~12 us. Beyond a few plastic blocks the cost is dominated by the renewals of
     segments, ``~ N n_p`` each at a rate ``~ n_p``, against the dense ``~ N log N``: the
     crossover grows like ``sqrt(log N)``, ``9.5 sqrt(log2 N)`` (30 at 32 x 32). Deterministic in
-    the lattice size, so that a configuration always takes the same path."""
+    the lattice size, so that a configuration always takes the same path. 0 (off) where the
+    propagator columns (the sparse step's table and the segment's doubled copy, ``96 N``
+    bytes) would exceed 256 MiB, above ~1600 x 1600; an explicit ``thinned_max_plastic``
+    overrides this."""
+    from .stepping import MAX_TABLE_BYTES
+
     n = ly * lx
+    if 96 * n > MAX_TABLE_BYTES:
+        return 0
     return int(min(128, max(4, 9.5 * math.sqrt(math.log2(max(n, 2))))))
 
 
