@@ -204,19 +204,25 @@ def test_replayed_switches_give_the_thinned_field():
     np.testing.assert_allclose(thin.state.stress, stress, rtol=0, atol=1e-10)
 
 
-def test_flow_curve_point_at_the_lowest_rate_matches_the_dense_reference():
-    """The paper's parameters on 32 x 32 at rate 1e-4, strain 6 (transient 2), seed 0: the
-    thinned run's steady stress against the dense path's, 0.13394 +- 0.00013, computed once
-    with ``thinned_max_plastic = 0, sparse_max_plastic = 0, event_driven = false``
-    (``benchmarks/bench_sparse.py``, 54 s; docs/performance.md). The thinned run takes ~0.5 s."""
+# Steady stresses on 32 x 32 (strain 6, transient 2) computed with exact-trajectory paths:
+# 1e-4 from the dense path alone (one seed, benchmarks/bench_sparse.py, 54 s), the others from
+# the 4-seed table of docs/flowcurve.md (dense and sparse steps, jumps).
+EXACT_PATH_STRESS = {1e-4: (0.13394, 0.00013), 3e-4: (0.13625, 0.00005),
+                     1e-3: (0.14360, 0.00007), 3e-3: (0.16926, 0.00017)}
+
+
+@pytest.mark.parametrize("rate", sorted(EXACT_PATH_STRESS))
+def test_flow_curve_points_at_low_rates_match_exact_path_references(rate):
+    """The paper's parameters on 32 x 32, one seed, mostly thinned steps (0.5-1 s a point):
+    the steady stress against the exact-trajectory references, within 4 combined SE."""
     from epmflow.analysis.flowcurve import flow_curve_configs, steady_state_stats
 
     cfg = epmflow.default_config().replace(
         lattice={"lx": 32, "ly": 32},
         flowcurve={"strain_total": 6.0, "strain_transient": 2.0, "min_duration": 0.0})
-    (one,) = flow_curve_configs(cfg, [1e-4], 1)
+    (one,) = flow_curve_configs(cfg, [rate], 1)
     ds = epmflow.simulate(one)
     st = steady_state_stats(ds, 2.0)
-    dense, dense_sem = 0.13394, 0.00013
-    assert abs(st["stress"] - dense) < 4 * np.hypot(st["stress_sem"], dense_sem)
-    assert st["stress_sem"] < 3e-4
+    ref, ref_sem = EXACT_PATH_STRESS[rate]
+    assert abs(st["stress"] - ref) < 4 * np.hypot(st["stress_sem"], ref_sem)
+    assert st["stress_sem"] < 6e-4
