@@ -8,7 +8,8 @@ Quick start::
     print(float(ds.mean_stress_xy.sel(time=slice(100, None)).mean()))
 """
 
-from . import plotting
+import importlib
+
 from .api import resume, simulate
 from .config import Config, ConfigError, default_config, load_config
 from .dynamics import Material, State
@@ -16,6 +17,14 @@ from .io import open_dataset, write_dataset
 from .run import Simulation, run
 
 __version__ = "0.1.0"
+
+
+def __getattr__(name):
+    # matplotlib is imported only when the plots are used (0.4 s of every process otherwise)
+    if name == "plotting":
+        return importlib.import_module(".plotting", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "plotting",
