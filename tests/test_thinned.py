@@ -178,12 +178,15 @@ def test_trajectory_does_not_depend_on_the_chunking():
     assert many.pool.cursor[0] == one.pool.cursor[0]
 
 
-def test_replayed_switches_give_the_thinned_field():
+@pytest.mark.parametrize("lx,ly,refine", [(16, 16, 2), (24, 12, 1)])
+def test_replayed_switches_give_the_thinned_field(lx, ly, refine):
     """Independent check of the lazy field through segments that take switches on the way
-    (recovered blocks kept as frozen sources, yielded ones added): replay the thinned run's
-    sequence of plastic sets with plain explicit Euler steps and FFT convolutions; the
-    stresses agree to round-off."""
-    base = flowing(rate=1e-2, steps=3000, seed=2)
+    (recovered blocks folded into the start field, yielded ones added as sources): replay the
+    thinned run's sequence of plastic sets with plain explicit Euler steps and FFT
+    convolutions; the stresses agree to round-off (square and rectangular lattices)."""
+    base = Simulation(shear(1e-2, seed=2, **DENSE).replace(
+        lattice={"lx": lx, "ly": ly, "refine": refine}))
+    base.advance(3000)
     thin = Simulation(base.config.replace(loading={"shear_rate": 2e-3},
                                           run={"thinned_max_plastic": 10**6}),
                       state=base.state.copy())
