@@ -29,7 +29,7 @@ from epmflow.analysis.flowcurve import steady_state_stats
 from epmflow.run import Simulation
 
 DENSE = {"sparse_max_plastic": 0, "event_driven": False, "thinned_max_plastic": 0}
-AUTO = {"sparse_max_plastic": -1, "event_driven": True, "thinned_max_plastic": -1}
+AUTO: dict = {}  # the defaults: thinned segments, sparse steps by the measured crossover
 
 
 def flow_curve_point(rate: float, stepping: dict, strain: float = 6.0):

@@ -105,8 +105,10 @@ class RunConfig(_Table):
                                                              "steps (statistically exact, lazy "
                                                              "far field; -1: by lattice size; "
                                                              "0: off)")
-    event_driven: bool = Field(True, description="jump to the next activation when no block "
-                                                 "is plastic (simple shear)")
+    event_driven: bool = Field(False, description="with thinned steps off: jump to the next "
+                                                  "activation when no block is plastic "
+                                                  "(simple shear; the trajectory may depend "
+                                                  "on the run's chunking at round-off level)")
     backend: Literal["cpu", "gpu"] = Field("cpu", description="where the dense step runs: "
                                                               "cpu, or gpu (CuPy, optional)")
 
