@@ -316,18 +316,24 @@ def test_fused_path_plumbing_matches_the_cpu_step(protocol, lx, ly, refine):
     assert_same_trajectory(cpu, sim)
 
 
+def assert_refills_and_rollbacks_like_the_cpu(cpu, sim, atol):
+    """Chunks that run past the pool's reserve (the chunk length forced to the whole
+    request): the engine refills and rolls back, and still follows the CPU trajectory."""
+    sim.engine._chunk_length = lambda room, left: left
+    sizes = (1, 50, 333, 616)
+    assert chunks(cpu, sizes) == chunks(sim, sizes) == 1000
+    assert_same_trajectory(cpu, sim, atol=atol)
+    assert sim.engine.refills >= 2 and sim.engine.rollbacks >= 1
+    assert sim.rng.bit_generator.state == cpu.rng.bit_generator.state
+
+
 def test_fused_path_plumbing_refills_and_rolls_back_like_the_cpu():
     cfg = config("shear_rate", 16, 12, 2, dt=0.1)
     state = flowing_state(cfg, mean_xy=0.8, plastic=0.3)
     cpu = Simulation(cfg, state=state.copy())
     sim = Simulation(cfg, state=state.copy())
     sim.engine = ArrayEngine(sim, fake_cupy())
-    sim.engine._chunk_length = lambda room, left: left
-    sizes = (1, 50, 333, 616)
-    assert chunks(cpu, sizes) == chunks(sim, sizes) == 1000
-    assert_same_trajectory(cpu, sim, atol=1e-11)
-    assert sim.engine.refills >= 2 and sim.engine.rollbacks >= 1
-    assert sim.rng.bit_generator.state == cpu.rng.bit_generator.state
+    assert_refills_and_rollbacks_like_the_cpu(cpu, sim, atol=1e-11)
 
 
 # -- whole runs through [run] backend = "gpu" ----------------------------------------------
@@ -469,12 +475,7 @@ def test_gpu_matches_the_cpu_step(cupy, protocol, lx, ly, refine, fused):
 def test_gpu_refills_and_rollbacks(cupy, protocol):
     cfg = config(protocol, 16, 12, 2, dt=0.1)
     cpu, gpu = gpu_pair(cfg, flowing_state(cfg, mean_xy=0.8, plastic=0.3), cupy)
-    gpu.engine._chunk_length = lambda room, left: left
-    sizes = (1, 50, 333, 616)
-    assert chunks(cpu, sizes) == chunks(gpu, sizes) == 1000
-    assert_same_trajectory(cpu, gpu, atol=1e-10)
-    assert gpu.engine.refills >= 2 and gpu.engine.rollbacks >= 1
-    assert gpu.rng.bit_generator.state == cpu.rng.bit_generator.state
+    assert_refills_and_rollbacks_like_the_cpu(cpu, gpu, atol=1e-10)
 
 
 def test_gpu_fused_equals_generic_and_same_seed_same_result(cupy):

@@ -93,6 +93,10 @@ def test_series_and_flow_curve_plots():
 
 @pytest.mark.parametrize("fn", [chplot.plot_velocity_profile, chplot.plot_local_flow_curve])
 def test_new_axes_when_none(fn):
+    """Without an Axes the function opens one new figure and draws the profile there."""
+    plt.close("all")
     ax = fn(fake_channel())
-    assert ax.figure is not None
+    assert plt.get_fignums() == [ax.figure.number]
+    assert ax.figure.axes == [ax]
+    assert len(ax.lines) + len(ax.collections) >= 1
     plt.close("all")

@@ -50,7 +50,7 @@ def test_lazy_field_equals_dense_field_without_switches(protocol):
     for sim in (dense, thin):
         sim.advance(450)
     assert thin.path_steps["thinned"] == 450 and dense.path_steps["dense"] == 450
-    assert thin._segment.ints[6] >= 3  # segments re-bounded on the way
+    assert thin._segment.counters()["segments"] >= 3  # renewed on the way
     np.testing.assert_array_equal(thin.state.plastic, dense.state.plastic)
     np.testing.assert_allclose(thin.state.stress, dense.state.stress, rtol=0, atol=1e-12)
     np.testing.assert_allclose(thin.stats, dense.stats, rtol=1e-12, atol=1e-12)

@@ -97,12 +97,13 @@ class Simulation:
                                  and ext_xx == 0.0)
         self._hazard = np.zeros(ly * lx) if self.event_driven else None
         # thinned segments (see epmflow.thinned): protocols without per-step observers
-        from .thinned import auto_thinned_max
+        from .thinned import MAX_CAP, auto_thinned_max
 
         self.thinned_max = 0
         if self.observer is None:
-            self.thinned_max = (run_cfg.thinned_max_plastic if run_cfg.thinned_max_plastic >= 0
-                                else auto_thinned_max(ly, lx))
+            wanted = (run_cfg.thinned_max_plastic if run_cfg.thinned_max_plastic >= 0
+                      else auto_thinned_max(ly, lx))
+            self.thinned_max = min(wanted, ly * lx, MAX_CAP)  # what a Segment can hold
         self._segment = None
         if segment_state is not None:
             self._segment_kernel().set_state(segment_state)
@@ -212,11 +213,11 @@ class Simulation:
                 seg = self._segment_kernel()
                 strain[0] = st.strain
                 k, self.n_plastic = thinned_steps(
-                    left, seg.n_max, sxx, sxy, plastic, inert, clock, self.n_plastic,
-                    *seg.args(), ext_xx,
-                    ext_xy, dt, inv_tau, inv_mu, mat.sigma_y, mat.sigma_uy, mat.x_loc,
-                    mat.x_res, pool.values, pool.cursor, pool.reserve, stats, self.yield_stats,
-                    strain, imposed is not None, imposed if imposed is not None else 0.0)
+                    left, self.thinned_max, sxx, sxy, plastic, inert, clock, self.n_plastic,
+                    *seg.args(), ext_xx, ext_xy, dt, inv_tau, inv_mu, mat.sigma_y,
+                    mat.sigma_uy, mat.x_loc, mat.x_res, pool.values, pool.cursor, pool.reserve,
+                    stats, self.yield_stats, strain, imposed is not None,
+                    imposed if imposed is not None else 0.0)
                 st.strain = float(strain[0])
                 st.step += k
                 done += k

@@ -48,7 +48,7 @@ import numpy as np
 
 from .dynamics import _FAST, _JIT, apply_switches, euler_update, vexp
 
-__all__ = ["SparseKernel", "auto_sparse_max", "sparse_response", "sparse_steps",
+__all__ = ["SparseKernel", "auto_sparse_max", "add_columns", "sparse_response", "sparse_steps",
            "event_jump", "finish_jump", "gauss_legendre"]
 
 
@@ -57,10 +57,11 @@ class SparseKernel:
 
     Attributes
     ----------
-    table : ndarray, shape (n_tab, 4, lx)
+    table : ndarray, shape (n_tab, 4, 2 lx)
         ``table[t, c, dx]``: response component ``c // 2`` (xx, xy) to a unit source of
-        component ``c % 2`` at x offset ``dx``; ``t = (j - j_b) mod ly`` (periodic) or
-        ``j * ly + j_b`` (channel).
+        component ``c % 2`` at x offset ``dx mod lx``; ``t = (j - j_b) mod ly`` (periodic) or
+        ``j * ly + j_b`` (channel). Stored twice along x, so that the columns of a source at
+        ``i_b`` are the contiguous slice ``lx - i_b : 2 lx - i_b``.
     periodic : bool
     """
 
@@ -82,7 +83,7 @@ class SparseKernel:
                     tab[jb::ly, 0 + src] = col[0]
                     tab[jb::ly, 2 + src] = col[1]
         propagator.buffer[...] = live
-        self.table = np.ascontiguousarray(tab)
+        self.table = np.ascontiguousarray(np.concatenate([tab, tab], axis=2))
         self.idx = np.zeros(ly * lx, dtype=np.int64)
         self.src = np.zeros((2, ly * lx))
 
@@ -97,10 +98,10 @@ def auto_sparse_max(geometry: str, ly: int, lx: int) -> int:
     ``benchmarks/bench_sparse.py``): dense ~ FFT work, sparse ~ ``n_plastic * N`` column
     additions. Deterministic, so that the choice (which changes round-off) is the same in
     every run of a configuration. 0 (never sparse) where the channel's table of columns,
-    ``32 ly^2 lx`` bytes, would exceed 256 MiB.
+    ``64 ly^2 lx`` bytes, would exceed 256 MiB.
     """
     n = ly * lx
-    if geometry != "periodic" and 32 * ly * ly * lx > MAX_TABLE_BYTES:
+    if geometry != "periodic" and 64 * ly * ly * lx > MAX_TABLE_BYTES:
         return 0
     # measured: a dense step costs ~3 us of Python plus the transforms (~0.13 ns per
     # 2.5 N log2 N in the periodic geometry, ~0.5 ns in the channel); a sparse step costs
@@ -110,11 +111,34 @@ def auto_sparse_max(geometry: str, ly: int, lx: int) -> int:
 
 
 @numba.njit(fastmath=_FAST, **_JIT)
+def add_columns(oxx, oxy, idx, axx, axy, count, table, periodic, ly):  # pragma: no cover
+    """``o += sum_p G(., idx_p) a_p`` over the lattice: the real-space columns of the
+    ``count`` sources at flat indices ``idx`` with strengths ``(axx, axy)`` (flat arrays;
+    ``table`` as in :class:`SparseKernel`)."""
+    lx = oxx.size // ly
+    for p in range(count):
+        k = idx[p]
+        jb = k // lx
+        ib = k - jb * lx
+        a = axx[p]
+        b = axy[p]
+        for j in range(ly):
+            t = (j - jb) % ly if periodic else j * ly + jb
+            r0 = table[t, 0, lx - ib:2 * lx - ib]
+            r1 = table[t, 1, lx - ib:2 * lx - ib]
+            r2 = table[t, 2, lx - ib:2 * lx - ib]
+            r3 = table[t, 3, lx - ib:2 * lx - ib]
+            base = j * lx
+            for i in range(lx):
+                oxx[base + i] += r0[i] * a + r1[i] * b
+                oxy[base + i] += r2[i] * a + r3[i] * b
+
+
+@numba.njit(fastmath=_FAST, **_JIT)
 def sparse_response(plastic, wxx, wxy, table, periodic, ly, idx, src):  # pragma: no cover
     """``(wxx, wxy) <- G * s`` from the plastic blocks' sources, which ``(wxx, wxy)`` hold on
     entry (the dense step leaves ``s`` there). Returns the number of plastic blocks."""
     n = wxx.size
-    lx = n // ly
     count = 0
     for k in range(n):
         if plastic[k] == 1:
@@ -125,24 +149,7 @@ def sparse_response(plastic, wxx, wxy, table, periodic, ly, idx, src):  # pragma
     for k in range(n):
         wxx[k] = 0.0
         wxy[k] = 0.0
-    for p in range(count):
-        k = idx[p]
-        jb = k // lx
-        ib = k - jb * lx
-        a = src[0, p]
-        b = src[1, p]
-        for j in range(ly):
-            t = (j - jb) % ly if periodic else j * ly + jb
-            row = table[t]
-            base = j * lx
-            for i in range(ib, lx):
-                d = i - ib
-                wxx[base + i] += row[0, d] * a + row[1, d] * b
-                wxy[base + i] += row[2, d] * a + row[3, d] * b
-            for i in range(ib):
-                d = i - ib + lx
-                wxx[base + i] += row[0, d] * a + row[1, d] * b
-                wxy[base + i] += row[2, d] * a + row[3, d] * b
+    add_columns(wxx, wxy, idx, src[0], src[1], count, table, periodic, ly)
     return count
 
 

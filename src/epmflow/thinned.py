@@ -92,6 +92,7 @@ import numba
 import numpy as np
 
 from .dynamics import _FAST, _JIT, record_yield, vexp
+from .stepping import MAX_TABLE_BYTES, add_columns
 
 __all__ = ["Segment", "auto_thinned_max", "thinned_steps", "peek_segment", "DRIFT_TOL",
            "BUDGET_TIME", "BUDGET_FLOOR"]
@@ -106,8 +107,8 @@ RETIRED_MAX = 6  # recovered sources folded into a segment's start field before 
 CHUNK = 64  # blocks per chunk of the firing steps' running minima
 
 # ints: segment integers; flts: segment floats
-OPEN, STEP, HORIZON, COUNT, LIVE, VIOLATIONS, OPENS, FIRINGS, INCREMENTAL, RETIRED = range(10)
-N_INTS = 10
+OPEN, STEP, HORIZON, COUNT, VIOLATIONS, OPENS, FIRINGS, INCREMENTAL, RETIRED = range(9)
+N_INTS = 9
 # flts: lattice means of sigma_xx, sigma_xy (running, and the drive-only reference), and the
 # next firing step (a float holding an integer; inf for none)
 N_FLTS = 5
@@ -122,13 +123,10 @@ def auto_thinned_max(ly: int, lx: int) -> int:
     segments, ``~ N n_p`` each at a rate ``~ n_p``, against the dense ``~ N log N``: the
     crossover grows like ``sqrt(log N)``, ``9.5 sqrt(log2 N)`` (30 at 32 x 32). Deterministic in
     the lattice size, so that a configuration always takes the same path. 0 (off) where the
-    propagator columns (the sparse step's table and the segment's doubled copy, ``96 N``
-    bytes) would exceed 256 MiB, above ~1600 x 1600; an explicit ``thinned_max_plastic``
-    overrides this."""
-    from .stepping import MAX_TABLE_BYTES
-
+    propagator columns (the sparse step's table, ``64 N`` bytes) would exceed 256 MiB, above
+    2048 x 2048; an explicit ``thinned_max_plastic`` overrides this."""
     n = ly * lx
-    if 96 * n > MAX_TABLE_BYTES:
+    if 64 * n > MAX_TABLE_BYTES:
         return 0
     return int(min(128, max(4, 9.5 * math.sqrt(math.log2(max(n, 2))))))
 
@@ -136,22 +134,20 @@ def auto_thinned_max(ly: int, lx: int) -> int:
 class Segment:
     """The bookkeeping of a thinned segment (arrays used in place by the kernels).
 
-    ``n_max`` is the most plastic blocks a segment follows (beyond, dense steps take over);
-    its list of sources holds up to ``4 n_max`` entries, at most ``MAX_CAP``."""
+    ``n_max`` is the most plastic blocks a segment follows (beyond, dense steps take over;
+    at most the lattice and ``MAX_CAP``, as :class:`~epmflow.run.Simulation` clamps it); its
+    list of sources holds up to ``4 n_max`` entries, at most ``MAX_CAP``."""
 
-    FIELDS = ("base", "sclock", "ref", "fire", "bound", "sbar", "idx", "live", "pst", "acc",
+    FIELDS = ("base", "sclock", "ref", "fire", "bound", "sbar", "idx", "pst", "acc",
               "budget", "ints", "flts")  # cmin and gpp follow from them
 
     def __init__(self, table, periodic: bool, ly: int, lx: int, n_max: int):
         n = ly * lx
-        # the columns twice along x, so that a circular shift is one contiguous slice
-        self.table = np.ascontiguousarray(np.concatenate([table, table], axis=2))
+        self.table = table  # the sparse step's, doubled along x (see SparseKernel)
         self.periodic = periodic
         self.ly = ly
-        self.n_max = int(min(n_max, n, MAX_CAP))
-        cap = max(1, min(4 * self.n_max, n, MAX_CAP))
-        gnorm = _block_norms(table)
-        self.gnorm = np.ascontiguousarray(np.concatenate([gnorm, gnorm], axis=1))
+        cap = max(1, min(4 * n_max, n, MAX_CAP))
+        self.gnorm = _block_norms(table)
         self.colsum = _column_sums(table, periodic, ly)
         self.base = np.zeros((2, n))
         self.sclock = np.zeros(n)
@@ -161,7 +157,7 @@ class Segment:
         self.bound = np.zeros(n)
         self.sbar = np.zeros(n)
         self.idx = np.zeros(cap, dtype=np.int64)
-        self.live = np.zeros(cap, dtype=np.uint8)
+        self.gone = np.zeros(cap, dtype=np.uint8)  # scratch: sources recovering this step
         self.pst = np.zeros((2, cap))
         self.acc = np.zeros((2, cap))
         self.budget = np.zeros(cap)
@@ -202,13 +198,14 @@ class Segment:
     def args(self):
         """The arrays the kernels take, in their order."""
         return (self.base, self.sclock, self.ref, self.fire, self.cmin, self.bound, self.sbar,
-                self.idx, self.live, self.pst, self.acc, self.budget, self.gpp, self.ints,
+                self.idx, self.gone, self.pst, self.acc, self.budget, self.gpp, self.ints,
                 self.flts, self.cand, self.work, self.table, self.gnorm, self.colsum,
                 self.periodic, self.ly)
 
 
 def _block_norms(table: np.ndarray) -> np.ndarray:
-    """Spectral norms of the 2 x 2 blocks ``table[t, :, d]``: shape (n_tab, lx)."""
+    """Spectral norms of the 2 x 2 blocks ``table[t, :, d]``: shape (n_tab, 2 lx), doubled
+    along x like the table."""
     a, b, c, d = (table[:, k, :] for k in range(4))
     fro2 = a * a + b * b + c * c + d * d
     det = a * d - b * c
@@ -220,6 +217,7 @@ def _block_norms(table: np.ndarray) -> np.ndarray:
 def _column_sums(table: np.ndarray, periodic: bool, ly: int) -> np.ndarray:
     """``colsum[r, c]``: the response component ``c // 2`` summed over the lattice for a unit
     source of component ``c % 2`` on row ``r`` (periodic: one row)."""
+    table = table[:, :, :table.shape[2] // 2]  # one copy of the doubled x axis
     if periodic:
         return np.ascontiguousarray(table.sum(axis=(0, 2))[None, :])
     out = np.zeros((ly, 4))
@@ -248,29 +246,6 @@ def _pair_matrix(idx, count, gpp, table, periodic, ly):  # pragma: no cover - co
 
 
 @numba.njit(fastmath=_FAST, **_JIT)
-def _add_columns(oxx, oxy, idx, axx, axy, count, table, periodic, ly):  # pragma: no cover
-    """``o += sum_l G(., idx_l) a_l`` over the lattice (flat arrays; ``table`` doubled along
-    x, see :class:`Segment`)."""
-    lx = oxx.size // ly
-    for p in range(count):
-        k = idx[p]
-        jb = k // lx
-        ib = k - jb * lx
-        a = axx[p]
-        b = axy[p]
-        for j in range(ly):
-            t = (j - jb) % ly if periodic else j * ly + jb
-            r0 = table[t, 0, lx - ib:2 * lx - ib]
-            r1 = table[t, 1, lx - ib:2 * lx - ib]
-            r2 = table[t, 2, lx - ib:2 * lx - ib]
-            r3 = table[t, 3, lx - ib:2 * lx - ib]
-            base = j * lx
-            for i in range(lx):
-                oxx[base + i] += r0[i] * a + r1[i] * b
-                oxy[base + i] += r2[i] * a + r3[i] * b
-
-
-@numba.njit(fastmath=_FAST, **_JIT)
 def _add_norms(out, k, a, gnorm, periodic, ly):  # pragma: no cover - compiled
     """``out += ||G(., k)|| a`` (flat; ``gnorm`` doubled along x)."""
     lx = out.size // ly
@@ -282,6 +257,12 @@ def _add_norms(out, k, a, gnorm, periodic, ly):  # pragma: no cover - compiled
         base = j * lx
         for i in range(lx):
             out[base + i] += row[i] * a
+
+
+@numba.njit(inline="always", **_JIT)
+def _budget(sxx, sxy, inv_tau):  # pragma: no cover - compiled
+    """The bound ``a_l`` on a source's accumulated plastic stress over a segment."""
+    return (math.sqrt(sxx * sxx + sxy * sxy) + BUDGET_FLOOR) * BUDGET_TIME * inv_tau
 
 
 @numba.njit(inline="always", **_JIT)
@@ -309,6 +290,7 @@ def _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin, m, m_new,
         sclock[k] = c
         ref[k] = m_new
         bound[k] = b
+        # _first_fire, branch-free (calling it here costs the vectorisation: 4.3 vs 2.8 us)
         f = min(m_new + max(math.ceil(c / b) - 1.0, 0.0), LATER) if live else LATER
         fire[k] = f
     return _chunk_mins(fire, cmin)
@@ -373,7 +355,7 @@ def _bound_pass(base, sbar, dxx, dxy):  # pragma: no cover - compiled
 
 @numba.njit(**_JIT)
 def _start_segment(count, m, plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, idx,
-                   live, pst, acc, budget, gpp, ints, flts, table, gnorm, periodic, ly, ext_xx,
+                   gone, pst, acc, budget, gpp, ints, flts, table, gnorm, periodic, ly, ext_xx,
                    ext_xy, dt, inv_tau, sigma_y, sigma_uy, x_loc):  # pragma: no cover
     """Bounds, budgets and dominating clocks of a segment that starts from the field
     ``base`` with the ``count`` sources ``idx`` (stresses ``pst``); the clocks are first run
@@ -381,11 +363,10 @@ def _start_segment(count, m, plastic, inert, base, sclock, ref, fire, cmin, boun
     horizon, dxx, dxy = _horizon(ext_xx, ext_xy, dt)
     sum_xx, sum_xy = _bound_pass(base, sbar, dxx, dxy)
     for a in range(count):
-        live[a] = 1
+        gone[a] = 0
         acc[0, a] = 0.0
         acc[1, a] = 0.0
-        norm = math.sqrt(pst[0, a] ** 2 + pst[1, a] ** 2)
-        budget[a] = (norm + BUDGET_FLOOR) * BUDGET_TIME * inv_tau
+        budget[a] = _budget(pst[0, a], pst[1, a], inv_tau)
         _add_norms(sbar, idx[a], budget[a], gnorm, periodic, ly)
     flts[4] = _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin, m, 0,
                            dt * inv_tau, sigma_y, sigma_uy, 1.0 / x_loc)
@@ -398,12 +379,11 @@ def _start_segment(count, m, plastic, inert, base, sclock, ref, fire, cmin, boun
     ints[STEP] = 0
     ints[HORIZON] = horizon
     ints[COUNT] = count
-    ints[LIVE] = count
     ints[RETIRED] = 0
 
 
 @numba.njit(**_JIT)
-def renew_segment(plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, idx, live, pst,
+def renew_segment(plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, idx, gone, pst,
                   acc, budget, gpp, ints, flts, table, gnorm, periodic, ly, ext_xx, ext_xy, dt,
                   inv_tau, sigma_y, sigma_uy, x_loc):  # pragma: no cover - compiled
     """Start a new segment where the open one stands (same law, fresh bounds), without
@@ -412,19 +392,19 @@ def renew_segment(plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, id
     m = ints[STEP]
     count = ints[COUNT]
     _shift_pass(base, ext_xx * m * dt, ext_xy * m * dt)
-    _add_columns(base[0], base[1], idx, acc[0], acc[1], count, table, periodic, ly)
+    add_columns(base[0], base[1], idx, acc[0], acc[1], count, table, periodic, ly)
     for a in range(count):
         k = idx[a]
         base[0, k] = pst[0, a]
         base[1, k] = pst[1, a]
     _start_segment(count, m, plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, idx,
-                   live, pst, acc, budget, gpp, ints, flts, table, gnorm, periodic, ly, ext_xx,
+                   gone, pst, acc, budget, gpp, ints, flts, table, gnorm, periodic, ly, ext_xx,
                    ext_xy, dt, inv_tau, sigma_y, sigma_uy, x_loc)
 
 
 @numba.njit(**_JIT)
 def open_segment(n_max, sxx, sxy, plastic, inert, clock, base, sclock, ref, fire, cmin, bound,
-                 sbar, idx, live, pst, acc, budget, gpp, ints, flts, cand, work, table, gnorm,
+                 sbar, idx, gone, pst, acc, budget, gpp, ints, flts, cand, work, table, gnorm,
                  colsum, periodic, ly, ext_xx, ext_xy, dt, inv_tau, sigma_y, sigma_uy,
                  x_loc):  # pragma: no cover - compiled
     """Start a segment at the current state. Returns False (nothing done) if more than
@@ -444,7 +424,7 @@ def open_segment(n_max, sxx, sxy, plastic, inert, clock, base, sclock, ref, fire
     bound[:] = 0.0
     ref[:] = 0
     _start_segment(count, 0, plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, idx,
-                   live, pst, acc, budget, gpp, ints, flts, table, gnorm, periodic, ly, ext_xx,
+                   gone, pst, acc, budget, gpp, ints, flts, table, gnorm, periodic, ly, ext_xx,
                    ext_xy, dt, inv_tau, sigma_y, sigma_uy, x_loc)
     return True
 
@@ -465,7 +445,7 @@ def _clock_pass(clock, plastic, sclock, ref, bound, m):  # pragma: no cover - co
 
 
 @numba.njit(**_JIT)
-def peek_segment(sxx, sxy, plastic, clock, base, sclock, ref, fire, cmin, bound, sbar, idx, live,
+def peek_segment(sxx, sxy, plastic, clock, base, sclock, ref, fire, cmin, bound, sbar, idx, gone,
                  pst, acc, budget, gpp, ints, flts, cand, work, table, gnorm, colsum,
                  periodic, ly, ext_xx, ext_xy, dt):  # pragma: no cover - compiled
     """Write the current state of an open segment into the state arrays (stresses of every
@@ -473,12 +453,11 @@ def peek_segment(sxx, sxy, plastic, clock, base, sclock, ref, fire, cmin, bound,
     m = ints[STEP]
     _drift_pass(sxx, sxy, base, ext_xx, ext_xy, m * dt)
     count = ints[COUNT]
-    _add_columns(sxx, sxy, idx, acc[0], acc[1], count, table, periodic, ly)
+    add_columns(sxx, sxy, idx, acc[0], acc[1], count, table, periodic, ly)
     for a in range(count):
-        if live[a]:
-            k = idx[a]
-            sxx[k] = pst[0, a]
-            sxy[k] = pst[1, a]
+        k = idx[a]
+        sxx[k] = pst[0, a]
+        sxy[k] = pst[1, a]
     _clock_pass(clock, plastic, sclock, ref, bound, m)
 
 
@@ -497,7 +476,7 @@ def _lazy_stress(k, t, base, idx, acc, count, table, periodic, ly, lx, ext_xx,
 
 @numba.njit(fastmath=_FAST, **_JIT)
 def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, base, sclock,
-                  ref, fire, cmin, bound, sbar, idx, live, pst, acc, budget, gpp, ints, flts,
+                  ref, fire, cmin, bound, sbar, idx, gone, pst, acc, budget, gpp, ints, flts,
                   cand,
                   work, table, gnorm, colsum, periodic, ly, ext_xx, ext_xy, dt, inv_tau,
                   inv_mu, sigma_y, sigma_uy, x_loc, x_res, pool, cursor, reserve, stats,
@@ -519,7 +498,7 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
     while done < max_steps:
         if ints[OPEN] == 0:
             if not open_segment(n_max, sxx, sxy, plastic, inert, clock, base, sclock, ref,
-                                fire, cmin, bound, sbar, idx, live, pst, acc, budget, gpp,
+                                fire, cmin, bound, sbar, idx, gone, pst, acc, budget, gpp,
                                 ints,
                                 flts, cand, work, table, gnorm, colsum, periodic, ly, ext_xx,
                                 ext_xy, dt, inv_tau, sigma_y, sigma_uy, x_loc):
@@ -529,19 +508,18 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
         m = ints[STEP]
         count = ints[COUNT]
         horizon = ints[HORIZON]
-        # the bound holds for step m only inside the horizon and the live budgets
+        # the bound holds for step m only inside the horizon and the budgets
         ok = m < horizon
         for a in range(count):  # (frozen sources too: their last step may have overrun)
             if acc[0, a] * acc[0, a] + acc[1, a] * acc[1, a] > budget[a] * budget[a]:
                 ok = False
         if not ok:
-            renew_segment(plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, idx, live,
+            renew_segment(plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, idx, gone,
                           pst, acc, budget, gpp, ints, flts, table, gnorm, periodic, ly, ext_xx,
                           ext_xy, dt, inv_tau, sigma_y, sigma_uy, x_loc)
             continue
         nxt = flts[4]
-        n_live = ints[LIVE]
-        if n_live == 0 and nxt > m:
+        if count == 0 and nxt > m:
             # nothing plastic, no firing before step nxt: the drive alone (step by step, so
             # that the sums do not depend on where calls end)
             k = min(min(nxt, horizon) - m, max_steps - done)
@@ -604,16 +582,15 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
         # recoveries, with the rates at the start of the step
         recoveries = 0
         for a in range(count):
-            if live[a]:
-                k = idx[a]
-                norm = math.sqrt(pst[0, a] ** 2 + pst[1, a] ** 2)
-                v = clock[k] - vexp((sigma_uy - norm) * inv_x_res) * dto
-                clock[k] = v
-                recoveries += v <= 0.0
+            k = idx[a]
+            norm = math.sqrt(pst[0, a] ** 2 + pst[1, a] ** 2)
+            v = clock[k] - vexp((sigma_uy - norm) * inv_x_res) * dto
+            clock[k] = v
+            recoveries += v <= 0.0
         # explicit Euler for the plastic blocks; accumulated sources; lattice means
         for a in range(count):
-            work[2, a] = pst[0, a] * inv_tau if live[a] else 0.0
-            work[3, a] = pst[1, a] * inv_tau if live[a] else 0.0
+            work[2, a] = pst[0, a] * inv_tau
+            work[3, a] = pst[1, a] * inv_tau
         for a in range(count):
             rx = 0.0
             ry = 0.0
@@ -626,18 +603,17 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
         dmx = 0.0
         dmy = 0.0
         for a in range(count):
-            if live[a]:
-                sx = work[2, a]
-                sy = work[3, a]
-                pl_xy += pst[1, a]
-                r = 0 if periodic else idx[a] // lx
-                dmx += colsum[r, 0] * sx + colsum[r, 1] * sy
-                dmy += colsum[r, 2] * sx + colsum[r, 3] * sy
-                acc[0, a] += dt * sx
-                acc[1, a] += dt * sy
-                pst[0, a] += dt * (ext_xx + work[0, a])
-                pst[1, a] += dt * (ext_xy + work[1, a])
-        if n_live:
+            sx = work[2, a]
+            sy = work[3, a]
+            pl_xy += pst[1, a]
+            r = 0 if periodic else idx[a] // lx
+            dmx += colsum[r, 0] * sx + colsum[r, 1] * sy
+            dmy += colsum[r, 2] * sx + colsum[r, 3] * sy
+            acc[0, a] += dt * sx
+            acc[1, a] += dt * sy
+            pst[0, a] += dt * (ext_xx + work[0, a])
+            pst[1, a] += dt * (ext_xy + work[1, a])
+        if count:
             flts[0] += dt * (ext_xx + dmx * inv_n)
             flts[1] += dt * (ext_xy + dmy * inv_n)
         else:  # the same expression as in the skip above
@@ -655,7 +631,7 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
             if count + yields > cap or n_after > n_max:
                 # end of the segment: the field at the end of the step, then the switches
                 peek_segment(sxx, sxy, plastic, clock, base, sclock, ref, fire, cmin, bound, sbar,
-                             idx, live, pst, acc, budget, gpp, ints, flts, cand, work, table,
+                             idx, gone, pst, acc, budget, gpp, ints, flts, cand, work, table,
                              gnorm, colsum, periodic, ly, ext_xx, ext_xy, dt)
                 ints[OPEN] = 0
                 for q in range(nc):
@@ -667,7 +643,7 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
                 c = cursor[0]
                 for a in range(count):
                     k = idx[a]
-                    if live[a] and clock[k] <= 0.0:
+                    if clock[k] <= 0.0:
                         plastic[k] = 0
                         clock[k] = pool[c]
                         c += 1
@@ -683,8 +659,8 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
                 overrun = False
                 for a in range(count):
                     k = idx[a]
-                    if live[a] and clock[k] <= 0.0:
-                        live[a] = 0
+                    if clock[k] <= 0.0:
+                        gone[a] = 1
                         plastic[k] = 0
                         clock[k] = pool[c]
                         c += 1
@@ -696,7 +672,7 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
                         s_end = math.sqrt((ax + ext_xx * rest) ** 2 + (ay + ext_xy * rest) ** 2)
                         s = max(s_now, s_end)
                         for b in range(count):
-                            if live[b]:
+                            if not gone[b]:
                                 r, d = _tab_index(k, idx[b], lx, ly, periodic)
                                 s += gnorm[r, d] * (budget[b] + math.sqrt(
                                     acc[0, b] ** 2 + acc[1, b] ** 2))
@@ -710,20 +686,19 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
                 if nrec:
                     new = 0
                     for a in range(count):
-                        if live[a]:
+                        if gone[a]:
+                            add_columns(base[0], base[1], idx[a:a + 1], acc[0, a:a + 1],
+                                        acc[1, a:a + 1], 1, table, periodic, ly)
+                            gone[a] = 0
+                        else:
                             idx[new] = idx[a]
                             pst[0, new] = pst[0, a]
                             pst[1, new] = pst[1, a]
                             acc[0, new] = acc[0, a]
                             acc[1, new] = acc[1, a]
                             budget[new] = budget[a]
-                            live[new] = 1
                             new += 1
-                        else:
-                            _add_columns(base[0], base[1], idx[a:a + 1], acc[0, a:a + 1],
-                                         acc[1, a:a + 1], 1, table, periodic, ly)
                     count = new
-                    _pair_matrix(idx, count, gpp, table, periodic, ly)
                     ints[RETIRED] += nrec
                 for q in range(nc):
                     k = cand[q]
@@ -733,31 +708,23 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
                         a = count
                         count += 1
                         idx[a] = k
-                        live[a] = 1
                         pst[0, a] = vxx
                         pst[1, a] = vxy
                         acc[0, a] = 0.0
                         acc[1, a] = 0.0
-                        budget[a] = ((math.sqrt(vxx * vxx + vxy * vxy) + BUDGET_FLOOR)
-                                     * BUDGET_TIME * inv_tau)
-                        for b in range(count):
-                            r, d = _tab_index(k, idx[b], lx, ly, periodic)
-                            r2, d2 = _tab_index(idx[b], k, lx, ly, periodic)
-                            for e in range(4):
-                                gpp[e, a, b] = table[r, e, d]
-                                gpp[e, b, a] = table[r2, e, d2]
+                        budget[a] = _budget(vxx, vxy, inv_tau)
                         plastic[k] = 1
                         clock[k] = sclock[k]
                         record_yield(yield_stats, k // lx, vxx, vxy)
                         _add_norms(sbar, k, budget[a], gnorm, periodic, ly)
                 ints[COUNT] = count
-                ints[LIVE] = n_after
-                if n_after == 0:  # the drive alone from here: the reference for the means
+                _pair_matrix(idx, count, gpp, table, periodic, ly)
+                if count == 0:  # the drive alone from here: the reference for the means
                     flts[2] = flts[0] - m1 * dt * ext_xx
                     flts[3] = flts[1] - m1 * dt * ext_xy
                 if overrun or ints[RETIRED] > RETIRED_MAX:  # fresh bounds
                     renew_segment(plastic, inert, base, sclock, ref, fire, cmin, bound, sbar,
-                                  idx, live, pst, acc, budget, gpp, ints, flts, table, gnorm,
+                                  idx, gone, pst, acc, budget, gpp, ints, flts, table, gnorm,
                                   periodic, ly, ext_xx, ext_xy, dt, inv_tau, sigma_y, sigma_uy,
                                   x_loc)
                 elif yields:

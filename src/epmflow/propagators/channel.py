@@ -276,6 +276,37 @@ def _gather(spec, ybuf, start, count, pos, ru, rv, d, scratch):  # pragma: no co
                     ybuf[1, p, i] = sg * spec[1, row, i]
 
 
+@numba.njit(inline="always", **_JIT)
+def _untwiddle(ybuf, comp, k, kk, r0, i0, c, s):  # pragma: no cover - compiled
+    """Coefficients k and N - k (re, im, re, im) from the FFT bins k, N - k of one component
+    (``P = a_k + a_{N-k}``, ``M = a_k - a_{N-k}``, twiddle ``w_k = c - i s``)."""
+    pr = ybuf[comp, k, r0] + ybuf[comp, kk, r0]
+    pi = ybuf[comp, k, i0] + ybuf[comp, kk, i0]
+    mr = ybuf[comp, k, r0] - ybuf[comp, kk, r0]
+    mi = ybuf[comp, k, i0] - ybuf[comp, kk, i0]
+    return c * pr + s * mi, c * pi - s * mr, s * pr - c * mi, s * pi + c * mr
+
+
+@numba.njit(inline="always", **_JIT)
+def _image_multiply(g0, g1, g2, xr, xi, yr, yi):  # pragma: no cover - compiled
+    """``X' = g0 X - i g1 Y``, ``Y' = i g1 X + g2 Y`` on real and imaginary parts."""
+    return g0 * xr + g1 * yi, g0 * xi - g1 * yr, g2 * yr - g1 * xi, g2 * yi + g1 * xr
+
+
+@numba.njit(inline="always", **_JIT)
+def _retwiddle(ybuf, comp, k, kk, r0, i0, c, s, zr, zi, wr, wi):  # pragma: no cover
+    """Bins k, N - k of one component from coefficients ``Z_k = z``, ``Z_{N-k} = w``:
+    ``V_k = conj(w_k)(Z_k - i Z_{N-k}) / 2``, ``V_{N-k} = w_k (Z_k + i Z_{N-k}) / 2``."""
+    ar = 0.5 * (zr + wi)
+    ai = 0.5 * (zi - wr)
+    br = 0.5 * (zr - wi)
+    bi = 0.5 * (zi + wr)
+    ybuf[comp, k, r0] = c * ar - s * ai
+    ybuf[comp, k, i0] = c * ai + s * ar
+    ybuf[comp, kk, r0] = c * br + s * bi
+    ybuf[comp, kk, i0] = c * bi - s * br
+
+
 @numba.njit(**_JIT)
 def _image_spectral(ybuf, wre, wim, gxx, gc, gxy):  # pragma: no cover - compiled
     """Twiddles to DCT-II / DST-II coefficients, the 2 x 2 image multipliers, twiddles back.
@@ -300,56 +331,18 @@ def _image_spectral(ybuf, wre, wim, gxx, gc, gxy):  # pragma: no cover - compile
         for m in range(nk):
             r0 = 2 * m
             i0 = r0 + 1
-            # X_k, X_{N-k} from the xx FFT (P = a_k + a_{N-k}, M = a_k - a_{N-k})
-            pr = ybuf[0, k, r0] + ybuf[0, kk, r0]
-            pi = ybuf[0, k, i0] + ybuf[0, kk, i0]
-            mr = ybuf[0, k, r0] - ybuf[0, kk, r0]
-            mi = ybuf[0, k, i0] - ybuf[0, kk, i0]
-            xkr = c * pr + s * mi
-            xki = c * pi - s * mr
-            xkkr = s * pr - c * mi
-            xkki = s * pi + c * mr
+            # X_k, X_{N-k} from the xx FFT
+            xkr, xki, xkkr, xkki = _untwiddle(ybuf, 0, k, kk, r0, i0, c, s)
             # Yhat_k, Yhat_{N-k} from the sign-flipped xy FFT; Y_k = Yhat_{N-k}
-            pr = ybuf[1, k, r0] + ybuf[1, kk, r0]
-            pi = ybuf[1, k, i0] + ybuf[1, kk, i0]
-            mr = ybuf[1, k, r0] - ybuf[1, kk, r0]
-            mi = ybuf[1, k, i0] - ybuf[1, kk, i0]
-            ykkr = c * pr + s * mi
-            ykki = c * pi - s * mr
-            ykr = s * pr - c * mi
-            yki = s * pi + c * mr
+            ykkr, ykki, ykr, yki = _untwiddle(ybuf, 1, k, kk, r0, i0, c, s)
             # multipliers at n = k and n = N - k
-            g0 = gxx[k, m]
-            g1 = gc[k, m]
-            g2 = gxy[k, m]
-            axr = g0 * xkr + g1 * yki
-            axi = g0 * xki - g1 * ykr
-            ayr = g2 * ykr - g1 * xki
-            ayi = g2 * yki + g1 * xkr
-            g0 = gxx[kk, m]
-            g1 = gc[kk, m]
-            g2 = gxy[kk, m]
-            bxr = g0 * xkkr + g1 * ykki
-            bxi = g0 * xkki - g1 * ykkr
-            byr = g2 * ykkr - g1 * xkki
-            byi = g2 * ykki + g1 * xkkr
-            # back: V_k = conj(w)(Z_k - i Z_{N-k}) / 2, V_{N-k} = w (Z_k + i Z_{N-k}) / 2
-            ar = 0.5 * (axr + bxi)
-            ai = 0.5 * (axi - bxr)
-            br = 0.5 * (axr - bxi)
-            bi = 0.5 * (axi + bxr)
-            ybuf[0, k, r0] = c * ar - s * ai
-            ybuf[0, k, i0] = c * ai + s * ar
-            ybuf[0, kk, r0] = c * br + s * bi
-            ybuf[0, kk, i0] = c * bi - s * br
-            ar = 0.5 * (byr + ayi)  # xy: Z_k = Y'_{N-k}, Z_{N-k} = Y'_k
-            ai = 0.5 * (byi - ayr)
-            br = 0.5 * (byr - ayi)
-            bi = 0.5 * (byi + ayr)
-            ybuf[1, k, r0] = c * ar - s * ai
-            ybuf[1, k, i0] = c * ai + s * ar
-            ybuf[1, kk, r0] = c * br + s * bi
-            ybuf[1, kk, i0] = c * bi - s * br
+            axr, axi, ayr, ayi = _image_multiply(gxx[k, m], gc[k, m], gxy[k, m],
+                                                 xkr, xki, ykr, yki)
+            bxr, bxi, byr, byi = _image_multiply(gxx[kk, m], gc[kk, m], gxy[kk, m],
+                                                 xkkr, xkki, ykkr, ykki)
+            # back: xx with Z_k = X'_k, Z_{N-k} = X'_{N-k}; xy with Z_k = Y'_{N-k}, ...
+            _retwiddle(ybuf, 0, k, kk, r0, i0, c, s, axr, axi, bxr, bxi)
+            _retwiddle(ybuf, 1, k, kk, r0, i0, c, s, byr, byi, ayr, ayi)
     if n % 2 == 0 and n > 1:  # k = N/2 pairs with itself: Z = sqrt(2) V
         k = n // 2
         for m in range(nk):
@@ -357,13 +350,9 @@ def _image_spectral(ybuf, wre, wim, gxx, gc, gxy):  # pragma: no cover - compile
             xi = ybuf[0, k, 2 * m + 1]
             yr = ybuf[1, k, 2 * m]
             yi = ybuf[1, k, 2 * m + 1]
-            g0 = gxx[k, m]
-            g1 = gc[k, m]
-            g2 = gxy[k, m]
-            ybuf[0, k, 2 * m] = g0 * xr + g1 * yi
-            ybuf[0, k, 2 * m + 1] = g0 * xi - g1 * yr
-            ybuf[1, k, 2 * m] = g2 * yr - g1 * xi
-            ybuf[1, k, 2 * m + 1] = g2 * yi + g1 * xr
+            (ybuf[0, k, 2 * m], ybuf[0, k, 2 * m + 1], ybuf[1, k, 2 * m],
+             ybuf[1, k, 2 * m + 1]) = _image_multiply(gxx[k, m], gc[k, m], gxy[k, m], xr, xi,
+                                                      yr, yi)
 
 
 @numba.njit(**_JIT)
