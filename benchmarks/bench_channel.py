@@ -12,13 +12,23 @@ with a fixed, sparse plastic set: the per-site update is the same for both geome
 from __future__ import annotations
 
 import argparse
-import inspect
 import math
 import timeit
 
 import numpy as np
 
-from epmflow.dynamics import N_STATS, ExponentialPool, euler_update
+from epmflow.dynamics import (
+    NEVER,
+    TOTALS,
+    Drive,
+    ExponentialPool,
+    Lattice,
+    Params,
+    Totals,
+    Work,
+    compiled,
+    euler_update,
+)
 from epmflow.propagators import build_propagator
 
 
@@ -36,44 +46,36 @@ def time_convolve(prop, repeat: int, number: int) -> float:
     return min(timeit.repeat(call, repeat=repeat, number=number)) / number - t_copy
 
 
-def _step_arguments(prop, plastic_fraction: float) -> dict | None:
-    """Arguments of :func:`epmflow.dynamics.euler_update` by name for a lattice with a fixed
-    fraction of plastic sites and clocks that never run out (every step does the same
-    work); ``None`` if the kernel takes an argument this script does not know."""
+def _step_arguments(prop, plastic_fraction: float) -> tuple:
+    """Arguments of :func:`epmflow.dynamics.euler_update` for a lattice with a fixed fraction
+    of plastic sites and clocks that never run out (every step does the same work)."""
     ly, lx = prop.shape
+    n = ly * lx
     rng = np.random.default_rng(1)
     stress = np.ascontiguousarray(rng.uniform(-0.3, 0.3, (2, ly, lx)))
     plastic = (rng.random((ly, lx)) < plastic_fraction).astype(np.uint8)
-    pool = ExponentialPool(rng, ly * lx)
+    pool = ExponentialPool(rng, n)
     pool.ensure()
     prop.buffer[...] = stress * plastic
-    known = {
-        "sxx": stress[0].reshape(-1), "sxy": stress[1].reshape(-1),
-        "plastic": plastic.reshape(-1), "inert": np.zeros(ly * lx, np.uint8),
-        "clock": np.full(ly * lx, 1e300), "row_switches": np.zeros(ly, np.int64),
-        "wxx": prop.buffer[0].reshape(-1), "wxy": prop.buffer[1].reshape(-1),
-        "n_plastic": int(plastic.sum()), "ext_xx": 0.0, "ext_xy": 0.0, "dt": 1e-3,
-        "inv_tau": 1.0, "inv_mu": 1.0, "sigma_y": 1.0, "sigma_uy": 0.17, "x_loc": 0.249,
-        "x_res": 1.66, "pool": pool.values, "cursor": pool.cursor,
-        "stats": np.zeros(N_STATS), "rows": np.zeros((4, ly)),
-        "yield_stats": np.zeros((3, ly)),
-    }
-    names = list(inspect.signature(euler_update.py_func).parameters)
-    if any(n not in known for n in names):
-        return None
-    return {n: known[n] for n in names}
+    lat = Lattice(stress[0].reshape(-1), stress[1].reshape(-1), plastic.reshape(-1),
+                  np.zeros(n, np.uint8), np.full(n, 1e300))
+    work = Work(prop.buffer[0].reshape(-1), prop.buffer[1].reshape(-1),
+                np.zeros(ly, np.int64), *np.zeros((4, ly)))
+    par = Params(1e-3, 1.0, 1.0, 1.0, 0.17, 0.249, 1.66)
+    acc = Totals.over(np.zeros(len(TOTALS)), np.zeros((3, ly)))
+    return (lat, work, par, Drive(0.0, 0.0, False, 0.0, NEVER), pool.draws, acc,
+            int(plastic.sum()))
 
 
 def time_step(prop, repeat: int, number: int, plastic_fraction: float = 0.05) -> float:
-    """``convolve()`` + ``euler_update`` (nan if the kernel's signature is unknown here)."""
-    kwargs = _step_arguments(prop, plastic_fraction)
-    if kwargs is None:
-        return float("nan")
-    args = tuple(kwargs.values())
+    """``convolve()`` + ``euler_update`` (the compiled entry point, as the dense stepper
+    calls it)."""
+    args = _step_arguments(prop, plastic_fraction)
+    update = compiled(euler_update, *args)
 
     def step():
         prop.convolve()
-        euler_update(*args)
+        update(*args)
 
     step()
     return min(timeit.repeat(step, repeat=repeat, number=number)) / number

@@ -28,9 +28,9 @@ import time
 import numpy as np
 
 import epmflow
-from epmflow.backends.gpu import GpuEngine, array_module
 from epmflow.dynamics import State
 from epmflow.run import Simulation
+from epmflow.steppers.gpu import GpuEngine, array_module
 
 
 def flowing_state(n: int, seed: int = 0) -> State:
@@ -95,7 +95,8 @@ def main() -> int:
             lattice={"lx": n, "ly": n, "refine": args.refine},
             run={"progress": False, "sparse_max_plastic": 0, "event_driven": False,
                  "thinned_max_plastic": 0,
-                 "fft_backend": args.cpu_fft, "fft_threads": args.cpu_threads})
+                 "fft_backend": args.cpu_fft, "fft_threads": args.cpu_threads},
+            convection={"enabled": False})
         t0 = time.perf_counter()
         sim = Simulation(cfg, state=flowing_state(n))
         build = time.perf_counter() - t0
@@ -109,7 +110,7 @@ def main() -> int:
               f"{n * n / t_cpu / 1e6:9.1f} {1.0:7.2f} {'':>8} {build:8.1f}", flush=True)
         # the GPU engine on the same Simulation (uploads the current state)
         t0 = time.perf_counter()
-        sim.engine = GpuEngine(sim, xp=xp)
+        sim.use_steppers(GpuEngine(sim, xp=xp))
         sync()
         build = time.perf_counter() - t0
         first = args.gpu_steps or max(2, int(2e7 / (n * n)))

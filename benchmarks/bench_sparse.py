@@ -3,7 +3,8 @@
 Part A (the flow curve of the paper's parameters): 32 x 32, refine 2, rates 1e-4 ... 1, one
 seed, strain 6 per rate (transient 2), each rate run twice from the same seed: dense only
 (``thinned_max_plastic = 0``, ``sparse_max_plastic = 0``, ``event_driven = false``) and the
-automatic choice (thinned segments while few blocks are plastic, see ``epmflow.thinned``).
+automatic choice (thinned segments while few blocks are plastic, see
+``epmflow.steppers.thinned``), both without convection.
 Every kernel is loaded once before the timing. Prints wall times, speed-ups, and both steady
 stresses with their standard errors (they must agree within error; the trajectories differ,
 thinning gives the same law, not the same path).
@@ -34,7 +35,7 @@ AUTO: dict = {}  # the defaults: thinned segments, sparse steps by the measured 
 
 def flow_curve_point(rate: float, stepping: dict, strain: float = 6.0):
     cfg = epmflow.default_config().replace(
-        lattice={"lx": 32, "ly": 32},
+        lattice={"lx": 32, "ly": 32}, convection={"enabled": False},
         flowcurve={"strain_total": strain, "strain_transient": strain / 3, "min_duration": 0.0})
     from epmflow.analysis.flowcurve import flow_curve_configs
 
@@ -77,16 +78,15 @@ def part_b():
     base = Simulation(cfg)
     base.advance(10000)
     out = {}
+    snap = base.snapshot()
     for name, stepping in (("dense", DENSE), ("auto", AUTO)):
-        rng = np.random.Generator(np.random.PCG64())
-        rng.bit_generator.state = base.rng.bit_generator.state
-        sim = Simulation(cfg.replace(run=stepping), state=base.state.copy(), rng=rng,
-                         pool=base.pool.remaining.copy())
+        sim = Simulation(cfg.replace(run=stepping), snapshot=snap)
         t0 = time.perf_counter()
         sim.advance(10000)
         out[name] = time.perf_counter() - t0
+        n_max = sim.stepper("sparse").n_max if name == "auto" else 0
         print(f"{name:>6}: {out[name]:.2f} s for 10000 steps, paths {sim.path_steps}, "
-              f"sparse up to {sim.sparse_max} plastic blocks, plastic now {sim.n_plastic}")
+              f"sparse up to {n_max} plastic blocks, plastic now {sim.n_plastic}")
     print(f"speed-up {out['dense'] / out['auto']:.2f}")
 
 
@@ -95,17 +95,18 @@ def part_c(n=128, rate=1e-4, steps=20000):
     for name, stepping in (("dense", DENSE), ("auto", AUTO)):
         cfg = epmflow.default_config().replace(
             lattice={"lx": n, "ly": n}, loading={"shear_rate": rate},
-            run={"progress": False, "snapshots": False, **stepping})
+            run={"progress": False, "snapshots": False, **stepping},
+            convection={"enabled": False})
         sim = Simulation(cfg)
         g = np.random.default_rng(0)
         sim.state.stress[0] = 0.04 * g.standard_normal((n, n))
         sim.state.stress[1] = 0.13 + 0.04 * g.standard_normal((n, n))
         sim.advance(steps)
-        s0 = sim.stats.copy()
+        s0 = sim.totals.copy()
         t0 = time.perf_counter()
         sim.advance(steps)
         wall = time.perf_counter() - t0
-        d = sim.stats - s0
+        d = sim.totals - s0
         print(f"{name:>6}: {wall / steps * 1e6:8.2f} us/step, plastic fraction "
               f"{d[3] / d[0]:.2e}, paths {sim.path_steps}")
 

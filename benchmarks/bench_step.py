@@ -20,23 +20,21 @@ import time
 import numpy as np
 
 import epmflow
+from epmflow.dynamics import State
 from epmflow.run import Simulation
 
 
 def flowing_simulation(n: int, refine: int, threads: int) -> Simulation:
     cfg = epmflow.default_config().replace(
         lattice={"lx": n, "ly": n, "refine": refine},
-        run={"fft_threads": threads, "progress": False})
-    sim = Simulation(cfg)
+        run={"fft_threads": threads, "progress": False}, convection={"enabled": False})
     rng = np.random.default_rng(0)
-    st = sim.state
-    st.stress[0] = 0.1 * rng.standard_normal((n, n))
-    st.stress[1] = 0.25 + 0.1 * rng.standard_normal((n, n))
-    st.plastic[:] = rng.random((n, n)) < 0.05
-    from epmflow.dynamics import plastic_source
-
-    sim.n_plastic = plastic_source(st.stress, st.plastic, 1.0, sim.propagator.buffer)
-    return sim
+    stress = np.stack([0.1 * rng.standard_normal((n, n)),
+                       0.25 + 0.1 * rng.standard_normal((n, n))])
+    state = State(stress=stress, plastic=(rng.random((n, n)) < 0.05).astype(np.uint8),
+                  clock=rng.standard_exponential((n, n)), line_displacement=np.zeros(n),
+                  row_shift=np.zeros(n, dtype=np.int64))
+    return Simulation(cfg, state=state)
 
 
 def median_time(fn, n_calls: int, repeats: int) -> float:

@@ -1,9 +1,10 @@
-"""The GPU backend (epmflow.backends.gpu): the same dense step as the CPU path.
+"""The GPU stepper (epmflow.steppers.gpu): the same dense step as the CPU path.
 
 Everything but the last section runs the engine on NumPy (``ArrayEngine(sim, numpy)``, or
 ``EPMFLOW_GPU_XP=numpy`` for ``[run] backend = "gpu"``), which exercises the chunking, the
 roll-backs, the prefix-sum switching and the host/device contract on any machine. The
-reference is the CPU path's dense step (``sparse_max_plastic = 0``, ``event_driven = false``).
+reference is the CPU path's dense step (``sparse_max_plastic = 0``, ``event_driven = false``,
+``thinned_max_plastic = 0``), without convection (the GPU stepper takes no step hooks).
 The last section repeats the comparisons on a CUDA device and is skipped without CuPy or one.
 """
 
@@ -18,9 +19,9 @@ import numpy as np
 import pytest
 
 import epmflow
-from epmflow.backends.gpu import XP_ENV, ArrayEngine, GpuEngine, array_module
 from epmflow.dynamics import State, plastic_source
 from epmflow.run import Simulation
+from epmflow.steppers.gpu import XP_ENV, ArrayEngine, GpuEngine, array_module
 
 ROOT = Path(__file__).resolve().parents[1]
 DENSE = {"sparse_max_plastic": 0, "event_driven": False, "thinned_max_plastic": 0}
@@ -36,7 +37,8 @@ def config(protocol: str, lx: int, ly: int, refine: int, **run):
         loading["shear_stress"] = 0.5
     run_table = {"progress": False, "seed": 11, **DENSE, **run}
     return epmflow.default_config().replace(lattice={"lx": lx, "ly": ly, "refine": refine},
-                                            loading=loading, run=run_table)
+                                            loading=loading, run=run_table,
+                                            convection={"enabled": False})
 
 
 def flowing_state(cfg, mean_xy: float = 0.45, plastic: float = 0.2, seed: int = 5) -> State:
@@ -55,7 +57,7 @@ def pair(cfg, state: State, **engine):
     seed."""
     cpu = Simulation(cfg, state=state.copy())
     arr = Simulation(cfg, state=state.copy())
-    arr.engine = ArrayEngine(arr, np, **engine)
+    arr.use_steppers(ArrayEngine(arr, np, **engine))
     return cpu, arr
 
 
@@ -66,7 +68,7 @@ def assert_same_trajectory(cpu: Simulation, other: Simulation, atol: float = 1e-
     np.testing.assert_array_equal(b.plastic, a.plastic)
     np.testing.assert_allclose(b.stress, a.stress, rtol=0, atol=atol)
     np.testing.assert_allclose(b.clock, a.clock, rtol=0, atol=atol)
-    np.testing.assert_allclose(other.stats, cpu.stats, rtol=atol, atol=atol)
+    np.testing.assert_allclose(other.totals, cpu.totals, rtol=atol, atol=atol)
     assert b.strain == pytest.approx(a.strain, rel=atol, abs=atol)
     assert int(other.pool.cursor[0]) == int(cpu.pool.cursor[0])
     assert other.n_plastic == cpu.n_plastic == int(a.plastic.sum())
@@ -87,7 +89,7 @@ def test_array_engine_matches_the_cpu_step(protocol, lx, ly, refine):
     # a flowing state: many switches, plastic blocks left, the strain moved
     assert int(cpu.pool.cursor[0]) - start > 150
     assert 0 < cpu.n_plastic < lx * ly
-    assert cpu.stats[0] == arr.stats[0] == 400.0
+    assert cpu.totals[0] == arr.totals[0] == 400.0
     if protocol == "shear_rate":  # imposed: strain = steps * dt * rate exactly as the CPU sums it
         assert arr.state.strain == cpu.state.strain
     else:
@@ -101,12 +103,12 @@ def test_pool_refills_and_rollbacks_consume_the_generator_like_the_cpu(protocol)
     state and the pool holds the same values as on the CPU."""
     cfg = config(protocol, 16, 12, 2, dt=0.1)
     cpu, arr = pair(cfg, flowing_state(cfg, mean_xy=0.8, plastic=0.3))
-    arr.engine._chunk_length = lambda room, left: left  # always the whole call
+    arr.stepper("gpu")._chunk_length = lambda room, left: left  # always the whole call
     sizes = (1, 50, 333, 616)
     assert chunks(cpu, sizes) == chunks(arr, sizes) == 1000
     assert_same_trajectory(cpu, arr, atol=1e-11)
-    assert arr.engine.refills >= 2
-    assert arr.engine.rollbacks >= 1
+    assert arr.stepper("gpu").refills >= 2
+    assert arr.stepper("gpu").rollbacks >= 1
     assert arr.rng.bit_generator.state == cpu.rng.bit_generator.state
     np.testing.assert_array_equal(arr.pool.remaining, cpu.pool.remaining)
 
@@ -119,13 +121,14 @@ def test_chunking_and_rollbacks_do_not_change_a_bit():
     runs = []
     for max_chunk, force in ((1, False), (256, False), (10**6, True)):
         sim = Simulation(cfg, state=state.copy())
-        sim.engine = ArrayEngine(sim, np, max_chunk=max_chunk)
+        engine = ArrayEngine(sim, np, max_chunk=max_chunk)
+        sim.use_steppers(engine)
         if force:
-            sim.engine._chunk_length = lambda room, left: left
+            engine._chunk_length = lambda room, left: left
         chunks(sim, (7, 300, 293))
         sim.sync_host()
-        runs.append((sim.state.copy(), sim.stats.copy(), sim.state.strain,
-                     int(sim.pool.cursor[0]), sim.engine))
+        runs.append((sim.state.copy(), sim.totals.copy(), sim.state.strain,
+                     int(sim.pool.cursor[0]), engine))
     assert runs[0][4].rollbacks == 0 and runs[2][4].rollbacks >= 1
     for st, stats, strain, cursor, _ in runs[1:]:
         np.testing.assert_array_equal(st.stress, runs[0][0].stress)
@@ -153,14 +156,14 @@ def test_sync_host_copies_in_place_and_the_cpu_path_can_take_over():
     plastic_source(arr.state.stress, arr.state.plastic, 1.0, buf)
     np.testing.assert_array_equal(arr.propagator.buffer, buf)  # the next step's source
     # hand over to the CPU path: it continues the same trajectory
-    arr.engine = None
+    arr.use_steppers("dense")
     arr.advance(80)
     cpu.advance(80)
     assert_same_trajectory(cpu, arr)
 
 
 def test_host_changes_are_picked_up():
-    """Scalars are read from the host at every call (a resume sets sim.stats after building
+    """Scalars are read from the host at every call (a resume sets sim.totals after building
     the Simulation); fields after upload()."""
     cfg = config("shear_stress", 16, 12, 1)
     cpu, arr = pair(cfg, flowing_state(cfg))
@@ -168,17 +171,17 @@ def test_host_changes_are_picked_up():
     arr.advance(50)
     arr.sync_host()
     for sim in (cpu, arr):
-        sim.stats[:] = [1.0, 2.0, 3.0, 4.0, 5.0]
+        sim.totals[:] = [1.0, 2.0, 3.0, 4.0, 5.0]
         sim.state.strain = 0.25
         sim.state.stress[1, 3, 4] += 0.7  # kick one block
         sim.state.plastic[0, :4] = 1
         sim.n_plastic = plastic_source(sim.state.stress, sim.state.plastic, 1.0,
                                        sim.propagator.buffer)
-    arr.engine.upload(arr)
+    arr.stepper("gpu").upload()
     cpu.advance(150)
     arr.advance(150)
     assert_same_trajectory(cpu, arr)
-    assert cpu.stats[0] == 151.0
+    assert cpu.totals[0] == 151.0
 
 
 def test_interrupted_takes_no_step():
@@ -186,7 +189,7 @@ def test_interrupted_takes_no_step():
     _, arr = pair(cfg, flowing_state(cfg))
     arr.interrupted = True
     assert arr.advance(10) == 0
-    assert arr.state.step == 0 and arr.stats[0] == 0.0
+    assert arr.state.step == 0 and arr.totals[0] == 0.0
 
 
 # -- the fused path's plumbing on a NumPy stand-in for CuPy ---------------------------------
@@ -310,8 +313,8 @@ def test_fused_path_plumbing_matches_the_cpu_step(protocol, lx, ly, refine):
     cfg = config(protocol, lx, ly, refine)
     cpu = Simulation(cfg, state=flowing_state(cfg))
     sim = Simulation(cfg, state=flowing_state(cfg))
-    sim.engine = ArrayEngine(sim, fake_cupy())
-    assert sim.engine.fused
+    sim.use_steppers(ArrayEngine(sim, fake_cupy()))
+    assert sim.stepper("gpu").fused
     assert chunks(cpu) == chunks(sim) == 400
     assert_same_trajectory(cpu, sim)
 
@@ -319,11 +322,12 @@ def test_fused_path_plumbing_matches_the_cpu_step(protocol, lx, ly, refine):
 def assert_refills_and_rollbacks_like_the_cpu(cpu, sim, atol):
     """Chunks that run past the pool's reserve (the chunk length forced to the whole
     request): the engine refills and rolls back, and still follows the CPU trajectory."""
-    sim.engine._chunk_length = lambda room, left: left
+    engine = sim.stepper("gpu")
+    engine._chunk_length = lambda room, left: left
     sizes = (1, 50, 333, 616)
     assert chunks(cpu, sizes) == chunks(sim, sizes) == 1000
     assert_same_trajectory(cpu, sim, atol=atol)
-    assert sim.engine.refills >= 2 and sim.engine.rollbacks >= 1
+    assert engine.refills >= 2 and engine.rollbacks >= 1
     assert sim.rng.bit_generator.state == cpu.rng.bit_generator.state
 
 
@@ -332,7 +336,7 @@ def test_fused_path_plumbing_refills_and_rolls_back_like_the_cpu():
     state = flowing_state(cfg, mean_xy=0.8, plastic=0.3)
     cpu = Simulation(cfg, state=state.copy())
     sim = Simulation(cfg, state=state.copy())
-    sim.engine = ArrayEngine(sim, fake_cupy())
+    sim.use_steppers(ArrayEngine(sim, fake_cupy()))
     assert_refills_and_rollbacks_like_the_cpu(cpu, sim, atol=1e-11)
 
 
@@ -343,7 +347,8 @@ def run_config(protocol: str, backend: str, **run):
     table = {"t_end": 6.0, "record_interval": 0.5, "snapshots": True, "progress": False,
              "seed": 3, "backend": backend, **DENSE, **run}
     return epmflow.default_config().replace(lattice={"lx": 16, "ly": 12, "refine": 2},
-                                            loading=loading, run=table)
+                                            loading=loading, run=table,
+                                            convection={"enabled": False})
 
 
 @pytest.fixture
@@ -351,10 +356,15 @@ def numpy_gpu(monkeypatch):
     monkeypatch.setenv(XP_ENV, "numpy")
 
 
+PER_ROW_YIELDS = {"yield_count", "yield_angle_mean", "yield_angle_std"}  # CPU steppers only
+
+
 def assert_same_dataset(a, b, rtol=1e-12, atol=1e-12):
-    assert sorted(a.data_vars) == sorted(b.data_vars)
+    """``b`` (GPU) records the series of ``a`` (CPU); only ``a`` has the per-row yields."""
+    assert set(a.data_vars) - set(b.data_vars) == PER_ROW_YIELDS
+    assert set(b.data_vars) <= set(a.data_vars)
     np.testing.assert_array_equal(a.time.values, b.time.values)
-    for name in a.data_vars:
+    for name in b.data_vars:
         np.testing.assert_allclose(b[name].values, a[name].values, rtol=rtol, atol=atol,
                                    err_msg=name)
     for key in ("steps_total", "time_final"):
@@ -388,8 +398,10 @@ def test_checkpoint_and_resume_on_the_gpu_backend_equal_one_cpu_run(tmp_path, nu
 
 def test_the_gpu_backend_is_selected_by_the_config(numpy_gpu):
     sim = Simulation(run_config("shear_rate", "gpu"))
-    assert isinstance(sim.engine, GpuEngine) and sim.engine.xp is np and not sim.engine.fused
-    assert sim.advance(5) == 5 and sim.stats[0] == 5.0
+    engine = sim.stepper("gpu")
+    assert [s.name for s in sim.steppers] == ["gpu"]
+    assert isinstance(engine, GpuEngine) and engine.xp is np and not engine.fused
+    assert sim.advance(5) == 5 and sim.totals[0] == 5.0
 
 
 def test_refuses_the_channel(numpy_gpu):
@@ -458,7 +470,7 @@ def cupy():
 def gpu_pair(cfg, state, cp, fused=True):
     cpu = Simulation(cfg, state=state.copy())
     gpu = Simulation(cfg, state=state.copy())
-    gpu.engine = GpuEngine(gpu, xp=cp, fused=fused)
+    gpu.use_steppers(GpuEngine(gpu, xp=cp, fused=fused))
     return cpu, gpu
 
 
@@ -484,14 +496,14 @@ def test_gpu_fused_equals_generic_and_same_seed_same_result(cupy):
     sims = []
     for fused in (True, True, False):
         sim = Simulation(cfg, state=state.copy())
-        sim.engine = GpuEngine(sim, xp=cupy, fused=fused)
+        sim.use_steppers(GpuEngine(sim, xp=cupy, fused=fused))
         chunks(sim, (3, 300, 197))
         sim.sync_host()
         sims.append(sim)
     a, b, g = sims
     np.testing.assert_array_equal(b.state.stress, a.state.stress)  # bitwise reproducible
     np.testing.assert_array_equal(b.state.clock, a.state.clock)
-    np.testing.assert_array_equal(b.stats, a.stats)
+    np.testing.assert_array_equal(b.totals, a.totals)
     np.testing.assert_array_equal(g.state.plastic, a.state.plastic)
     np.testing.assert_allclose(g.state.stress, a.state.stress, rtol=0, atol=1e-12)
     assert int(g.pool.cursor[0]) == int(a.pool.cursor[0])

@@ -5,7 +5,7 @@ import pytest
 
 import epmflow
 from epmflow.analysis.flowcurve import batch_sem
-from epmflow.observables.channel import streamline_velocity_coefficients
+from epmflow.hooks.convection import line_velocity, streamline_coefficients
 
 SIGMA_D = 0.1339  # low-rate plateau of the flow curve, 32 x 32 (docs/flowcurve.md)
 
@@ -94,10 +94,11 @@ def test_flow_stops_below_dynamic_yield_stress():
     sim = Simulation(channel(width=10, wall_stress=0.6, t_end=100.0, transient=0.0))
     run(sim, build_trackers(sim, progress=False))
     low = channel(width=10, wall_stress=0.12, t_end=700.0, transient=300.0)
-    state = sim.state
+    snap = sim.snapshot()  # the state and the generator go on; the profiles start afresh
+    snap.parts = {}
     y = np.arange(10) + 0.5
-    state.stress[1] += ((2 * 0.12 / 10) - (2 * 0.6 / 10)) * (y - 5.0)[:, None]
-    sim2 = Simulation(low, state=state, rng=sim.rng)
+    snap.state.stress[1] += ((2 * 0.12 / 10) - (2 * 0.6 / 10)) * (y - 5.0)[:, None]
+    sim2 = Simulation(low, snapshot=snap)
     trackers = build_trackers(sim2, progress=False)
     run(sim2, trackers)
     ds = run_dataset(sim2, [t for t in trackers if hasattr(t, "to_dataset")])
@@ -203,7 +204,7 @@ def test_plug_fluctuations_decrease_and_intermittency_with_width():
 
 @pytest.mark.parametrize("walls", ["boundary", "centre"])
 def test_streamline_velocity_is_the_propagators_line_displacement(walls):
-    """The observer's streamline velocity (Appendix B from the rows' plastic rates) equals the
+    """The hook's streamline velocity (Appendix B from the rows' plastic rates) equals the
     x-average of the channel solver's displacement for the same plastic strain rate field."""
     from epmflow.propagators import ChannelPropagator
     from epmflow.propagators.displacement import line_displacement
@@ -214,12 +215,9 @@ def test_streamline_velocity_is_the_propagators_line_displacement(walls):
     src = rng.standard_normal((2, ly, lx))  # plastic strain rate 2 eps_pl_dot = s / mu
     if walls == "centre":
         src[:, [0, -1]] *= 0.0  # inert wall rows carry no plastic strain
-    from epmflow.observables.channel import _velocity
-
-    seg, part, pos, width = streamline_velocity_coefficients(ly, walls)
     row_rate = src[1].mean(axis=1)  # gamma_pl = 2 eps_pl_xy per unit plastic stress rate
     v = np.empty(ly)
-    _velocity(row_rate, seg, part, pos, width, v)
+    line_velocity(row_rate, streamline_coefficients(ly, walls), 0.0, v)
     y = np.arange(ly) + 0.5
     ux = line_displacement(prop, src / 2.0, y)[0].mean(axis=1)  # eps_pl = s / (2 mu)
     np.testing.assert_allclose(v, ux, atol=1e-12)

@@ -58,7 +58,8 @@ def test_config_prints_full_default_toml():
     res = runner.invoke(app, ["config"])
     assert res.exit_code == 0
     data = tomllib.loads(res.output)
-    assert set(data) == {"lattice", "material", "loading", "run", "channel", "flowcurve"}
+    assert set(data) == {"lattice", "material", "loading", "run", "convection", "channel",
+                         "oscillatory", "startup", "relaxation", "flowcurve"}
     assert data["material"]["sigma_uy"] == 0.17
     assert default_config().model_validate(data) == default_config()
     res = runner.invoke(app, ["config", "--set", "lattice.lx=8"])

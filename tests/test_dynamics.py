@@ -6,8 +6,15 @@ from scipy import stats
 
 import epmflow
 from epmflow.dynamics import (
+    NEVER,
+    TOTALS,
+    Drive,
     ExponentialPool,
+    Lattice,
     Material,
+    Params,
+    Totals,
+    Work,
     euler_update,
     recovery_rate,
     switch_probability,
@@ -73,16 +80,18 @@ def test_clock_switching_is_the_bernoulli_chain():
     clock = rng.standard_exponential(n)
     rows = np.zeros(ly, np.int64)
     pool = ExponentialPool(rng, n)
-    stats_acc = np.zeros(5)
+    stats_acc = np.zeros(len(TOTALS))
+    params = Params(dt, 1.0, 1.0, PAPER.sigma_y, PAPER.sigma_uy, PAPER.x_loc, PAPER.x_res)
+    no_drive = Drive(0.0, 0.0, False, 0.0, NEVER)
     first = np.zeros(n, dtype=int)
     for step in range(1, 3000):
         wxx = np.zeros(n)
         wxy = np.zeros(n)
         sxy[:] = sigma  # no elastic coupling, constant stress
         pool.ensure()
-        euler_update(sxx, sxy, plastic, inert, clock, rows, wxx, wxy, 0, 0.0, 0.0, dt, 1.0,
-                     1.0, PAPER.sigma_y, PAPER.sigma_uy, PAPER.x_loc, PAPER.x_res,
-                     pool.values, pool.cursor, stats_acc, np.zeros((4, ly)), np.zeros((3, ly)))
+        euler_update(Lattice(sxx, sxy, plastic, inert, clock),
+                     Work(wxx, wxy, rows, *np.zeros((4, ly))), params, no_drive, pool.draws,
+                     Totals.over(stats_acc, np.zeros((3, ly))), 0)
         new = (plastic == 1) & (first == 0)
         first[new] = step
         plastic[:] = 0  # keep every block elastic: we only time the first switch

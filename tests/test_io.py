@@ -14,7 +14,8 @@ from epmflow.io import open_dataset, write_dataset
 def small(**run):
     r = {"t_end": 30.0, "record_interval": 1.0, "snapshots": True, "progress": False}
     r.update(run)
-    return epmflow.default_config().replace(lattice={"lx": 20, "ly": 16}, run=r)
+    return epmflow.default_config().replace(lattice={"lx": 20, "ly": 16}, run=r,
+                                            convection={"enabled": False})
 
 
 def test_run_dataset_is_self_describing(tmp_path):
@@ -58,7 +59,7 @@ def test_restart_is_bit_for_bit(tmp_path, protocol, thinned):
     epmflow.simulate(part_cfg, checkpoint=tmp_path / "part.ckpt.nc")
     if thinned > 0:  # the resume continues an open thinned segment
         with open_dataset(tmp_path / "part.ckpt.nc") as mid:
-            assert int(mid["segment_ints"].values[0]) == 1
+            assert int(mid["part_stepper_thinned__open"].values[0]) == 1
     resumed = epmflow.resume(tmp_path / "part.ckpt.nc", t_end=40.0)
     for name in ("mean_stress_xy", "mean_stress_xx", "plastic_fraction", "strain",
                  "shear_rate", "stress_xy", "stress_xx", "plastic"):

@@ -13,7 +13,8 @@ def shear(rate=1e-3, n=24, **run):
     r = {"progress": False, "event_driven": False, "thinned_max_plastic": 0}
     r.update(run)
     return epmflow.default_config().replace(lattice={"lx": n, "ly": n},
-                                            loading={"shear_rate": rate}, run=r)
+                                            loading={"shear_rate": rate}, run=r,
+                                            convection={"enabled": False})
 
 
 def channel(**run):
@@ -27,10 +28,8 @@ def channel(**run):
 def fork(sim, loading=None, **run):
     """A copy of ``sim`` (state, generator, pool) with other ``[run]`` (and loading)
     options."""
-    rng = np.random.Generator(np.random.PCG64())
-    rng.bit_generator.state = sim.rng.bit_generator.state
     cfg = sim.config.replace(run=run, loading=loading or {})
-    return Simulation(cfg, state=sim.state.copy(), rng=rng, pool=sim.pool.remaining.copy())
+    return Simulation(cfg, snapshot=sim.snapshot())
 
 
 @pytest.mark.parametrize("make", [shear, channel], ids=["periodic", "channel"])
@@ -60,7 +59,7 @@ def test_auto_crossover_uses_both_paths_and_matches_dense():
     dense = fork(base, slower, event_driven=False, sparse_max_plastic=0)
     for sim in (auto, dense):
         sim.advance(3000)
-    assert auto.sparse_max > 0
+    assert auto.stepper("sparse").n_max > 0
     assert auto.path_steps["sparse"] > 0 and auto.path_steps["dense"] > 0
     np.testing.assert_array_equal(auto.state.plastic, dense.state.plastic)
     np.testing.assert_allclose(auto.state.stress, dense.state.stress, atol=1e-11)
@@ -80,30 +79,19 @@ def quiet(rate, seed, sigma=0.16, n=16):
 
 def first_activation(sim, jump: bool) -> int:
     """Steps until the first block becomes plastic, by dense steps or by one jump."""
-    from epmflow.stepping import event_jump, finish_jump, gauss_legendre
+    from epmflow.steppers.jump import JumpStepper
 
+    start = sim.state.step
     if not jump:
-        start = sim.state.step
         while sim.n_plastic == 0:
             sim.advance(1)
         return sim.state.step - start
-    st, m = sim.state, sim.material
-    flat = [a.reshape(-1) for a in (st.stress[0], st.stress[1], st.plastic, sim.inert,
-                                    st.clock, sim.propagator.buffer[0],
-                                    sim.propagator.buffer[1])]
-    sxx, sxy, plastic, inert, clock, wxx, wxy = flat
-    hazard = np.zeros(sxx.size)
-    ext = sim.protocol.external_rate()[1]
-    total = 0
-    n_plastic = 0
-    while n_plastic == 0:
-        k = event_jump(10**7, sxx, sxy, plastic, inert, clock, ext, sim.dt, 1.0, m.sigma_y,
-                       m.sigma_uy, m.x_loc, *gauss_legendre(), hazard)
-        n_plastic = finish_jump(k, sxx, sxy, plastic, clock, hazard, sim._row_switches, wxx,
-                                wxy, ext, sim.dt, 1.0, sim.pool.values, sim.pool.cursor,
-                                sim.stats, sim.yield_stats)
-        total += k
-    return total
+    jumper = JumpStepper(sim)  # jumps only, each as long as it takes
+    drive = sim.protocol.drive(sim.state.step)
+    while sim.n_plastic == 0:
+        assert jumper.wants(drive)
+        jumper.advance(drive, 10**7)
+    return sim.state.step - start
 
 
 @pytest.mark.parametrize("rate", [0.0, 1e-2])

@@ -18,15 +18,13 @@ def shear(rate, n=16, protocol="shear_rate", **run):
     r = {"progress": False}
     r.update(run)
     return epmflow.default_config().replace(
-        lattice={"lx": n, "ly": n}, run=r,
+        lattice={"lx": n, "ly": n}, run=r, convection={"enabled": False},
         loading={"protocol": protocol, "shear_rate": rate, "shear_stress": 0.3})
 
 
 def fork(sim, **run):
-    rng = np.random.Generator(np.random.PCG64())
-    rng.bit_generator.state = sim.rng.bit_generator.state
-    return Simulation(sim.config.replace(run=run), state=sim.state.copy(), rng=rng,
-                      pool=sim.pool.remaining.copy())
+    """A copy of ``sim`` (state, generator, pool) with other ``[run]`` options."""
+    return Simulation(sim.config.replace(run=run), snapshot=sim.snapshot())
 
 
 def flowing(rate=1e-2, n=16, steps=3000, seed=0):
@@ -50,10 +48,10 @@ def test_lazy_field_equals_dense_field_without_switches(protocol):
     for sim in (dense, thin):
         sim.advance(450)
     assert thin.path_steps["thinned"] == 450 and dense.path_steps["dense"] == 450
-    assert thin._segment.counters()["segments"] >= 3  # renewed on the way
+    assert thin.stepper("thinned").counters()["segments"] >= 3  # renewed on the way
     np.testing.assert_array_equal(thin.state.plastic, dense.state.plastic)
     np.testing.assert_allclose(thin.state.stress, dense.state.stress, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(thin.stats, dense.stats, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(thin.totals, dense.totals, rtol=1e-12, atol=1e-12)
     assert thin.state.strain == pytest.approx(dense.state.strain, rel=1e-12, abs=1e-15)
 
 
@@ -133,9 +131,9 @@ def test_event_lifetimes_and_avalanches_follow_the_dense_law():
 def window_means(sim, windows, steps):
     out = []
     for _ in range(windows):
-        s0 = sim.stats.copy()
+        s0 = sim.totals.copy()
         sim.advance(steps)
-        d = sim.stats - s0
+        d = sim.totals - s0
         out.append(d[1:] / d[0])
     return np.array(out)
 
@@ -151,7 +149,7 @@ def test_low_rate_steady_state_equals_dense():
         if name == "mixed":  # thinned, with dense stretches when more than 8 are plastic
             assert sim.path_steps["thinned"] > 0.3 * sim.state.step
             assert sim.path_steps["dense"] > 0
-            assert sim._segment.violations == 0
+            assert sim.stepper("thinned").violations == 0
     for col in (1, 2):  # mean sigma_xy, plastic fraction
         (m1, e1), (m2, e2) = batch_sem(res["mixed"][:, col]), batch_sem(res["dense"][:, col])
         assert abs(m1 - m2) < 4 * np.hypot(e1, e2), (col, m1, e1, m2, e2)
@@ -173,7 +171,7 @@ def test_trajectory_does_not_depend_on_the_chunking():
     np.testing.assert_array_equal(many.state.stress, one.state.stress)
     np.testing.assert_array_equal(many.state.clock, one.state.clock)
     np.testing.assert_array_equal(many.state.plastic, one.state.plastic)
-    np.testing.assert_array_equal(many.stats, one.stats)
+    np.testing.assert_array_equal(many.totals, one.totals)
     assert many.state.strain == one.state.strain
     assert many.pool.cursor[0] == one.pool.cursor[0]
 
@@ -195,11 +193,12 @@ def test_replayed_switches_give_the_thinned_field(lx, ly, refine):
     for _ in range(4000):
         thin.advance(1)  # one step per call: the segment carries on (see the chunking test)
         sets.append(thin.state.plastic.copy())
-    counts = thin._segment.counters()
+    counts = thin.stepper("thinned").counters()
     assert thin.path_steps["thinned"] == 4000
     assert counts["incremental_switches"] >= 10 and counts["segments"] >= 3
     assert any(not np.array_equal(a, b) for a, b in zip(sets[:-1], sets[1:], strict=True))
-    ext = np.array(thin.protocol.external_rate())[:, None, None]
+    drive = thin.protocol.drive(0)
+    ext = np.array([drive.ext_xx, drive.ext_xy])[:, None, None]
     prop = thin.propagator
     dt = thin.dt
     for plastic in sets[:-1]:
@@ -221,7 +220,7 @@ def test_flow_curve_points_at_low_rates_match_exact_path_references(rate):
     from epmflow.analysis.flowcurve import flow_curve_configs, steady_state_stats
 
     cfg = epmflow.default_config().replace(
-        lattice={"lx": 32, "ly": 32},
+        lattice={"lx": 32, "ly": 32}, convection={"enabled": False},
         flowcurve={"strain_total": 6.0, "strain_transient": 2.0, "min_duration": 0.0})
     (one,) = flow_curve_configs(cfg, [rate], 1)
     ds = epmflow.simulate(one)

@@ -25,7 +25,7 @@ __all__ = ["simulate", "resume", "build_trackers", "run_dataset"]
 def build_trackers(sim: Simulation, progress: bool | None = None) -> list:
     """The recorders a protocol needs, then the progress bar (protocol-specific ones first)."""
     cfg = sim.config.run
-    recorders = [Recorder(cfg.record_interval, snapshots=cfg.snapshots)]
+    recorders = [Recorder(sim.protocol.sample_interval(), snapshots=cfg.snapshots)]
     recorders.extend(sim.protocol.recorders(sim))
     show = cfg.progress if progress is None else progress
     return recorders + [ProgressBar(enabled=show, desc=sim.protocol.name)]
@@ -48,13 +48,21 @@ def run_dataset(sim: Simulation, recorders: list, outcome: RunOutcome | None = N
         "backend": sim.config.run.backend,
         "fft_backend": getattr(getattr(sim.propagator, "_fft", None), "backend", "none"),
         "stepping_paths": ", ".join(f"{k} {v}" for k, v in sim.path_steps.items()),
+        "steppers": ", ".join(s.name for s in sim.steppers),
+        "step_hooks": ", ".join(h.name for h in sim.hooks) or "none",
+        "convection": int(sim.protocol.convection),
         "state_update_order": "rates and plastic source at step start; Euler stress update; "
                               "switches by exponential clocks (P = 1 - exp(-rate dt) per step)",
     }
+    extra.update(sim.protocol.attrs())
+    for hook in sim.hooks:
+        extra.update(hook.attrs())
     if outcome is not None:
         extra.update(stop_reason=outcome.stop_reason, wall_seconds=outcome.wall_seconds,
                      steps_this_call=outcome.steps)
     ds.attrs.update(standard_attrs(sim.config, "run", **extra))
+    if outcome is not None:  # derived results of the whole run (oscillatory moduli)
+        ds = sim.protocol.postprocess(ds)
     return ds
 
 
@@ -106,15 +114,13 @@ def resume(checkpoint: str | Path, output: str | Path | None = None,
     The returned Dataset holds the whole run: what was recorded before the checkpoint and
     after. The checkpoint is updated in place unless ``new_checkpoint`` is given.
     """
-    (config, state, rng, pool, data, tracker_state, observer_state,
-     segment_state) = load_checkpoint(checkpoint)
+    ck = load_checkpoint(checkpoint)
+    config = ck.config
     if t_end is not None:
         config = config.replace(run={"t_end": float(t_end)})
-    sim = Simulation(config, state=state, rng=rng, pool=pool, observer_state=observer_state,
-                     segment_state=segment_state)
-    sim.stats[:] = tracker_state.pop("_stats")
+    sim = Simulation(config, snapshot=ck.snapshot)
     trackers = build_trackers(sim, progress)
     recs = [t for t in trackers if hasattr(t, "to_dataset")]
     for i, r in enumerate(recs):
-        r.set_state(tracker_state[f"recorder_{i}"], data)
+        r.set_state(ck.tracker_state[f"recorder_{i}"], ck.data)
     return _execute(sim, trackers, output, new_checkpoint or checkpoint, t_end)

@@ -21,6 +21,9 @@ from typing import Any, Literal
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from .propagators.channel import WALLS
+from .protocols import PROTOCOLS as _PROTOCOL_REGISTRY
+
 __all__ = [
     "Config",
     "LatticeConfig",
@@ -33,11 +36,17 @@ __all__ = [
     "default_config",
     "apply_overrides",
     "format_validation_error",
+    "ConvectionConfig",
+    "OscillatoryConfig",
+    "StartupConfig",
+    "RelaxationConfig",
     "ConfigError",
     "PROTOCOLS",
 ]
 
-PROTOCOLS = ("shear_rate", "shear_stress", "channel")
+PROTOCOLS = tuple(_PROTOCOL_REGISTRY)  # the registry's names (epmflow.protocols)
+ProtocolName = Literal[PROTOCOLS]  # type: ignore[valid-type]
+WallPlacement = Literal[WALLS]  # type: ignore[valid-type]
 
 
 class _Table(BaseModel):
@@ -69,8 +78,9 @@ class MaterialConfig(_Table):
 class LoadingConfig(_Table):
     """``[loading]``: the protocol and its drive."""
 
-    protocol: Literal["shear_rate", "shear_stress", "channel"] = Field(
-        "shear_rate", description="shear_rate (imposed rate), shear_stress (creep) or channel")
+    protocol: ProtocolName = Field(
+        "shear_rate", description="; ".join(f"{k}: {v.summary}"
+                                            for k, v in _PROTOCOL_REGISTRY.items()))
     shear_rate: float = Field(0.01, gt=0, description="imposed shear rate (1/tau)")
     shear_stress: float = Field(0.6, ge=0, description="imposed shear stress (creep)")
     wall_stress: float = Field(0.48, ge=0,
@@ -79,6 +89,14 @@ class LoadingConfig(_Table):
     grad_p: float | None = Field(None, description="channel: pressure gradient dp/dx "
                                                    "(overrides wall_stress when set); the "
                                                    "initial stress is grad_p (y - ly/2)")
+    strain_amplitude: float = Field(0.05, gt=0, description="oscillatory: strain amplitude "
+                                                             "gamma_0 of gamma_0 sin(omega t)")
+    angular_frequency: float = Field(0.1, gt=0, description="oscillatory: angular frequency "
+                                                             "omega (1/tau)")
+    wall_velocity: float = Field(0.12, gt=0, description="couette: velocity of the upper wall "
+                                                          "(blocks/tau; the lower one at "
+                                                          "rest; mean shear rate "
+                                                          "wall_velocity / width)")
 
 
 class RunConfig(_Table):
@@ -113,17 +131,79 @@ class RunConfig(_Table):
                                                               "cpu, or gpu (CuPy, optional)")
 
 
-class ChannelConfig(_Table):
-    """``[channel]``: pressure-driven flow between no-slip walls (protocol ``channel``)."""
+class OscillatoryConfig(_Table):
+    """``[oscillatory]``: recording and analysis of oscillatory shear (protocol
+    ``oscillatory``; amplitude and frequency in ``[loading]``)."""
 
-    walls: Literal["boundary", "centre"] = Field(
-        "boundary", description="no-slip walls on the lattice edges (boundary) or on the "
-                                "centre lines of wall rows of inert blocks (centre)")
-    convection: bool = Field(True, description="shift rows by whole blocks as they move")
+    samples_per_cycle: int = Field(64, ge=8, le=4096,
+                                   description="recorded samples per period (replaces "
+                                               "run.record_interval for this protocol)")
+    transient_cycles: float = Field(2.0, ge=0, description="periods discarded before the "
+                                                            "moduli are measured")
+    harmonics: list[int] = Field(default_factory=lambda: [1, 3, 5], min_length=1,
+                                 description="odd harmonics fitted together (1 is always "
+                                             "included)")
+
+    @model_validator(mode="after")
+    def _check(self):
+        if any(h < 1 or h % 2 == 0 for h in self.harmonics):
+            raise ValueError("harmonics must be odd positive integers")
+        return self
+
+
+class StartupConfig(_Table):
+    """``[startup]``: start-up shear at ``[loading] shear_rate`` after a rest (protocol
+    ``startup``)."""
+
+    initial_state: str = Field("", description="checkpoint whose stresses and plastic states "
+                                                "are the initial state (fresh clocks); empty: "
+                                                "stress-free")
+    waiting_time: float = Field(0.0, ge=0, description="rest at zero shear rate before "
+                                                        "shearing starts (aging)")
+    sample_strain: float = Field(0.005, gt=0, description="strain between recorded samples "
+                                                           "(replaces run.record_interval)")
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.initial_state and not Path(self.initial_state).is_file():
+            raise ValueError(f"initial_state: no such file {self.initial_state!r}")
+        return self
+
+
+class RelaxationConfig(_Table):
+    """``[relaxation]``: shear at ``[loading] shear_rate`` up to a strain, then rate 0
+    (protocol ``relaxation``)."""
+
+    preshear_strain: float = Field(4.0, gt=0, description="strain of the pre-shear, after "
+                                                           "which the rate is set to 0")
+    sample_interval: float = Field(1.0, gt=0, description="time between recorded samples "
+                                                           "(replaces run.record_interval)")
+
+
+class ConvectionConfig(_Table):
+    """``[convection]``: coarse-grained convection (paper: section "Coarse-grained
+    convection"), in simple shear and between walls."""
+
+    enabled: bool | Literal["auto"] = Field(
+        "auto", description="shift rows by whole blocks as their streamline moves: true, "
+                            "false, or auto (as the paper: on between walls, off in simple "
+                            "shear, whose fitted flow curve omits it)")
     random_offset: bool = Field(True, description="random displacement offset common to all "
                                                   "streamlines (no artificial pinning)")
     offset_interval: float = Field(10.0, gt=0, description="time between redraws of the "
                                                            "common offset")
+
+
+_MOVED_TO_CONVECTION = {"convection": "enabled", "random_offset": "random_offset",
+                        "offset_interval": "offset_interval"}
+
+
+class ChannelConfig(_Table):
+    """``[channel]``: flow between no-slip walls (protocols ``channel`` and ``couette``)."""
+
+    walls: WallPlacement = Field(
+        "boundary", description="no-slip walls on the lattice edges (boundary) or on the "
+                                "centre lines of wall rows of inert blocks (centre)")
     shear_rate_window: float = Field(1.0, gt=0, description="averaging window of the local "
                                                             "shear rate field")
     transient: float = Field(100.0, ge=0, description="time-averaged profiles accumulate "
@@ -166,8 +246,36 @@ class Config(_Table):
     material: MaterialConfig = Field(default_factory=MaterialConfig)
     loading: LoadingConfig = Field(default_factory=LoadingConfig)
     run: RunConfig = Field(default_factory=RunConfig)
+    convection: ConvectionConfig = Field(default_factory=ConvectionConfig)
     channel: ChannelConfig = Field(default_factory=ChannelConfig)
+    oscillatory: OscillatoryConfig = Field(default_factory=OscillatoryConfig)
+    startup: StartupConfig = Field(default_factory=StartupConfig)
+    relaxation: RelaxationConfig = Field(default_factory=RelaxationConfig)
     flowcurve: FlowCurveConfig = Field(default_factory=FlowCurveConfig)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _moved_fields(cls, data):
+        """``[channel] convection``, ``random_offset``, ``offset_interval`` (epmflow 0.1)
+        are ``[convection] enabled``, ``random_offset``, ``offset_interval``."""
+        if not isinstance(data, dict) or not isinstance(data.get("channel"), dict):
+            return data
+        moved = _MOVED_TO_CONVECTION
+        if not any(k in data["channel"] for k in moved):
+            return data
+        data = dict(data)
+        channel = dict(data["channel"])
+        conv = dict(data.get("convection") or {})
+        for old, new in moved.items():
+            if old in channel:
+                value = channel.pop(old)
+                if new in conv and conv[new] != value:
+                    raise ValueError(f"channel.{old} (the old name of convection.{new}) and "
+                                     f"convection.{new} disagree")
+                conv[new] = value
+        data["channel"] = channel
+        data["convection"] = conv
+        return data
 
     @model_validator(mode="after")
     def _check(self):
@@ -191,6 +299,11 @@ class Config(_Table):
         """A validated copy with some fields changed: ``cfg.replace(run={"t_end": 5})``."""
         data = self.model_dump()
         for name, fields in tables.items():
+            fields = dict(fields)
+            if name == "channel":  # the old names of [convection] fields (epmflow 0.1)
+                for old, new in _MOVED_TO_CONVECTION.items():
+                    if old in fields:
+                        data["convection"][new] = fields.pop(old)
             data[name].update(fields)
         return Config.model_validate(data)
 

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -57,12 +58,117 @@ __all__ = [
     "euler_update",
     "plastic_source",
     "ExponentialPool",
-    "N_STATS",
+    "Lattice",
+    "Work",
+    "Params",
+    "Draws",
+    "Totals",
+    "Drive",
+    "TOTALS",
+    "NEVER",
+    "compiled",
 ]
 
-# Per-step statistics accumulated by the kernels, in this order (lattice means):
-# [steps, sigma_xx, sigma_xy, plastic fraction, plastic shear rate <n sigma_xy>/(mu tau)]
-N_STATS = 5
+# -- the argument groups of the compiled kernels ------------------------------------------
+# numba takes named tuples of arrays and numbers; the kernels read their fields by name. The
+# tuples hold *views* of arrays owned by the Simulation, so kernels change them in place.
+
+
+class Lattice(NamedTuple):
+    """The state a step changes, as flat views of shape (N,) = (ly * lx,) in raster order."""
+
+    sxx: np.ndarray  # sigma_xx
+    sxy: np.ndarray  # sigma_xy
+    plastic: np.ndarray  # uint8, 1 where plastic
+    inert: np.ndarray  # uint8, 1 where the block never switches (wall rows)
+    clock: np.ndarray  # switching clocks (see the module docstring)
+
+
+class Work(NamedTuple):
+    """The propagator's work arrays and what a step reports per lattice row."""
+
+    wxx: np.ndarray  # (N,) in: G * s of the step; out: the next step's source n sigma / tau
+    wxy: np.ndarray  # (N,)
+    row_switches: np.ndarray  # (ly,) int64 scratch: clocks that ran out on each row
+    row_xx: np.ndarray  # (ly,) sum over the row of the new sigma_xx
+    row_plastic_xx: np.ndarray  # (ly,) sum over the row of n sigma_xx at the start of the step
+    row_xy: np.ndarray  # (ly,) sum of the new sigma_xy
+    row_plastic_xy: np.ndarray  # (ly,) sum of n sigma_xy at the start of the step
+
+
+class Params(NamedTuple):
+    """The material and the time step, as the kernels use them."""
+
+    dt: float
+    inv_tau: float
+    inv_mu: float
+    sigma_y: float
+    sigma_uy: float
+    x_loc: float
+    x_res: float
+
+
+class Draws(NamedTuple):
+    """An :class:`ExponentialPool` as the kernels see it: Exp(1) values used in order from
+    ``values[cursor[0]:]``; a kernel that may take many steps stops before fewer than
+    ``reserve`` are left."""
+
+    values: np.ndarray
+    cursor: np.ndarray  # (1,) int64
+    reserve: int
+
+
+# Running sums over the steps of a run (lattice means of each step): the order of the
+# backing vector ``Simulation.totals`` that :class:`Totals` views.
+TOTALS = ("steps", "stress_xx", "stress_xy", "plastic_fraction", "plastic_rate")
+
+
+class Totals(NamedTuple):
+    """Running sums accumulated by every step (each a (1,) view of the backing vector, whose
+    order is :data:`TOTALS`), and the yield angles of each row (see :func:`record_yield`)."""
+
+    steps: np.ndarray  # number of steps
+    stress_xx: np.ndarray  # sum of <sigma_xx> after each step
+    stress_xy: np.ndarray  # sum of <sigma_xy> after each step
+    plastic_fraction: np.ndarray  # sum of the plastic fraction after each step
+    plastic_rate: np.ndarray  # sum of <n sigma_xy> / (mu tau) at the start of each step
+    yield_count: np.ndarray  # (ly,) blocks that yielded on each row
+    yield_angle: np.ndarray  # (ly,) sum of their principal directions theta (degrees)
+    yield_angle_sq: np.ndarray  # (ly,) sum of theta^2
+
+    @classmethod
+    def over(cls, vector: np.ndarray, yields: np.ndarray) -> Totals:
+        """Views of ``vector`` (len(TOTALS),) and of ``yields`` (3, ly)."""
+        return cls(*(vector[k:k + 1] for k in range(len(TOTALS))), yields[0], yields[1],
+                   yields[2])
+
+
+NEVER = 1 << 62  # a number of steps that never runs out (a drive that stays constant)
+
+
+class Drive(NamedTuple):
+    """What drives the lattice during a step (eq. Master_eq): the external stress rate
+    ``Sigma_ext_dot = (ext_xx, ext_xy)`` and the macroscopic shear rate when it is imposed
+    (``imposed``; else it is the measured plastic rate). ``steps``: for how many steps from
+    the current one the drive stays exactly this (:data:`NEVER` for a constant drive); the
+    steppers that assume a constant drive take at most that many steps."""
+
+    ext_xx: float
+    ext_xy: float
+    imposed: bool
+    imposed_rate: float
+    steps: int
+
+    @property
+    def constant(self) -> bool:
+        return self.steps >= NEVER
+
+
+def compiled(kernel, *args):
+    """The compiled overload of the numba ``kernel`` for the types of ``args``, callable
+    without numba's per-call type dispatch (which costs ~1.5 us for named tuples: a dense
+    step on a small lattice is ~10 us). Call it only with arguments of the same types."""
+    return kernel.compile(tuple(kernel.typeof_pyval(a) for a in args))
 
 
 @dataclass(frozen=True)
@@ -183,6 +289,11 @@ class ExponentialPool:
             values = np.asarray(values, dtype=float)
             self.cursor[0] = size - values.size
             self.values[self.cursor[0]:] = values
+
+    @property
+    def draws(self) -> Draws:
+        """The pool as the kernels take it."""
+        return Draws(self.values, self.cursor, self.reserve)
 
     @property
     def remaining(self) -> np.ndarray:
@@ -317,28 +428,25 @@ def euler_component(s, work, plastic, ext, dt, inv_tau, row_new, row_plastic):  
 
 
 @numba.njit(inline="always", **_JIT)
-def record_yield(yield_stats, j, sxx, sxy):  # pragma: no cover - compiled
-    """Add a yielding block of row ``j`` with stress ``(sxx, sxy)`` to ``yield_stats`` (3, ly):
-    count, sum and sum of squares of ``theta = atan2(sxx, sxy) / 2`` folded into [-45, 45)
-    degrees."""
+def record_yield(count, total, total_sq, j, sxx, sxy):  # pragma: no cover - compiled
+    """Add a yielding block of row ``j`` with stress ``(sxx, sxy)``: ``count[j] += 1``,
+    ``total[j] += theta``, ``total_sq[j] += theta^2`` with ``theta = atan2(sxx, sxy) / 2``,
+    the principal direction of the stress, folded into [-45, 45) degrees (0 for a pure shear
+    stress of either sign)."""
     theta = 0.5 * math.degrees(math.atan2(sxx, sxy))
     theta -= 90.0 * math.floor(theta / 90.0 + 0.5)
-    yield_stats[0, j] += 1.0
-    yield_stats[1, j] += theta
-    yield_stats[2, j] += theta * theta
+    count[j] += 1.0
+    total[j] += theta
+    total_sq[j] += theta * theta
 
 
 @numba.njit(**_JIT)
 def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau, pool,
-                   cursor, yield_stats):  # pragma: no cover - compiled
+                   cursor, count, total, total_sq):  # pragma: no cover - compiled
     """Switch every block whose clock ran out, in raster order (only rows that have one);
-    new clocks come from ``pool[cursor[0]:]``.
-
-    For every block that yields (0 -> 1), row ``j`` of ``yield_stats`` (3, ly) accumulates
-    the count, the sum and the sum of squares of the principal direction
-    ``theta = atan2(sigma_xx, sigma_xy) / 2`` of its stress, folded into [-45, 45) degrees
-    (0 for a pure shear stress of either sign). Returns the change in the number of plastic
-    blocks."""
+    new clocks come from ``pool[cursor[0]:]``. Flat arrays of whole rows; ``count, total,
+    total_sq`` (one entry per row) receive the yield angles (:func:`record_yield`). Returns
+    the change in the number of plastic blocks."""
     c = cursor[0]
     dn = 0
     ly = row_switches.size
@@ -356,7 +464,7 @@ def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau
                     wxx[k] = sxx_a[k] * inv_tau
                     wxy[k] = sxy_a[k] * inv_tau
                     dn += 1
-                    record_yield(yield_stats, j, sxx_a[k], sxy_a[k])
+                    record_yield(count, total, total_sq, j, sxx_a[k], sxy_a[k])
                 else:
                     wxx[k] = 0.0
                     wxy[k] = 0.0
@@ -366,24 +474,30 @@ def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau
 
 
 @numba.njit(**_JIT)
-def euler_update(sxx, sxy, plastic, inert, clock, row_switches, wxx, wxy, n_plastic, ext_xx,
-                 ext_xy, dt, inv_tau, inv_mu, sigma_y, sigma_uy, x_loc, x_res, pool, cursor,
-                 stats, rows, yield_stats):  # pragma: no cover - compiled
-    """One explicit Euler step over the lattice, in place, on flat (raveled) arrays.
+def euler_update(lat, work, par, drive, draws, acc, n_plastic):  # pragma: no cover - compiled
+    """One explicit Euler step over the lattice, in place (groups: :class:`Lattice`,
+    :class:`Work`, :class:`Params`, :class:`Drive`, :class:`Draws`, :class:`Totals`).
 
-    On entry ``wxx, wxy`` hold ``G * s`` of the start-of-step state; on exit they hold the
-    plastic stress rate ``s = n sigma / tau`` of the new state (the next step's source).
-    ``inert`` marks blocks that never switch (walls); ``row_switches`` is scratch with one
-    entry per lattice row. ``stats`` (N_STATS,) accumulates lattice means. ``rows`` (4, ly)
-    receives per-row sums: new sigma_xx, n sigma_xx (start of step), new sigma_xy, n sigma_xy
-    (start of step); ``yield_stats`` (3, ly) accumulates the yield angles (see
-    :func:`apply_switches`). ``n_plastic`` is the number of plastic blocks on entry; returns
-    ``(n_plastic after the step, plastic shear rate <n sigma_xy>/(mu tau) of the step)``.
+    On entry ``work.wxx, work.wxy`` hold ``G * s`` of the start-of-step state; on exit they
+    hold the plastic stress rate ``s = n sigma / tau`` of the new state (the next step's
+    source). Inert blocks never switch. ``acc`` accumulates the lattice means and the yield
+    angles; ``work``'s row sums receive the step's per-row sums. ``n_plastic`` is the number
+    of plastic blocks on entry; returns ``(n_plastic after the step, plastic shear rate
+    <n sigma_xy>/(mu tau) of the step)``.
     """
     # Work on blocks of whole rows (~BLOCK_SITES blocks) so that the passes of a block stay in
     # cache: one trip through memory per step for large lattices. Blocks are visited in
     # raster order and the switches of a block touch only its own sites, so the result (and
     # the order in which the pool is used) is that of one pass over the whole lattice.
+    sxx = lat.sxx
+    sxy = lat.sxy
+    plastic = lat.plastic
+    clock = lat.clock
+    wxx = work.wxx
+    wxy = work.wxy
+    row_switches = work.row_switches
+    dt = par.dt
+    inv_tau = par.inv_tau
     ly = row_switches.size
     lx = sxx.size // ly
     rb = max(1, BLOCK_SITES // lx)
@@ -394,27 +508,28 @@ def euler_update(sxx, sxy, plastic, inert, clock, row_switches, wxx, wxy, n_plas
         j1 = min(ly, j0 + rb)
         a = j0 * lx
         b = j1 * lx
-        switching = run_clocks(sxx[a:b], sxy[a:b], plastic[a:b], inert[a:b], clock[a:b],
-                               row_switches[j0:j1], dt * inv_tau, sigma_y, sigma_uy,
-                               1.0 / x_loc, 1.0 / x_res)
-        s_xx, _ = euler_component(sxx[a:b], wxx[a:b], plastic[a:b], ext_xx, dt, inv_tau,
-                                  rows[0, j0:j1], rows[1, j0:j1])
-        s_xy, s_pl = euler_component(sxy[a:b], wxy[a:b], plastic[a:b], ext_xy, dt, inv_tau,
-                                     rows[2, j0:j1], rows[3, j0:j1])
+        switching = run_clocks(sxx[a:b], sxy[a:b], plastic[a:b], lat.inert[a:b], clock[a:b],
+                               row_switches[j0:j1], dt * inv_tau, par.sigma_y, par.sigma_uy,
+                               1.0 / par.x_loc, 1.0 / par.x_res)
+        s_xx, _ = euler_component(sxx[a:b], wxx[a:b], plastic[a:b], drive.ext_xx, dt, inv_tau,
+                                  work.row_xx[j0:j1], work.row_plastic_xx[j0:j1])
+        s_xy, s_pl = euler_component(sxy[a:b], wxy[a:b], plastic[a:b], drive.ext_xy, dt,
+                                     inv_tau, work.row_xy[j0:j1], work.row_plastic_xy[j0:j1])
         sum_xx += s_xx
         sum_xy += s_xy
         sum_pl += s_pl
         if switching:
             n_plastic += apply_switches(sxx[a:b], sxy[a:b], plastic[a:b], clock[a:b],
                                         row_switches[j0:j1], wxx[a:b], wxy[a:b], inv_tau,
-                                        pool, cursor, yield_stats[:, j0:j1])
+                                        draws.values, draws.cursor, acc.yield_count[j0:j1],
+                                        acc.yield_angle[j0:j1], acc.yield_angle_sq[j0:j1])
     inv_n = 1.0 / sxx.size
-    pl_rate = sum_pl * inv_n * inv_tau * inv_mu
-    stats[0] += 1.0
-    stats[1] += sum_xx * inv_n
-    stats[2] += sum_xy * inv_n
-    stats[3] += n_plastic * inv_n
-    stats[4] += pl_rate
+    pl_rate = sum_pl * inv_n * inv_tau * par.inv_mu
+    acc.steps[0] += 1.0
+    acc.stress_xx[0] += sum_xx * inv_n
+    acc.stress_xy[0] += sum_xy * inv_n
+    acc.plastic_fraction[0] += n_plastic * inv_n
+    acc.plastic_rate[0] += pl_rate
     return n_plastic, pl_rate
 
 

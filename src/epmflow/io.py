@@ -15,6 +15,7 @@ import json
 import os
 import platform
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,7 @@ import numpy as np
 import xarray as xr
 
 from .config import Config
-from .dynamics import State
+from .dynamics import TOTALS, State
 
 __all__ = [
     "package_versions",
@@ -31,6 +32,7 @@ __all__ = [
     "open_dataset",
     "save_checkpoint",
     "load_checkpoint",
+    "Checkpoint",
     "lattice_coords",
 ]
 
@@ -111,27 +113,39 @@ def open_dataset(path: str | Path) -> xr.Dataset:
 
 # -- checkpoints --------------------------------------------------------------------------
 
-def _rng_state_json(rng: np.random.Generator) -> str:
-    return json.dumps(rng.bit_generator.state)
+@dataclass
+class Checkpoint:
+    """What a checkpoint file holds: the configuration, the :class:`~epmflow.run.Snapshot` to
+    continue from, the data recorded so far and the recorders' partial state."""
+
+    config: Config
+    snapshot: Any  # epmflow.run.Snapshot
+    data: xr.Dataset
+    tracker_state: dict[str, Any]
 
 
-def _rng_from_json(text: str) -> np.random.Generator:
-    state = json.loads(text)
-    bitgen = getattr(np.random, state["bit_generator"])()
-    bitgen.state = state
-    return np.random.Generator(bitgen)
+_RESUME_ATTRS = ("checkpoint", "checkpoint_step", "checkpoint_strain", "rng_state",
+                 "fftw_wisdom", "tracker_state", "checkpoint_convection_offset",
+                 "checkpoint_format")
+CHECKPOINT_FORMAT = 2  # 1: epmflow 0.1 (observer_* / segment_* variables); 2: part_*
+
+
+def _part_var(key: str, name: str) -> str:
+    return f"part_{key.replace('.', '_', 1)}__{name}"
 
 
 def save_checkpoint(path: str | Path, sim, data: xr.Dataset,
                     tracker_state: dict[str, Any]) -> Path:
-    """Write a checkpoint: the data recorded so far plus everything needed to resume.
+    """Write a checkpoint: the data recorded so far plus the run's :class:`Snapshot`.
 
     The file is itself a valid output (the data so far), with the state variables
-    ``state_*`` and the resume information in attrs.
+    ``state_*``, one variable ``part_<kind>_<name>__<field>`` per array of a stepper's or a
+    hook's own state, and the resume information in attrs.
     """
     from .propagators.fft import export_wisdom
 
-    st: State = sim.state
+    snap = sim.snapshot()
+    st: State = snap.state
     ly, lx = st.plastic.shape
     ds = data.copy()
     comp = xr.DataArray(["xx", "xy"], dims="component",
@@ -153,42 +167,38 @@ def save_checkpoint(path: str | Path, sim, data: xr.Dataset,
     ds["state_row_shift"] = xr.DataArray(
         st.row_shift, dims=("y",),
         attrs={"units": "a", "long_name": "whole blocks each row has been shifted by"})
-    ds["state_pool"] = xr.DataArray(sim.pool.remaining.copy(), dims=("pool",),
+    ds["state_pool"] = xr.DataArray(snap.pool, dims=("pool",),
                                     attrs={"units": "1", "long_name": "unused Exp(1) "
                                            "thresholds drawn from the generator"})
-    if sim.observer is not None:
-        for name, arr in sim.observer.get_state().items():
+    ds["state_totals"] = xr.DataArray(snap.totals, dims=("total",), attrs={
+        "units": "1", "long_name": "running sums over the steps: " + ", ".join(TOTALS)})
+    ds["state_yields"] = xr.DataArray(snap.yields, dims=("yield_sum", "y"), attrs={
+        "units": "1", "long_name": "per-row yield-angle sums: count, theta, theta^2 (degree)"})
+    for key, arrays in snap.parts.items():
+        for name, arr in arrays.items():
             arr = np.atleast_1d(np.asarray(arr))
-            dims = tuple(f"observer_{name}_{i}" for i in range(arr.ndim))
-            ds[f"observer_{name}"] = xr.DataArray(arr, dims=dims, attrs={
-                "units": "1", "long_name": f"running sum {name} of the protocol observer"})
-    segment = sim.segment_state()
-    if segment is not None:  # an open thinned segment continues after a resume
-        for name, arr in segment.items():
-            dims = tuple(f"segment_{name}_{i}" for i in range(arr.ndim))
-            ds[f"segment_{name}"] = xr.DataArray(arr, dims=dims, attrs={
-                "units": "1", "long_name": f"thinned segment bookkeeping: {name}"})
-    ds["state_stats"] = xr.DataArray(sim.stats, dims=("stat",),
-                                     attrs={"units": "1", "long_name": "cumulative per-step "
-                                            "lattice means"})
+            var = _part_var(key, name)
+            ds[var] = xr.DataArray(arr, dims=tuple(f"{var}_{i}" for i in range(arr.ndim)),
+                                   attrs={"units": "1", "long_name": f"{key}: {name}"})
     ds.attrs.update({
         "checkpoint": 1,
+        "checkpoint_format": CHECKPOINT_FORMAT,
         "checkpoint_step": int(st.step),
         "checkpoint_strain": float(st.strain),
         "checkpoint_convection_offset": float(st.convection_offset),
-        "rng_state": _rng_state_json(sim.rng),
+        "rng_state": json.dumps(snap.rng_state),
         "fftw_wisdom": base64.b64encode(export_wisdom()).decode("ascii"),
         "tracker_state": json.dumps(tracker_state),
     })
     return write_dataset(ds, path)
 
 
-def load_checkpoint(path: str | Path):
-    """Read a checkpoint: ``(config, state, rng, pool, data, tracker_state, observer_state,
-    segment_state)`` (the last two None where the run had none)."""
+def load_checkpoint(path: str | Path) -> Checkpoint:
+    """Read a checkpoint (also one written by epmflow 0.1)."""
     import tomllib
 
     from .propagators.fft import import_wisdom
+    from .run import Snapshot
 
     ds = open_dataset(path)
     if not ds.attrs.get("checkpoint"):
@@ -205,18 +215,60 @@ def load_checkpoint(path: str | Path):
         row_shift=ds["state_row_shift"].values.astype(np.int64),
         convection_offset=float(ds.attrs["checkpoint_convection_offset"]),
     )
-    rng = _rng_from_json(ds.attrs["rng_state"])
-    pool = ds["state_pool"].values.copy()
-    stats = ds["state_stats"].values.copy()
+    ly = state.plastic.shape[0]
+    if int(ds.attrs.get("checkpoint_format", 1)) >= 2:
+        totals = ds["state_totals"].values.copy()
+        yields = ds["state_yields"].values.copy()
+        parts: dict[str, dict[str, np.ndarray]] = {}
+        for var in ds.data_vars:
+            if var.startswith("part_"):
+                head, name = var[len("part_"):].split("__", 1)
+                kind, part = head.split("_", 1)
+                parts.setdefault(f"{kind}.{part}", {})[name] = ds[var].values.copy()
+        internal = ("state_", "part_")
+    else:
+        totals, yields, parts = _format1_parts(ds, ly)
+        internal = ("state_", "observer_", "segment_")
+    snapshot = Snapshot(state, json.loads(ds.attrs["rng_state"]), ds["state_pool"].values.copy(),
+                        totals, yields, parts)
     tracker_state = json.loads(ds.attrs["tracker_state"])
-    tracker_state["_stats"] = stats.tolist()
-    observer_state = {v[len("observer_"):]: ds[v].values.copy() for v in ds.data_vars
-                      if v.startswith("observer_")} or None
-    segment_state = {v[len("segment_"):]: ds[v].values.copy() for v in ds.data_vars
-                     if v.startswith("segment_")} or None
-    data = ds.drop_vars([v for v in ds.data_vars
-                         if v.startswith(("state_", "observer_", "segment_"))])
-    for key in ("checkpoint", "checkpoint_step", "checkpoint_strain", "rng_state",
-                "fftw_wisdom", "tracker_state", "checkpoint_convection_offset"):
+    data = ds.drop_vars([v for v in ds.data_vars if v.startswith(internal)])
+    data = data.drop_vars([c for c in ("component", "total", "yield_sum") if c in data.coords])
+    for key in _RESUME_ATTRS:
         data.attrs.pop(key, None)
-    return config, state, rng, pool, data, tracker_state, observer_state, segment_state
+    return Checkpoint(config, snapshot, data, tracker_state)
+
+
+_SEGMENT_INTS = ("open", "step", "horizon", "count", "violations", "opens", "firings",
+                 "incremental", "retired")
+_SEGMENT_FLTS = ("mean_xx", "mean_xy", "ref_xx", "ref_xy", "next_fire")
+_CHANNEL_SCALARS = ("interval_steps", "interval_max_correction", "total_correction", "windows",
+                    "window_fill")
+_CHANNEL_PROFILES = ("profile_stress_xy", "profile_stress_xx", "profile_plastic",
+                     "profile_velocity", "profile_plastic_rate", "profile_steps")
+
+
+def _format1_parts(ds: xr.Dataset, ly: int):
+    """The running sums and parts of a checkpoint of epmflow 0.1 (index-coded arrays)."""
+    totals = ds["state_stats"].values.copy()
+    yields = np.zeros((3, ly))
+    parts: dict[str, dict[str, np.ndarray]] = {}
+    seg = {v[len("segment_"):]: ds[v].values for v in ds.data_vars if v.startswith("segment_")}
+    if seg:
+        new = {k: seg[k].copy() for k in ("base", "sclock", "ref", "fire", "bound", "sbar",
+                                           "idx", "pst", "acc", "budget")}
+        new.update({k: seg["ints"][i:i + 1].copy() for i, k in enumerate(_SEGMENT_INTS)})
+        new.update({k: seg["flts"][i:i + 1].copy() for i, k in enumerate(_SEGMENT_FLTS)})
+        parts["stepper.thinned"] = new
+    obs = {v[len("observer_"):]: ds[v].values for v in ds.data_vars if v.startswith("observer_")}
+    if obs:
+        new = {k: obs[k].copy() for k in ("rate_acc", "rate_sum", "rate_sum_sq",
+                                           "interval_velocity", "shift_counts")}
+        new.update({k: obs["scalars"][i:i + 1].copy() for i, k in enumerate(_CHANNEL_SCALARS)})
+        new.update({k: obs["profile_sums"][i].copy() for i, k in enumerate(_CHANNEL_PROFILES)})
+        ys = obs["yield_stats"]
+        new.update(yield_count=ys[0].copy(), yield_angle=ys[1].copy(),
+                   yield_angle_sq=ys[2].copy())
+        yields[...] = ys
+        parts["hook.channel"] = new
+    return totals, yields, parts

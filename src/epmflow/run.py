@@ -1,12 +1,16 @@
 """The run loop: a :class:`Simulation` advanced under named stop conditions, with trackers.
 
 A :class:`Simulation` owns the configuration, the protocol, the propagator, the
-:class:`~epmflow.dynamics.State` and the random generator. :func:`run` advances it until a stop
-condition holds (``t_end``: simulated time; ``max_steps``; ``wall_time``: seconds; or
+:class:`~epmflow.dynamics.State` and the random generator, the step hooks of its protocol
+(:mod:`epmflow.hooks`) and the stepping paths that apply to it (:mod:`epmflow.steppers`),
+which it asks in priority order before every stretch of steps. :func:`run` advances it until
+a stop condition holds (``t_end``: simulated time; ``max_steps``; ``wall_time``: seconds; or
 ``interrupted``: Ctrl-C / SIGINT), calling the trackers (progress bar, recorders, checkpoints)
-at their intervals, so the loop has no special cases. A checkpoint holds the state, the
-generator state, the recorded data and the FFT plans' wisdom: a run of N + M steps equals N
-steps, a checkpoint, a resume and M steps, bit for bit.
+at their intervals, so the loop has no special cases. Everything a run needs to continue
+exactly is one :class:`Snapshot` (the state, the generator, the unused pool, the running
+sums, and the steppers' and hooks' own state); a checkpoint stores it with the data recorded
+so far and the FFT plans' wisdom, so a run of N + M steps equals N steps, a checkpoint, a
+resume and M steps, bit for bit.
 """
 
 from __future__ import annotations
@@ -15,24 +19,54 @@ import math
 import signal
 import threading
 import time as _time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from .config import Config
 from .dynamics import (
-    N_STATS,
+    TOTALS,
     ExponentialPool,
+    Lattice,
     Material,
+    Params,
     State,
-    euler_update,
+    Totals,
+    Work,
     initial_state,
     plastic_source,
 )
 from .propagators import build_propagator
 from .protocols import build_protocol
 
-__all__ = ["Simulation", "RunOutcome", "run"]
+__all__ = ["Simulation", "Snapshot", "RunOutcome", "run"]
+
+
+@dataclass
+class Snapshot:
+    """Everything a run needs to continue exactly, besides its configuration.
+
+    Attributes
+    ----------
+    state : State
+    rng_state : dict
+        ``Generator.bit_generator.state`` of the run's generator.
+    pool : ndarray
+        The unused Exp(1) values of the pool, in the order they will be used.
+    totals : ndarray, shape (len(TOTALS),)
+        The running sums (:data:`~epmflow.dynamics.TOTALS`).
+    yields : ndarray, shape (3, ly)
+        The yield-angle sums per row (count, sum, sum of squares).
+    parts : dict
+        The steppers' and hooks' own state, keyed ``"stepper.<name>"`` / ``"hook.<name>"``.
+    """
+
+    state: State
+    rng_state: dict
+    pool: np.ndarray
+    totals: np.ndarray
+    yields: np.ndarray
+    parts: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
 
 
 class Simulation:
@@ -42,15 +76,27 @@ class Simulation:
     ----------
     config
         The validated configuration.
-    state, rng, pool, observer_state, segment_state
-        Restored state, generator, unused pool values, the protocol observer's running
-        sums and an open thinned segment (resume); by default a fresh all-elastic state and
-        ``default_rng(SeedSequence(config.run.seed))``.
+    state
+        An initial state (default: the protocol's; all elastic at its initial stress, fresh
+        clocks from the generator ``default_rng(SeedSequence(config.run.seed))``).
+    snapshot
+        Continue exactly from a :class:`Snapshot` (a checkpoint, :meth:`snapshot`).
+
+    Attributes
+    ----------
+    lattice, work, params, draws, acc
+        The argument groups of the compiled kernels (:mod:`epmflow.dynamics`): views of the
+        state, of the propagator's work arrays and of the running sums.
+    totals : ndarray, shape (len(TOTALS),)
+        The running sums that ``acc`` views (:data:`~epmflow.dynamics.TOTALS`).
+    hooks : list
+        The protocol's step hooks.
+    steppers : list
+        The stepping paths in use, in priority order.
     """
 
     def __init__(self, config: Config, state: State | None = None,
-                 rng: np.random.Generator | None = None, pool: np.ndarray | None = None,
-                 observer_state: dict | None = None, segment_state: dict | None = None):
+                 snapshot: Snapshot | None = None):
         self.config = config
         m = config.material
         self.material = Material(m.mu, m.tau, m.sigma_y, m.sigma_uy, m.x_loc, m.x_res)
@@ -65,59 +111,70 @@ class Simulation:
             refine=config.lattice.refine, mean_mode=self.protocol.mean_mode,
             fft_backend=backend, fft_threads=run_cfg.fft_threads or None,
             **self.protocol.propagator_options())
-        self.rng = rng if rng is not None else np.random.default_rng(
-            np.random.SeedSequence(run_cfg.seed))
-        if state is None:
-            state = initial_state(self.protocol.initial_stress(), self.rng)
-        self.state = state
+        self.restoring = snapshot is not None
+        pool = None
+        if snapshot is not None:
+            self.rng = _generator(snapshot.rng_state)
+            state = snapshot.state.copy()
+            pool = snapshot.pool
+        else:
+            self.rng = np.random.default_rng(np.random.SeedSequence(run_cfg.seed))
+            if state is None:
+                state = self.protocol.initial_state(self.rng)
+            if state is None:
+                state = initial_state(self.protocol.initial_stress(), self.rng)
         # reserve: the most a step can draw (thinned steps: two values per firing clock and
-        # one per switch) plus the odd protocol draw (convection offset)
+        # one per switch) plus the odd hook draw (convection offset)
         self.pool = ExponentialPool(self.rng, 3 * state.plastic.size + 16, pool)
         self.pool.ensure()
         self.inert = np.ascontiguousarray(self.protocol.inert_mask(), dtype=np.uint8)
         ly = state.plastic.shape[0]
-        self._row_switches = np.zeros(ly, dtype=np.int64)
-        self.rows = np.zeros((4, ly))  # per-row sums of the last step (see euler_update)
-        self.yield_stats = np.zeros((3, ly))  # per-row yield-angle sums (apply_switches)
-        self.stats = np.zeros(N_STATS)  # cumulative sums of per-step lattice means
+        self.totals = np.zeros(len(TOTALS))  # running sums over the steps (acc views them)
+        self.yields = np.zeros((3, ly))  # per-row yield-angle sums
+        self.acc = Totals.over(self.totals, self.yields)
+        self.draws = self.pool.draws
+        self.params = Params(self.dt, 1.0 / m.tau, 1.0 / m.mu, m.sigma_y, m.sigma_uy, m.x_loc,
+                             m.x_res)
+        buf = self.propagator.buffer
+        self.work = Work(buf[0].reshape(-1), buf[1].reshape(-1), np.zeros(ly, dtype=np.int64),
+                         np.zeros(ly), np.zeros(ly), np.zeros(ly), np.zeros(ly))
+        self.state = state
         self.interrupted = False
-        self.n_plastic = plastic_source(self.state.stress, self.state.plastic,
-                                        1.0 / self.material.tau, self.propagator.buffer)
-        # per-step protocol machinery (channel: velocities, convection, local shear rates)
-        self.observer = self.protocol.observer(self)
-        # sparse steps and event-driven jumps (see epmflow.stepping)
-        from .stepping import auto_sparse_max
+        self._shared: dict = {}
+        self.hooks = self.protocol.step_hooks(self)
+        from .steppers import build_steppers
 
-        ly, lx = self.shape
-        self.sparse_max = (run_cfg.sparse_max_plastic if run_cfg.sparse_max_plastic >= 0
-                           else auto_sparse_max(self.protocol.geometry, ly, lx))
-        self._sparse = None
-        ext_xx, _ = self.protocol.external_rate()
-        self.event_driven = bool(run_cfg.event_driven and self.observer is None
-                                 and ext_xx == 0.0)
-        self._hazard = np.zeros(ly * lx) if self.event_driven else None
-        # thinned segments (see epmflow.thinned): protocols without per-step observers
-        from .thinned import MAX_CAP, auto_thinned_max
+        self.use_steppers(*build_steppers(self))
+        if snapshot is not None:
+            self.totals[:] = snapshot.totals
+            self.yields[...] = snapshot.yields
+            for part in self.hooks + self.steppers:
+                saved = snapshot.parts.get(_part_key(part))
+                if saved is not None:
+                    part.set_state(saved)
+        self.restoring = False
 
-        self.thinned_max = 0
-        if self.observer is None:
-            wanted = (run_cfg.thinned_max_plastic if run_cfg.thinned_max_plastic >= 0
-                      else auto_thinned_max(ly, lx))
-            self.thinned_max = min(wanted, ly * lx, MAX_CAP)  # what a Segment can hold
-        self._segment = None
-        if segment_state is not None:
-            self._segment_kernel().set_state(segment_state)
-        self.path_steps = {"dense": 0, "sparse": 0, "jump": 0, "jumps": 0, "thinned": 0}
-        # an alternative engine for the dense step (None: the CPU path of this class)
-        self.engine = None
-        if run_cfg.backend != "cpu":
-            from .backends import build_engine
+    # -- the state --------------------------------------------------------------------
+    @property
+    def state(self) -> State:
+        return self._state
 
-            self.engine = build_engine(run_cfg.backend, self)
-        if observer_state is not None and self.observer is not None:
-            self.observer.set_state(observer_state)
+    @state.setter
+    def state(self, state: State) -> None:
+        """Replace the state (its arrays are the ones the kernels step from now on)."""
+        for name, arr, dtype in (("stress", state.stress, np.float64),
+                                 ("plastic", state.plastic, np.uint8),
+                                 ("clock", state.clock, np.float64)):
+            if arr.dtype != dtype or not arr.flags.c_contiguous:
+                raise ValueError(f"state.{name} must be a C-contiguous {np.dtype(dtype)} "
+                                 "array")
+        self._state = state
+        self.lattice = Lattice(state.stress[0].reshape(-1), state.stress[1].reshape(-1),
+                               state.plastic.reshape(-1), self.inert.reshape(-1),
+                               state.clock.reshape(-1))
+        self.n_plastic = plastic_source(state.stress, state.plastic, self.params.inv_tau,
+                                        self.propagator.buffer)
 
-    # -- derived quantities -----------------------------------------------------------
     @property
     def time(self) -> float:
         return self.state.step * self.dt
@@ -126,163 +183,104 @@ class Simulation:
     def shape(self) -> tuple[int, int]:
         return self.propagator.shape
 
+    def snapshot(self) -> Snapshot:
+        """A copy of everything the run needs to continue exactly (see :class:`Snapshot`)."""
+        self.sync_host()
+        parts = {}
+        for part in self.hooks + self.steppers:
+            saved = part.get_state()
+            if saved is not None:
+                parts[_part_key(part)] = saved
+        return Snapshot(self.state.copy(), dict(self.rng.bit_generator.state),
+                        self.pool.remaining.copy(), self.totals.copy(), self.yields.copy(),
+                        parts)
+
+    # -- steppers and hooks -----------------------------------------------------------
+    def use_steppers(self, *steppers) -> None:
+        """Step with these steppers, in this order of priority (instances, or registered
+        names built for this simulation), e.g. ``sim.use_steppers("dense")``."""
+        from .steppers import STEPPERS
+
+        built = [STEPPERS[s](self) if isinstance(s, str) else s for s in steppers]
+        if not built:
+            raise ValueError("a simulation needs at least one stepper")
+        for i, s in enumerate(built):
+            s.preempt = built[:i]
+        self.steppers = built
+
+    def stepper(self, name: str):
+        """The stepper in use called ``name`` (KeyError if none)."""
+        for s in self.steppers:
+            if s.name == name:
+                return s
+        raise KeyError(f"no stepper {name!r} in use (in use: "
+                       f"{', '.join(s.name for s in self.steppers)})")
+
+    def hook(self, name: str):
+        """The step hook called ``name`` (KeyError if none)."""
+        for h in self.hooks:
+            if h.name == name:
+                return h
+        raise KeyError(f"no step hook {name!r}")
+
+    def shared(self, key: str, factory):
+        """An object built once per simulation and shared by steppers (the propagator's
+        real-space columns)."""
+        if key not in self._shared:
+            self._shared[key] = factory()
+        return self._shared[key]
+
+    @property
+    def path_steps(self) -> dict[str, int]:
+        """Steps taken by each stepping path (0 for those not in use), and their counters."""
+        from .steppers import STEPPERS
+
+        out = {name: 0 for name in STEPPERS}
+        for s in self.steppers:
+            out.update(s.counters())
+        return out
+
     # -- stepping ---------------------------------------------------------------------
     def sync_host(self) -> None:
-        """Make ``state`` (and ``stats``) current on the host. A no-op on the CPU; an engine
-        that keeps the state elsewhere (the GPU backend) copies it back here."""
-        if self.engine is not None:
-            self.engine.sync_host(self)
+        """Make ``state`` (and the running sums) current on the host. A no-op on the CPU; a
+        stepper that keeps the state elsewhere (a GPU) copies it back here."""
+        for s in self.steppers:
+            s.sync_host()
 
     def advance(self, n_steps: int) -> int:
         """Take up to ``n_steps`` steps (fewer if interrupted); returns the steps taken."""
-        if self.engine is not None:
-            return self.engine.advance(self, int(n_steps))
-        return self._advance_cpu(n_steps)
-
-    def _sparse_kernel(self):
-        if self._sparse is None:
-            from .stepping import SparseKernel
-
-            self._sparse = SparseKernel(self.propagator)
-        return self._sparse
-
-    def _segment_kernel(self):
-        if self._segment is None:
-            from .thinned import Segment
-
-            ker = self._sparse_kernel()
-            ly, lx = self.shape
-            self._segment = Segment(ker.table, ker.periodic, ly, lx, self.thinned_max)
-        return self._segment
-
-    def segment_state(self) -> dict | None:
-        """The open thinned segment's arrays (for checkpoints), or None."""
-        return None if self._segment is None else self._segment.get_state()
-
-    def _advance_cpu(self, n_steps: int) -> int:
-        done = self._advance_cpu_paths(n_steps)
-        seg = self._segment
-        if seg is not None and seg.open:  # keep the state current between calls
-            from .thinned import peek_segment
-
-            st = self.state
-            ext_xx, ext_xy = self.protocol.external_rate()
-            flat = [a.reshape(-1) for a in (st.stress[0], st.stress[1], st.plastic, st.clock)]
-            peek_segment(*flat, *seg.args(), ext_xx, ext_xy, self.dt)
-        return done
-
-    def _advance_cpu_paths(self, n_steps: int) -> int:
-        from .stepping import (
-            event_jump,
-            finish_jump,
-            gauss_legendre,
-            sparse_response,
-            sparse_steps,
-        )
-        from .thinned import thinned_steps
-
-        st = self.state
-        mat = self.material
-        prop = self.propagator
-        flat = [a.reshape(-1) for a in (st.stress[0], st.stress[1], st.plastic, self.inert,
-                                        st.clock, prop.buffer[0], prop.buffer[1])]
-        sxx, sxy, plastic, inert, clock, wxx, wxy = flat
-        rows = self._row_switches
-        ext_xx, ext_xy = self.protocol.external_rate()
-        imposed = self.protocol.imposed_rate
-        dt = self.dt
-        inv_tau = 1.0 / mat.tau
-        inv_mu = 1.0 / mat.mu
-        stats = self.stats
-        pool = self.pool
-        obs = self.observer
-        sparse_max = self.sparse_max
-        paths = self.path_steps
-        gl_x, gl_w = gauss_legendre()
-        strain = np.zeros(1)
         n_steps = int(n_steps)
+        protocol = self.protocol
+        steppers = self.steppers
+        st = self.state
         done = 0
-        while done < n_steps:
-            if self.interrupted:
+        while done < n_steps and not self.interrupted:
+            drive = protocol.drive(st.step)
+            limit = min(n_steps - done, drive.steps)
+            k = 0
+            for stepper in steppers:
+                if stepper.wants(drive):
+                    k = stepper.advance(drive, limit)
+                    if k:
+                        break
+            if not k:
                 break
-            left = n_steps - done
-            seg = self._segment
-            if self.thinned_max and ((seg is not None and seg.open)
-                                     or self.n_plastic <= self.thinned_max):
-                pool.ensure()
-                seg = self._segment_kernel()
-                strain[0] = st.strain
-                k, self.n_plastic = thinned_steps(
-                    left, self.thinned_max, sxx, sxy, plastic, inert, clock, self.n_plastic,
-                    *seg.args(), ext_xx, ext_xy, dt, inv_tau, inv_mu, mat.sigma_y,
-                    mat.sigma_uy, mat.x_loc, mat.x_res, pool.values, pool.cursor, pool.reserve,
-                    stats, self.yield_stats, strain, imposed is not None,
-                    imposed if imposed is not None else 0.0)
-                st.strain = float(strain[0])
-                st.step += k
-                done += k
-                paths["thinned"] += k
-                if not seg.open:  # the dense and sparse steps take the source from the buffer
-                    self.n_plastic = plastic_source(st.stress, st.plastic, inv_tau, prop.buffer)
-                if k:
-                    continue
-            if self.n_plastic == 0 and self.event_driven:
-                pool.ensure()
-                k = event_jump(left, sxx, sxy, plastic, inert, clock, ext_xy, dt, inv_tau,
-                               mat.sigma_y, mat.sigma_uy, mat.x_loc, gl_x, gl_w,
-                               self._hazard)
-                self.n_plastic = finish_jump(k, sxx, sxy, plastic, clock, self._hazard, rows,
-                                             wxx, wxy, ext_xy, dt, inv_tau, pool.values,
-                                             pool.cursor, stats, self.yield_stats)
-                st.strain += k * dt * (imposed if imposed is not None else 0.0)
-                st.step += k
-                done += k
-                paths["jump"] += k
-                paths["jumps"] += 1
-                continue
-            sparse = 0 < self.n_plastic <= sparse_max
-            if sparse and obs is None:
-                pool.ensure()
-                ker = self._sparse_kernel()
-                strain[0] = st.strain
-                k, self.n_plastic = sparse_steps(
-                    left, sparse_max, sxx, sxy, plastic, inert, clock, rows, wxx, wxy,
-                    self.n_plastic, ext_xx, ext_xy, dt, inv_tau, inv_mu, mat.sigma_y,
-                    mat.sigma_uy, mat.x_loc, mat.x_res, pool.values, pool.cursor,
-                    pool.reserve, stats, self.rows, self.yield_stats, ker.table, ker.periodic,
-                    ker.idx, ker.src, strain, imposed is not None,
-                    imposed if imposed is not None else 0.0)
-                st.strain = float(strain[0])
-                st.step += k
-                done += k
-                paths["sparse"] += k
-                if k:
-                    continue
-            # one step with the dense response (or the sparse one, with an observer)
-            if self.n_plastic:
-                if sparse:
-                    ker = self._sparse_kernel()
-                    sparse_response(plastic, wxx, wxy, ker.table, ker.periodic, rows.size,
-                                    ker.idx, ker.src)
-                    paths["sparse"] += 1
-                else:
-                    prop.convolve()
-                    paths["dense"] += 1
-            else:
-                paths["dense"] += 1
-            if obs is not None:
-                obs.before_update(flat)
-            pool.ensure()
-            self.n_plastic, pl_rate = euler_update(
-                sxx, sxy, plastic, inert, clock, rows, wxx, wxy, self.n_plastic,
-                ext_xx, ext_xy, dt, inv_tau, inv_mu, mat.sigma_y, mat.sigma_uy, mat.x_loc,
-                mat.x_res, pool.values, pool.cursor, stats, self.rows, self.yield_stats)
-            st.strain += dt * (imposed if imposed is not None else pl_rate)
-            st.step += 1
-            done += 1
-            if obs is not None:
-                obs.after_update(flat)
+            done += k
+        for stepper in steppers:
+            stepper.end_call()
         return done
+
+
+def _part_key(part) -> str:
+    from .hooks.base import StepHook
+
+    return f"{'hook' if isinstance(part, StepHook) else 'stepper'}.{part.name}"
+
+
+def _generator(state: dict) -> np.random.Generator:
+    bitgen = getattr(np.random, state["bit_generator"])()
+    bitgen.state = state
+    return np.random.Generator(bitgen)
 
 
 @dataclass

@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
+from .dynamics import TOTALS
+
 __all__ = ["Tracker", "ProgressBar", "Recorder", "Checkpointer"]
 
 
@@ -108,29 +110,37 @@ class Recorder(Tracker):
                                                     "plastic": []}
         self._last_stats = None
         self._last_step = None
+        self._last_strain = 0.0
 
     def start(self, sim, end_step: int) -> None:
         super().start(sim, end_step)
         if self._last_stats is None:
-            self._last_stats = sim.stats.copy()
+            self._last_stats = sim.totals.copy()
             self._last_step = sim.state.step
+            self._last_strain = sim.state.strain
 
     def handle(self, sim) -> None:
         steps = sim.state.step - self._last_step
         if steps <= 0:
             return
-        d = (sim.stats - self._last_stats) / steps
-        self._last_stats = sim.stats.copy()
+        mean = dict(zip(TOTALS, (sim.totals - self._last_stats) / steps, strict=True))
+        strain = sim.state.strain
+        dstrain = strain - self._last_strain
+        self._last_stats = sim.totals.copy()
         self._last_step = sim.state.step
-        imposed = sim.protocol.imposed_rate
+        self._last_strain = strain
+        protocol = sim.protocol
+        imposed = protocol.imposed_rate
+        if imposed is None and protocol.strain_controlled:  # imposed, time-dependent
+            imposed = dstrain / (steps * sim.dt)
         self.times.append(sim.time)
         s = self.series
-        s["strain"].append(sim.state.strain)
-        s["mean_stress_xx"].append(d[1])
-        s["mean_stress_xy"].append(d[2])
-        s["plastic_fraction"].append(d[3])
-        s["plastic_shear_rate"].append(d[4])
-        s["shear_rate"].append(imposed if imposed is not None else d[4])
+        s["strain"].append(strain)
+        s["mean_stress_xx"].append(mean["stress_xx"])
+        s["mean_stress_xy"].append(mean["stress_xy"])
+        s["plastic_fraction"].append(mean["plastic_fraction"])
+        s["plastic_shear_rate"].append(mean["plastic_rate"])
+        s["shear_rate"].append(imposed if imposed is not None else mean["plastic_rate"])
         if self.snapshots:
             sim.sync_host()
             self.fields["stress_xx"].append(sim.state.stress[0].copy())
@@ -162,14 +172,18 @@ class Recorder(Tracker):
                                           attrs={"units": units, "long_name": long_name})
         ds = xr.Dataset(data, coords=coords)
         ds.attrs["sample_interval"] = self.interval
+        ds.attrs["sample_steps"] = max(1, int(round(self.interval / sim.dt)))
         return ds
 
     def get_state(self) -> dict[str, Any]:
-        return {"last_step": int(self._last_step), "last_stats": self._last_stats.tolist()}
+        return {"last_step": int(self._last_step), "last_stats": self._last_stats.tolist(),
+                "last_strain": float(self._last_strain)}
 
     def set_state(self, state: dict[str, Any], data: xr.Dataset) -> None:
         self._last_step = int(state["last_step"])
         self._last_stats = np.asarray(state["last_stats"], dtype=float)
+        self._last_strain = float(state.get("last_strain", data["strain"].values[-1]
+                                            if data.sizes.get("time") else 0.0))
         if "time" in data.dims:
             self.times = data["time"].values.tolist()
             for name in _SERIES_META:

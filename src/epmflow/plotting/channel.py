@@ -49,16 +49,11 @@ def bulk_velocity_profile(ds: xr.Dataset, flowcurve) -> np.ndarray:
     sigma = ds["line_stress_xy"].values
     excess = np.clip(np.abs(sigma) / sd - 1.0, 0.0, None)
     rate = np.sign(sigma) * excess ** (1.0 / n) / tau
-    from ..observables.channel import streamline_velocity_coefficients
+    from ..hooks.convection import line_velocity, streamline_coefficients
 
-    seg, part, pos, width = streamline_velocity_coefficients(sigma.size, ds.attrs.get("walls",
-                                                                                   "boundary"))
+    geo = streamline_coefficients(sigma.size, ds.attrs.get("walls", "boundary"))
     v = np.empty_like(rate)
-    mean = np.sum(rate * seg) / width
-    below = 0.0
-    for j in range(rate.size):
-        v[j] = below + rate[j] * part[j] - mean * pos[j]
-        below += rate[j] * seg[j]
+    line_velocity(np.ascontiguousarray(rate, dtype=float), geo, 0.0, v)
     return v
 
 

@@ -1,23 +1,21 @@
 """Loadings: what drives the lattice and what the macroscopic strain rate is.
 
-A protocol fixes the geometry (which propagator), the mean mode of the propagator, the initial
-stress, the external stress rate ``Sigma_ext_dot`` of eq. Master_eq and the macroscopic shear
-rate of each step. :data:`PROTOCOLS` is the registry, keyed by ``[loading] protocol``.
+:data:`PROTOCOLS` is the registry, keyed by ``[loading] protocol``: every module of this
+package is imported here, and each :class:`Protocol` subclass that sets ``name`` registers
+itself (see :mod:`epmflow.protocols.base`).
 """
 
 from __future__ import annotations
 
-from .base import Protocol
-from .channel import Channel
-from .shear import ShearRate, ShearStress
+import importlib
+import pkgutil
 
-__all__ = ["Protocol", "ShearRate", "ShearStress", "Channel", "PROTOCOLS", "build_protocol"]
+from .base import PROTOCOLS, Protocol
 
-PROTOCOLS: dict[str, type[Protocol]] = {
-    "shear_rate": ShearRate,
-    "shear_stress": ShearStress,
-    "channel": Channel,
-}
+for _info in pkgutil.iter_modules(__path__):
+    importlib.import_module(f"{__name__}.{_info.name}")
+
+__all__ = ["Protocol", "PROTOCOLS", "build_protocol"]
 
 
 def build_protocol(config) -> Protocol:

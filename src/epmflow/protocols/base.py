@@ -1,10 +1,32 @@
-"""The protocol interface."""
+"""The protocol interface and its registry.
+
+A protocol fixes the geometry (which propagator), the mean mode of the propagator, the initial
+state, the drive of every step, the step hooks it needs and what it records. Setting ``name``
+on a subclass registers it in :data:`PROTOCOLS` (the allowed values of ``[loading] protocol``
+and of the command line come from there); the package imports every module in
+``epmflow/protocols`` so that a new protocol is one module (plus its config table).
+
+The drive
+---------
+:meth:`Protocol.drive` returns a :class:`~epmflow.dynamics.Drive` for the step that starts at a
+given step index: the external stress rate ``Sigma_ext_dot`` of eq. Master_eq, the imposed
+macroscopic shear rate (if any) and for how many steps it stays exactly the same (``NEVER``
+for a constant drive). The simulation asks for it before every stretch of steps and never
+lets a stepper run past ``drive.steps``, so a time-dependent drive is exact on every path.
+"""
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 
-__all__ = ["Protocol"]
+from ..dynamics import NEVER, Drive, State
+
+__all__ = ["Protocol", "PROTOCOLS"]
+
+PROTOCOLS: dict[str, type[Protocol]] = {}
+"""Registered protocols by ``[loading] protocol`` name."""
 
 
 class Protocol:
@@ -12,49 +34,96 @@ class Protocol:
 
     Attributes
     ----------
-    name : the ``[loading] protocol`` key
+    name : the ``[loading] protocol`` key (setting it registers the class)
     geometry : propagator registry key ("periodic" or "channel")
     mean_mode : "strain" (G(0) = -1, imposed strain) or "stress" (G(0) = 0, imposed stress)
-    imposed_rate : the macroscopic shear rate when it is imposed, else None (then it is the
-        measured plastic shear rate ``<n sigma_xy> / (mu tau)``)
+    strain_controlled : whether the macroscopic strain is imposed (at a rate that may depend
+        on time); otherwise the rate is the measured plastic rate ``<n sigma_xy> / (mu tau)``
     """
 
-    name = "abstract"
-    geometry = "periodic"
-    mean_mode = "strain"
+    name: ClassVar[str] = "abstract"
+    geometry: ClassVar[str] = "periodic"
+    mean_mode: ClassVar[str] = "strain"
+    strain_controlled: ClassVar[bool] = False
+    summary: ClassVar[str] = ""  # one line for the config's description of the choices
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if cls.__dict__.get("name", "abstract") != "abstract":
+            PROTOCOLS[cls.name] = cls
 
     def __init__(self, config):
         self.config = config
         self.lx = config.lattice.lx
         self.ly = config.lattice.ly
+        self.dt = float(config.run.dt)
+
+    # -- the drive ----------------------------------------------------------------------
+    def drive(self, step: int) -> Drive:
+        """The drive of the step that starts at ``step`` (default: none, constant)."""
+        return Drive(0.0, 0.0, False, 0.0, NEVER)
 
     @property
     def imposed_rate(self) -> float | None:
-        return None
+        """The macroscopic shear rate when it is imposed and constant, else None."""
+        d = self.drive(0)
+        return d.imposed_rate if d.imposed and d.constant else None
 
-    def external_rate(self) -> tuple[float, float]:
-        """``Sigma_ext_dot = (xx, xy)`` of eq. Master_eq."""
-        return (0.0, 0.0)
-
+    # -- the state and the geometry -----------------------------------------------------
     def initial_stress(self) -> np.ndarray:
         """Stress at t = 0, shape (2, ly, lx)."""
         return np.zeros((2, self.ly, self.lx))
+
+    def initial_state(self, rng: np.random.Generator) -> State | None:
+        """A complete initial state (None: all elastic at :meth:`initial_stress`, fresh
+        clocks from ``rng``)."""
+        return None
 
     def propagator_options(self) -> dict:
         """Extra keyword arguments of the geometry's propagator."""
         return {}
 
-    def observer(self, sim):
-        """Per-step machinery beyond the Euler update (None: nothing)."""
-        return None
+    def inert_mask(self) -> np.ndarray:
+        """Blocks that never switch (uint8, shape (ly, lx)); none by default."""
+        return np.zeros((self.ly, self.lx), dtype=np.uint8)
+
+    # -- per-step machinery and recording ------------------------------------------------
+    convects_by_default: ClassVar[bool] = False  # [convection] enabled = "auto"
+
+    @property
+    def convection(self) -> bool:
+        """Whether rows are convected (``[convection] enabled``, ``"auto"``: the protocol's
+        default, as the paper: on between walls, off in simple shear)."""
+        enabled = self.config.convection.enabled
+        return self.convects_by_default if enabled == "auto" else bool(enabled)
+
+    def step_hook_names(self) -> tuple[str, ...]:
+        """The names of the hooks :meth:`step_hooks` builds (known from the configuration
+        alone, so that the steppers can tell whether they apply)."""
+        return ()
+
+    def has_step_hooks(self) -> bool:
+        return bool(self.step_hook_names())
+
+    def step_hooks(self, sim) -> list:
+        """Per-step machinery around the Euler update (:mod:`epmflow.hooks`)."""
+        return []
 
     def recorders(self, sim) -> list:
         """Protocol-specific recorders (trackers with ``to_dataset``)."""
         return []
 
-    def inert_mask(self) -> np.ndarray:
-        """Blocks that never switch (uint8, shape (ly, lx)); none by default."""
-        return np.zeros((self.ly, self.lx), dtype=np.uint8)
+    def sample_interval(self) -> float:
+        """Interval of the recorded series (default ``run.record_interval``)."""
+        return float(self.config.run.record_interval)
+
+    def attrs(self) -> dict:
+        """Protocol parameters for the output's attributes."""
+        return {}
+
+    def postprocess(self, ds):
+        """Derived results added to the run's Dataset at the end of a run (default: none)."""
+        return ds
 
     def describe(self) -> str:
         return self.name

@@ -28,25 +28,24 @@ import numpy as np
 
 from .base import Protocol
 
-__all__ = ["Channel"]
+__all__ = ["WallBounded", "Channel"]
 
 
-class Channel(Protocol):
-    name = "channel"
+class WallBounded(Protocol):
+    """Base of the protocols between two no-slip walls along x (x periodic): the geometry,
+    the wall placement, the channel's step hook and recorder."""
+
     geometry = "channel"
     mean_mode = "stress"  # ignored by the channel propagator: the walls fix the strain
+    grad_p = 0.0
+    affine_rate = 0.0  # V / W of a moving upper wall (plane Couette flow)
+    convects_by_default = True
 
     def __init__(self, config):
         super().__init__(config)
         cc = config.channel
         self.walls = cc.walls
         self.width = float(self.ly if cc.walls == "boundary" else self.ly - 1)
-        load = config.loading
-        if load.grad_p is not None:
-            self.grad_p = float(load.grad_p)
-        else:
-            self.grad_p = 2.0 * load.wall_stress / self.width
-        self.wall_stress = abs(self.grad_p) * self.width / 2.0
 
     def propagator_options(self) -> dict:
         return {"walls": self.walls}
@@ -55,11 +54,6 @@ class Channel(Protocol):
         """Block-centre heights ``y_j = j + 1/2``."""
         return np.arange(self.ly) + 0.5
 
-    def initial_stress(self) -> np.ndarray:
-        s = np.zeros((2, self.ly, self.lx))
-        s[1] = (self.grad_p * (self.row_centres() - self.ly / 2.0))[:, None]
-        return s
-
     def inert_mask(self) -> np.ndarray:
         mask = np.zeros((self.ly, self.lx), dtype=np.uint8)
         if self.walls == "centre":
@@ -67,15 +61,45 @@ class Channel(Protocol):
             mask[-1] = 1
         return mask
 
-    def observer(self, sim):
-        from ..observables.channel import ChannelObserver
+    def step_hook_names(self) -> tuple[str, ...]:
+        return ("channel",)
 
-        return ChannelObserver(sim)
+    def step_hooks(self, sim) -> list:
+        from ..hooks.channel import ChannelHook
+
+        return [ChannelHook(sim)]
 
     def recorders(self, sim):
         from ..observables.channel import ChannelRecorder
 
-        return [ChannelRecorder(sim.config.run.record_interval)]
+        return [ChannelRecorder(self.sample_interval())]
+
+    def channel_attrs(self) -> dict:
+        """The channel's parameters for the output's attributes."""
+        return {"walls": self.walls, "channel_width": self.width}
+
+
+class Channel(WallBounded):
+    name = "channel"
+    summary = "pressure-driven flow between no-slip walls"
+
+    def __init__(self, config):
+        super().__init__(config)
+        load = config.loading
+        if load.grad_p is not None:
+            self.grad_p = float(load.grad_p)
+        else:
+            self.grad_p = 2.0 * load.wall_stress / self.width
+        self.wall_stress = abs(self.grad_p) * self.width / 2.0
+
+    def initial_stress(self) -> np.ndarray:
+        s = np.zeros((2, self.ly, self.lx))
+        s[1] = (self.grad_p * (self.row_centres() - self.ly / 2.0))[:, None]
+        return s
+
+    def channel_attrs(self) -> dict:
+        return {"wall_stress": self.wall_stress, "grad_p": self.grad_p,
+                **super().channel_attrs()}
 
     def describe(self) -> str:
         return (f"channel flow, width {self.ly} ({self.walls} walls), wall stress "

@@ -7,42 +7,75 @@
   ``G(0) = 0``: the mean stress stays ``Sigma``; the macroscopic shear rate is the mean plastic
   shear rate ``2 <eps_pl_dot_xy> = <n sigma_xy> / (mu tau)`` (the mean elastic strain is
   constant).
+
+Every simple-shear protocol (these two, and the time-dependent ones of
+:mod:`epmflow.protocols.transient` and :mod:`epmflow.protocols.oscillatory`) convects its rows
+when ``[convection] enabled = true`` (:class:`~epmflow.hooks.convection.ShearConvection`;
+``"auto"``, the default, leaves simple shear unconvected: the paper fits its flow curve, Fig.
+5, without convection).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from ..dynamics import NEVER, Drive
 from .base import Protocol
 
-__all__ = ["ShearRate", "ShearStress"]
+__all__ = ["SimpleShear", "ShearRate", "ShearStress"]
 
 
-class ShearRate(Protocol):
-    name = "shear_rate"
+class SimpleShear(Protocol):
+    """Base of the periodic simple-shear protocols: the convection hook."""
+
     geometry = "periodic"
+
+    def step_hook_names(self) -> tuple[str, ...]:
+        return ("convection",) if self.convection else ()
+
+    def step_hooks(self, sim) -> list:
+        if not self.has_step_hooks():
+            return []
+        from ..hooks.convection import ShearConvection
+
+        return [ShearConvection(sim)]
+
+    def recorders(self, sim) -> list:
+        from ..observables.streamlines import StreamlineTotals
+
+        return [StreamlineTotals()]
+
+
+class ShearRate(SimpleShear):
+    name = "shear_rate"
+    summary = "simple shear at imposed rate"
     mean_mode = "strain"
+    strain_controlled = True
 
-    @property
-    def imposed_rate(self) -> float:
-        return self.config.loading.shear_rate
+    def __init__(self, config):
+        super().__init__(config)
+        rate = float(config.loading.shear_rate)
+        self._drive = Drive(0.0, config.material.mu * rate, True, rate, NEVER)
 
-    def external_rate(self) -> tuple[float, float]:
-        return (0.0, self.config.material.mu * self.config.loading.shear_rate)
+    def drive(self, step: int) -> Drive:
+        return self._drive
 
     def describe(self) -> str:
         return f"simple shear at imposed rate {self.config.loading.shear_rate:g}"
 
 
-class ShearStress(Protocol):
+class ShearStress(SimpleShear):
     name = "shear_stress"
-    geometry = "periodic"
+    summary = "creep: simple shear at imposed stress"
     mean_mode = "stress"
 
     def initial_stress(self) -> np.ndarray:
         s = np.zeros((2, self.ly, self.lx))
         s[1] = self.config.loading.shear_stress
         return s
+
+    def attrs(self) -> dict:
+        return {"shear_stress": float(self.config.loading.shear_stress)}
 
     def describe(self) -> str:
         return f"simple shear at imposed stress {self.config.loading.shear_stress:g}"

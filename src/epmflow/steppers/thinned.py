@@ -77,8 +77,15 @@ whatever the chunking, and a restart continues bit for bit. Between calls the
 their remaining values), so it is always a complete state from which dense stepping, or a new
 Simulation, may continue.
 
-Scope: protocols without per-step observers (simple shear at imposed rate or stress); the
-channel's observers need every block every step. Random numbers: two pool values per firing
+Drives: a segment assumes the drive constant. The stepper takes at most ``drive.steps`` steps
+(the steps before a time-dependent drive changes) and closes the segment at a change, so the
+next one starts with the new drive (the clocks carry over: memorylessness); it leaves drives
+that change more often than every :data:`~epmflow.steppers.base.MIN_STRETCH` steps
+(oscillatory shear) to the dense and sparse steps.
+
+Scope: protocols without step hooks (simple shear at imposed rate or stress, start-up,
+relaxation; convection is done inside the segments, which end before every shift of a row);
+the channel's hooks need every block every step. Random numbers: two pool values per firing
 of a dominating clock, one per recovery. Tests: ``tests/test_thinned.py`` (the lazy field
 against dense steps and against a replay of the switches with FFT steps, activation-time
 laws, the steady state, independence of the chunking, restarts in ``tests/test_io.py``).
@@ -87,31 +94,27 @@ laws, the steady state, independence of the chunking, restarts in ``tests/test_i
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
-from .dynamics import _FAST, _JIT, record_yield, vexp
-from .stepping import MAX_TABLE_BYTES, add_columns
+from ..dynamics import _FAST, _JIT, Drive, compiled, plastic_source, record_yield, vexp
+from ..hooks.convection import Streamlines, line_velocity, roll_lattice_row, streamline_coefficients
+from .base import MIN_STRETCH, Stepper
+from .sparse import MAX_TABLE_BYTES, SparseKernel, add_columns
 
-__all__ = ["Segment", "auto_thinned_max", "thinned_steps", "peek_segment", "DRIFT_TOL",
-           "BUDGET_TIME", "BUDGET_FLOOR"]
+__all__ = ["ThinnedStepper", "Segment", "Norms", "auto_thinned_max", "thinned_steps",
+           "peek_segment", "DRIFT_TOL", "BUDGET_TIME", "BUDGET_FLOOR"]
 
 DRIFT_TOL = 0.005
 BUDGET_TIME = 1.0
 BUDGET_FLOOR = 0.05
-NEVER = 1 << 60  # a horizon that never comes
+NO_HORIZON = 1 << 60  # a horizon that never comes
 LATER = 1e300  # a firing step that never comes (finite: the minima are taken with fastmath)
 MAX_CAP = 1024
 RETIRED_MAX = 6  # recovered sources folded into a segment's start field before it is renewed
 CHUNK = 64  # blocks per chunk of the firing steps' running minima
-
-# ints: segment integers; flts: segment floats
-OPEN, STEP, HORIZON, COUNT, VIOLATIONS, OPENS, FIRINGS, INCREMENTAL, RETIRED = range(9)
-N_INTS = 9
-# flts: lattice means of sigma_xx, sigma_xy (running, and the drive-only reference), and the
-# next firing step (a float holding an integer; inf for none)
-N_FLTS = 5
 
 
 def auto_thinned_max(ly: int, lx: int) -> int:
@@ -131,76 +134,69 @@ def auto_thinned_max(ly: int, lx: int) -> int:
     return int(min(128, max(4, 9.5 * math.sqrt(math.log2(max(n, 2))))))
 
 
-class Segment:
-    """The bookkeeping of a thinned segment (arrays used in place by the kernels).
+class Norms(NamedTuple):
+    """What the bounds need of the propagator columns."""
 
-    ``n_max`` is the most plastic blocks a segment follows (beyond, dense steps take over;
-    at most the lattice and ``MAX_CAP``, as :class:`~epmflow.run.Simulation` clamps it); its
-    list of sources holds up to ``4 n_max`` entries, at most ``MAX_CAP``."""
+    gnorm: np.ndarray  # (n_tab, 2 lx): spectral norms of the 2 x 2 blocks, doubled along x
+    colsum: np.ndarray  # (rows, 4): each column summed over the lattice (periodic: 1 row)
 
-    FIELDS = ("base", "sclock", "ref", "fire", "bound", "sbar", "idx", "pst", "acc",
-              "budget", "ints", "flts")  # cmin and gpp follow from them
 
-    def __init__(self, table, periodic: bool, ly: int, lx: int, n_max: int):
-        n = ly * lx
-        self.table = table  # the sparse step's, doubled along x (see SparseKernel)
-        self.periodic = periodic
-        self.ly = ly
-        cap = max(1, min(4 * n_max, n, MAX_CAP))
-        self.gnorm = _block_norms(table)
-        self.colsum = _column_sums(table, periodic, ly)
-        self.base = np.zeros((2, n))
-        self.sclock = np.zeros(n)
-        self.ref = np.zeros(n, dtype=np.int64)
-        self.fire = np.full(n, LATER)
-        self.cmin = np.full((n + CHUNK - 1) // CHUNK, LATER)
-        self.bound = np.zeros(n)
-        self.sbar = np.zeros(n)
-        self.idx = np.zeros(cap, dtype=np.int64)
-        self.gone = np.zeros(cap, dtype=np.uint8)  # scratch: sources recovering this step
-        self.pst = np.zeros((2, cap))
-        self.acc = np.zeros((2, cap))
-        self.budget = np.zeros(cap)
-        self.gpp = np.zeros((4, cap, cap))
-        self.ints = np.zeros(N_INTS, dtype=np.int64)
-        self.flts = np.zeros(N_FLTS)
-        self.cand = np.zeros(n, dtype=np.int64)
-        self.work = np.zeros((4, cap))
+class Segment(NamedTuple):
+    """The bookkeeping of a thinned segment (arrays used in place by the kernels). ``N`` is
+    the number of blocks, ``cap`` the most sources a segment holds."""
 
-    @property
-    def open(self) -> bool:
-        return bool(self.ints[OPEN])
+    base: np.ndarray  # (2, N) start field (recovered sources folded in)
+    sclock: np.ndarray  # (N,) dominating clocks at their reference step
+    ref: np.ndarray  # (N,) int64 reference step of each dominating clock
+    fire: np.ndarray  # (N,) firing step (float holding an integer; LATER for none)
+    cmin: np.ndarray  # (N / CHUNK,) earliest firing step of each chunk of blocks
+    bound: np.ndarray  # (N,) dominating hazard per step, l(sbar) dt / tau
+    sbar: np.ndarray  # (N,) bound on the block's stress norm over the segment
+    idx: np.ndarray  # (cap,) int64 blocks of the sources
+    gone: np.ndarray  # (cap,) uint8 scratch: sources recovering this step
+    pst: np.ndarray  # (2, cap) stresses of the sources
+    acc: np.ndarray  # (2, cap) accumulated plastic stress dt n sigma / tau of the sources
+    budget: np.ndarray  # (cap,) bound on |acc| over the segment
+    gpp: np.ndarray  # (4, cap, cap) propagator between the sources
+    cand: np.ndarray  # (N,) int64 scratch: blocks firing this step
+    work: np.ndarray  # (4, cap) scratch: responses and sources of a step
+    open: np.ndarray  # (1,) int64: 1 while a segment is open
+    step: np.ndarray  # (1,) steps since the segment started
+    horizon: np.ndarray  # (1,) steps the drive's share of the bound covers
+    count: np.ndarray  # (1,) sources held
+    violations: np.ndarray  # (1,) evaluated rates above their bound (0 unless a bug)
+    opens: np.ndarray  # (1,) segments opened
+    firings: np.ndarray  # (1,) firings of dominating clocks
+    incremental: np.ndarray  # (1,) switches taken without a new segment
+    retired: np.ndarray  # (1,) recovered sources folded into the start field
+    mean_xx: np.ndarray  # (1,) float: lattice mean of sigma_xx, running
+    mean_xy: np.ndarray  # (1,)
+    ref_xx: np.ndarray  # (1,) the drive-only reference of the mean when no source is held
+    ref_xy: np.ndarray  # (1,)
+    next_fire: np.ndarray  # (1,) the earliest firing step
 
-    @property
-    def violations(self) -> int:
-        """Evaluated rates found above their bound (0 unless the bound is wrong)."""
-        return int(self.ints[VIOLATIONS])
+    @classmethod
+    def empty(cls, n: int, cap: int) -> Segment:
+        i1 = lambda: np.zeros(1, dtype=np.int64)  # noqa: E731
+        f1 = lambda: np.zeros(1)  # noqa: E731
+        return cls(
+            base=np.zeros((2, n)), sclock=np.zeros(n), ref=np.zeros(n, dtype=np.int64),
+            fire=np.full(n, LATER), cmin=np.full((n + CHUNK - 1) // CHUNK, LATER),
+            bound=np.zeros(n), sbar=np.zeros(n), idx=np.zeros(cap, dtype=np.int64),
+            gone=np.zeros(cap, dtype=np.uint8), pst=np.zeros((2, cap)),
+            acc=np.zeros((2, cap)), budget=np.zeros(cap), gpp=np.zeros((4, cap, cap)),
+            cand=np.zeros(n, dtype=np.int64), work=np.zeros((4, cap)),
+            open=i1(), step=i1(), horizon=i1(), count=i1(), violations=i1(), opens=i1(),
+            firings=i1(), incremental=i1(), retired=i1(),
+            mean_xx=f1(), mean_xy=f1(), ref_xx=f1(), ref_xy=f1(), next_fire=f1())
 
-    def counters(self) -> dict[str, int]:
-        """Segments opened, firings of dominating clocks, switches taken without a new
-        segment."""
-        return {"segments": int(self.ints[OPENS]), "firings": int(self.ints[FIRINGS]),
-                "incremental_switches": int(self.ints[INCREMENTAL])}
 
-    def get_state(self) -> dict[str, np.ndarray] | None:
-        """The arrays to checkpoint (None when no segment is open)."""
-        if not self.open:
-            return None
-        return {name: getattr(self, name).copy() for name in self.FIELDS}
-
-    def set_state(self, state: dict[str, np.ndarray]) -> None:
-        for name in self.FIELDS:
-            getattr(self, name)[...] = state[name]
-        _pair_matrix(self.idx, int(self.ints[COUNT]), self.gpp, self.table, self.periodic,
-                     self.ly)
-        _chunk_mins(self.fire, self.cmin)
-
-    def args(self):
-        """The arrays the kernels take, in their order."""
-        return (self.base, self.sclock, self.ref, self.fire, self.cmin, self.bound, self.sbar,
-                self.idx, self.gone, self.pst, self.acc, self.budget, self.gpp, self.ints,
-                self.flts, self.cand, self.work, self.table, self.gnorm, self.colsum,
-                self.periodic, self.ly)
+# what a checkpoint keeps of an open segment (cmin and gpp follow from them; the rest is
+# scratch or counters)
+SEGMENT_STATE = ("base", "sclock", "ref", "fire", "bound", "sbar", "idx", "pst", "acc",
+                 "budget", "open", "step", "horizon", "count", "violations", "opens",
+                 "firings", "incremental", "retired", "mean_xx", "mean_xy", "ref_xx",
+                 "ref_xy", "next_fire")
 
 
 def _block_norms(table: np.ndarray) -> np.ndarray:
@@ -324,7 +320,7 @@ def _horizon(ext_xx, ext_xy, dt):  # pragma: no cover - compiled
     drive's stress change over them."""
     ext = math.sqrt(ext_xx * ext_xx + ext_xy * ext_xy)
     if ext == 0.0:
-        return NEVER, 0.0, 0.0
+        return NO_HORIZON, 0.0, 0.0
     horizon = max(np.int64(1), np.int64(min(1e15, DRIFT_TOL / (ext * dt))))
     return horizon, ext_xx * horizon * dt, ext_xy * horizon * dt
 
@@ -354,12 +350,36 @@ def _bound_pass(base, sbar, dxx, dxy):  # pragma: no cover - compiled
 
 
 @numba.njit(**_JIT)
-def _start_segment(count, m, plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, idx,
-                   gone, pst, acc, budget, gpp, ints, flts, table, gnorm, periodic, ly, ext_xx,
-                   ext_xy, dt, inv_tau, sigma_y, sigma_uy, x_loc):  # pragma: no cover
+def _start_segment(count, m, lat, par, drive, seg, cols, norms):  # pragma: no cover
     """Bounds, budgets and dominating clocks of a segment that starts from the field
     ``base`` with the ``count`` sources ``idx`` (stresses ``pst``); the clocks are first run
     down to step ``m`` of the previous segment (0 for a fresh one)."""
+    plastic = lat.plastic
+    inert = lat.inert
+    base = seg.base
+    sclock = seg.sclock
+    ref = seg.ref
+    fire = seg.fire
+    cmin = seg.cmin
+    bound = seg.bound
+    sbar = seg.sbar
+    idx = seg.idx
+    gone = seg.gone
+    pst = seg.pst
+    acc = seg.acc
+    budget = seg.budget
+    gpp = seg.gpp
+    table = cols.table
+    periodic = cols.periodic
+    ly = cols.ly
+    gnorm = norms.gnorm
+    dt = par.dt
+    inv_tau = par.inv_tau
+    sigma_y = par.sigma_y
+    sigma_uy = par.sigma_uy
+    x_loc = par.x_loc
+    ext_xx = drive.ext_xx
+    ext_xy = drive.ext_xy
     horizon, dxx, dxy = _horizon(ext_xx, ext_xy, dt)
     sum_xx, sum_xy = _bound_pass(base, sbar, dxx, dxy)
     for a in range(count):
@@ -368,47 +388,60 @@ def _start_segment(count, m, plastic, inert, base, sclock, ref, fire, cmin, boun
         acc[1, a] = 0.0
         budget[a] = _budget(pst[0, a], pst[1, a], inv_tau)
         _add_norms(sbar, idx[a], budget[a], gnorm, periodic, ly)
-    flts[4] = _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin, m, 0,
+    seg.next_fire[0] = _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin, m, 0,
                            dt * inv_tau, sigma_y, sigma_uy, 1.0 / x_loc)
     _pair_matrix(idx, count, gpp, table, periodic, ly)
     n = sbar.size
-    flts[0] = flts[2] = sum_xx / n
-    flts[1] = flts[3] = sum_xy / n
-    ints[OPEN] = 1
-    ints[OPENS] += 1
-    ints[STEP] = 0
-    ints[HORIZON] = horizon
-    ints[COUNT] = count
-    ints[RETIRED] = 0
+    seg.mean_xx[0] = seg.ref_xx[0] = sum_xx / n
+    seg.mean_xy[0] = seg.ref_xy[0] = sum_xy / n
+    seg.open[0] = 1
+    seg.opens[0] += 1
+    seg.step[0] = 0
+    seg.horizon[0] = horizon
+    seg.count[0] = count
+    seg.retired[0] = 0
 
 
 @numba.njit(**_JIT)
-def renew_segment(plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, idx, gone, pst,
-                  acc, budget, gpp, ints, flts, table, gnorm, periodic, ly, ext_xx, ext_xy, dt,
-                  inv_tau, sigma_y, sigma_uy, x_loc):  # pragma: no cover - compiled
+def renew_segment(lat, par, drive, seg, cols, norms):  # pragma: no cover - compiled
     """Start a new segment where the open one stands (same law, fresh bounds), without
     going through the state arrays: the start field becomes the current field, the sources
     start again from zero, the dominating clocks are run down and re-bounded."""
-    m = ints[STEP]
-    count = ints[COUNT]
+    base = seg.base
+    idx = seg.idx
+    pst = seg.pst
+    acc = seg.acc
+    table = cols.table
+    periodic = cols.periodic
+    ly = cols.ly
+    dt = par.dt
+    ext_xx = drive.ext_xx
+    ext_xy = drive.ext_xy
+    m = seg.step[0]
+    count = seg.count[0]
     _shift_pass(base, ext_xx * m * dt, ext_xy * m * dt)
     add_columns(base[0], base[1], idx, acc[0], acc[1], count, table, periodic, ly)
     for a in range(count):
         k = idx[a]
         base[0, k] = pst[0, a]
         base[1, k] = pst[1, a]
-    _start_segment(count, m, plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, idx,
-                   gone, pst, acc, budget, gpp, ints, flts, table, gnorm, periodic, ly, ext_xx,
-                   ext_xy, dt, inv_tau, sigma_y, sigma_uy, x_loc)
+    _start_segment(count, m, lat, par, drive, seg, cols, norms)
 
 
 @numba.njit(**_JIT)
-def open_segment(n_max, sxx, sxy, plastic, inert, clock, base, sclock, ref, fire, cmin, bound,
-                 sbar, idx, gone, pst, acc, budget, gpp, ints, flts, cand, work, table, gnorm,
-                 colsum, periodic, ly, ext_xx, ext_xy, dt, inv_tau, sigma_y, sigma_uy,
-                 x_loc):  # pragma: no cover - compiled
+def open_segment(n_max, lat, par, drive, seg, cols, norms):  # pragma: no cover - compiled
     """Start a segment at the current state. Returns False (nothing done) if more than
     ``n_max`` blocks are plastic."""
+    sxx = lat.sxx
+    sxy = lat.sxy
+    plastic = lat.plastic
+    clock = lat.clock
+    base = seg.base
+    sclock = seg.sclock
+    ref = seg.ref
+    bound = seg.bound
+    idx = seg.idx
+    pst = seg.pst
     count = 0
     for k in range(sxx.size):
         if plastic[k]:
@@ -423,9 +456,7 @@ def open_segment(n_max, sxx, sxy, plastic, inert, clock, base, sclock, ref, fire
     sclock[:] = clock
     bound[:] = 0.0
     ref[:] = 0
-    _start_segment(count, 0, plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, idx,
-                   gone, pst, acc, budget, gpp, ints, flts, table, gnorm, periodic, ly, ext_xx,
-                   ext_xy, dt, inv_tau, sigma_y, sigma_uy, x_loc)
+    _start_segment(count, 0, lat, par, drive, seg, cols, norms)
     return True
 
 
@@ -445,14 +476,29 @@ def _clock_pass(clock, plastic, sclock, ref, bound, m):  # pragma: no cover - co
 
 
 @numba.njit(**_JIT)
-def peek_segment(sxx, sxy, plastic, clock, base, sclock, ref, fire, cmin, bound, sbar, idx, gone,
-                 pst, acc, budget, gpp, ints, flts, cand, work, table, gnorm, colsum,
-                 periodic, ly, ext_xx, ext_xy, dt):  # pragma: no cover - compiled
+def peek_segment(lat, par, drive, seg, cols):  # pragma: no cover - compiled
     """Write the current state of an open segment into the state arrays (stresses of every
     block, remaining clocks of the elastic ones); the segment itself is not changed."""
-    m = ints[STEP]
+    sxx = lat.sxx
+    sxy = lat.sxy
+    plastic = lat.plastic
+    clock = lat.clock
+    base = seg.base
+    sclock = seg.sclock
+    ref = seg.ref
+    bound = seg.bound
+    idx = seg.idx
+    pst = seg.pst
+    acc = seg.acc
+    table = cols.table
+    periodic = cols.periodic
+    ly = cols.ly
+    ext_xx = drive.ext_xx
+    ext_xy = drive.ext_xy
+    dt = par.dt
+    m = seg.step[0]
     _drift_pass(sxx, sxy, base, ext_xx, ext_xy, m * dt)
-    count = ints[COUNT]
+    count = seg.count[0]
     add_columns(sxx, sxy, idx, acc[0], acc[1], count, table, periodic, ly)
     for a in range(count):
         k = idx[a]
@@ -475,18 +521,56 @@ def _lazy_stress(k, t, base, idx, acc, count, table, periodic, ly, lx, ext_xx,
 
 
 @numba.njit(fastmath=_FAST, **_JIT)
-def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, base, sclock,
-                  ref, fire, cmin, bound, sbar, idx, gone, pst, acc, budget, gpp, ints, flts,
-                  cand,
-                  work, table, gnorm, colsum, periodic, ly, ext_xx, ext_xy, dt, inv_tau,
-                  inv_mu, sigma_y, sigma_uy, x_loc, x_res, pool, cursor, reserve, stats,
-                  yield_stats, strain, imposed, imposed_rate):  # pragma: no cover - compiled
+def thinned_steps(max_steps, n_max, lat, par, drive, draws, tot, seg, cols, norms, strain,
+                  n_plastic, conv, step0):  # pragma: no cover - compiled
     """Up to ``max_steps`` steps by thinned segments (flat state arrays, in place).
 
     Stops early when more than ``n_max`` blocks are plastic (the segment is then closed, for
     the dense path to take over) or when fewer than ``reserve`` pool values are left (the
-    segment stays open). ``stats``, ``yield_stats`` and ``strain`` (1,) accumulate as in
-    :func:`epmflow.dynamics.euler_update`. Returns ``(steps, n_plastic)``."""
+    segment stays open). ``tot`` (:class:`~epmflow.dynamics.Totals`) and ``strain`` (1,)
+    accumulate as in :func:`epmflow.dynamics.euler_update`. With ``conv.enabled`` the rows
+    are convected after every step as :class:`~epmflow.hooks.convection.ShearConvection`
+    does (``step0``: the lattice's step count at the start of the call); a segment ends
+    before a shift. Returns ``(steps, n_plastic)``."""
+    sxx = lat.sxx
+    sxy = lat.sxy
+    plastic = lat.plastic
+    inert = lat.inert
+    clock = lat.clock
+    base = seg.base
+    sclock = seg.sclock
+    ref = seg.ref
+    fire = seg.fire
+    cmin = seg.cmin
+    bound = seg.bound
+    sbar = seg.sbar
+    idx = seg.idx
+    gone = seg.gone
+    pst = seg.pst
+    acc = seg.acc
+    budget = seg.budget
+    gpp = seg.gpp
+    cand = seg.cand
+    work = seg.work
+    table = cols.table
+    periodic = cols.periodic
+    ly = cols.ly
+    gnorm = norms.gnorm
+    colsum = norms.colsum
+    dt = par.dt
+    inv_tau = par.inv_tau
+    sigma_y = par.sigma_y
+    sigma_uy = par.sigma_uy
+    x_loc = par.x_loc
+    inv_mu = par.inv_mu
+    x_res = par.x_res
+    ext_xx = drive.ext_xx
+    ext_xy = drive.ext_xy
+    imposed = drive.imposed
+    imposed_rate = drive.imposed_rate
+    pool = draws.values
+    cursor = draws.cursor
+    reserve = draws.reserve
     n = sxx.size
     lx = n // ly
     cap = idx.size
@@ -496,42 +580,36 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
     dto = dt * inv_tau
     done = 0
     while done < max_steps:
-        if ints[OPEN] == 0:
-            if not open_segment(n_max, sxx, sxy, plastic, inert, clock, base, sclock, ref,
-                                fire, cmin, bound, sbar, idx, gone, pst, acc, budget, gpp,
-                                ints,
-                                flts, cand, work, table, gnorm, colsum, periodic, ly, ext_xx,
-                                ext_xy, dt, inv_tau, sigma_y, sigma_uy, x_loc):
+        if seg.open[0] == 0:
+            if not open_segment(n_max, lat, par, drive, seg, cols, norms):
                 break
         if pool.size - cursor[0] < reserve:
             break
-        m = ints[STEP]
-        count = ints[COUNT]
-        horizon = ints[HORIZON]
+        m = seg.step[0]
+        count = seg.count[0]
+        horizon = seg.horizon[0]
         # the bound holds for step m only inside the horizon and the budgets
         ok = m < horizon
         for a in range(count):  # (frozen sources too: their last step may have overrun)
             if acc[0, a] * acc[0, a] + acc[1, a] * acc[1, a] > budget[a] * budget[a]:
                 ok = False
         if not ok:
-            renew_segment(plastic, inert, base, sclock, ref, fire, cmin, bound, sbar, idx, gone,
-                          pst, acc, budget, gpp, ints, flts, table, gnorm, periodic, ly, ext_xx,
-                          ext_xy, dt, inv_tau, sigma_y, sigma_uy, x_loc)
+            renew_segment(lat, par, drive, seg, cols, norms)
             continue
-        nxt = flts[4]
-        if count == 0 and nxt > m:
+        nxt = seg.next_fire[0]
+        if count == 0 and nxt > m and not conv.enabled:
             # nothing plastic, no firing before step nxt: the drive alone (step by step, so
             # that the sums do not depend on where calls end)
             k = min(min(nxt, horizon) - m, max_steps - done)
             k = np.int64(k)
             for q in range(m + 1, m + k + 1):
-                stats[0] += 1.0
-                stats[1] += flts[2] + q * dt * ext_xx
-                stats[2] += flts[3] + q * dt * ext_xy
+                tot.steps[0] += 1.0
+                tot.stress_xx[0] += seg.ref_xx[0] + q * dt * ext_xx
+                tot.stress_xy[0] += seg.ref_xy[0] + q * dt * ext_xy
                 strain[0] += dt * imposed_rate
-            flts[0] = flts[2] + (m + k) * dt * ext_xx
-            flts[1] = flts[3] + (m + k) * dt * ext_xy
-            ints[STEP] = m + k
+            seg.mean_xx[0] = seg.ref_xx[0] + (m + k) * dt * ext_xx
+            seg.mean_xy[0] = seg.ref_xy[0] + (m + k) * dt * ext_xy
+            seg.step[0] = m + k
             done += k
             continue
         # -- one step at offset m: firings of the dominating clocks -----------------------
@@ -559,7 +637,7 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
             if norm > sigma_uy:
                 r = dto * vexp((norm - sigma_y) * inv_x_loc)
                 if r > b * (1.0 + 1e-9):
-                    ints[VIOLATIONS] += 1
+                    seg.violations[0] += 1
                 # accept with probability p / pbar: Exp(1) >= ln(pbar / p)
                 accept = e_accept >= math.log(-math.expm1(-b) / -math.expm1(-r))
             sclock[k] = fresh
@@ -572,13 +650,13 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
                 cand[q] = -1
         cursor[0] = c
         if nc:
-            ints[FIRINGS] += nc
+            seg.firings[0] += nc
             nxt = LATER
             for ci in range(cmin.size):
                 if cmin[ci] == m:
                     cmin[ci] = _chunk_min(fire, ci * CHUNK, min(n, (ci + 1) * CHUNK))
                 nxt = min(nxt, cmin[ci])
-            flts[4] = nxt
+            seg.next_fire[0] = nxt
         # recoveries, with the rates at the start of the step
         recoveries = 0
         for a in range(count):
@@ -606,6 +684,8 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
             sx = work[2, a]
             sy = work[3, a]
             pl_xy += pst[1, a]
+            if conv.enabled:
+                conv.rowsum[idx[a] // lx] += pst[1, a]
             r = 0 if periodic else idx[a] // lx
             dmx += colsum[r, 0] * sx + colsum[r, 1] * sy
             dmy += colsum[r, 2] * sx + colsum[r, 3] * sy
@@ -614,32 +694,31 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
             pst[0, a] += dt * (ext_xx + work[0, a])
             pst[1, a] += dt * (ext_xy + work[1, a])
         if count:
-            flts[0] += dt * (ext_xx + dmx * inv_n)
-            flts[1] += dt * (ext_xy + dmy * inv_n)
+            seg.mean_xx[0] += dt * (ext_xx + dmx * inv_n)
+            seg.mean_xy[0] += dt * (ext_xy + dmy * inv_n)
         else:  # the same expression as in the skip above
-            flts[0] = flts[2] + (m + 1) * dt * ext_xx
-            flts[1] = flts[3] + (m + 1) * dt * ext_xy
+            seg.mean_xx[0] = seg.ref_xx[0] + (m + 1) * dt * ext_xx
+            seg.mean_xy[0] = seg.ref_xy[0] + (m + 1) * dt * ext_xy
         m1 = m + 1
-        ints[STEP] = m1
+        seg.step[0] = m1
         pl_rate = pl_xy * inv_n * inv_tau * inv_mu
-        stats[0] += 1.0
-        stats[1] += flts[0]
-        stats[2] += flts[1]
-        stats[4] += pl_rate
+        tot.steps[0] += 1.0
+        tot.stress_xx[0] += seg.mean_xx[0]
+        tot.stress_xy[0] += seg.mean_xy[0]
+        tot.plastic_rate[0] += pl_rate
         if recoveries or yields:
             n_after = n_plastic + yields - recoveries
             if count + yields > cap or n_after > n_max:
                 # end of the segment: the field at the end of the step, then the switches
-                peek_segment(sxx, sxy, plastic, clock, base, sclock, ref, fire, cmin, bound, sbar,
-                             idx, gone, pst, acc, budget, gpp, ints, flts, cand, work, table,
-                             gnorm, colsum, periodic, ly, ext_xx, ext_xy, dt)
-                ints[OPEN] = 0
+                peek_segment(lat, par, drive, seg, cols)
+                seg.open[0] = 0
                 for q in range(nc):
                     k = cand[q]
                     if k >= 0:
                         plastic[k] = 1
                         clock[k] = sclock[k]
-                        record_yield(yield_stats, k // lx, sxx[k], sxy[k])
+                        record_yield(tot.yield_count, tot.yield_angle, tot.yield_angle_sq,
+                                     k // lx, sxx[k], sxy[k])
                 c = cursor[0]
                 for a in range(count):
                     k = idx[a]
@@ -652,7 +731,7 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
                 # the segment goes on: a recovered block's accumulated source is folded into
                 # the start field and it gets a bound as an elastic block; yielded blocks join
                 # as new sources, which raises every elastic block's bound
-                ints[INCREMENTAL] += recoveries + yields
+                seg.incremental[0] += recoveries + yields
                 c = cursor[0]
                 rest = (horizon - m1) * dt
                 nrec = 0
@@ -699,7 +778,7 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
                             budget[new] = budget[a]
                             new += 1
                     count = new
-                    ints[RETIRED] += nrec
+                    seg.retired[0] += nrec
                 for q in range(nc):
                     k = cand[q]
                     if k >= 0:
@@ -715,23 +794,22 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
                         budget[a] = _budget(vxx, vxy, inv_tau)
                         plastic[k] = 1
                         clock[k] = sclock[k]
-                        record_yield(yield_stats, k // lx, vxx, vxy)
+                        record_yield(tot.yield_count, tot.yield_angle, tot.yield_angle_sq,
+                                     k // lx, vxx, vxy)
                         _add_norms(sbar, k, budget[a], gnorm, periodic, ly)
-                ints[COUNT] = count
+                seg.count[0] = count
                 _pair_matrix(idx, count, gpp, table, periodic, ly)
                 if count == 0:  # the drive alone from here: the reference for the means
-                    flts[2] = flts[0] - m1 * dt * ext_xx
-                    flts[3] = flts[1] - m1 * dt * ext_xy
-                if overrun or ints[RETIRED] > RETIRED_MAX:  # fresh bounds
-                    renew_segment(plastic, inert, base, sclock, ref, fire, cmin, bound, sbar,
-                                  idx, gone, pst, acc, budget, gpp, ints, flts, table, gnorm,
-                                  periodic, ly, ext_xx, ext_xy, dt, inv_tau, sigma_y, sigma_uy,
-                                  x_loc)
+                    seg.ref_xx[0] = seg.mean_xx[0] - m1 * dt * ext_xx
+                    seg.ref_xy[0] = seg.mean_xy[0] - m1 * dt * ext_xy
+                if overrun or seg.retired[0] > RETIRED_MAX:  # fresh bounds
+                    renew_segment(lat, par, drive, seg, cols, norms)
                 elif yields:
-                    flts[4] = _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin,
-                                           m1, m1, dto, sigma_y, sigma_uy, inv_x_loc)
+                    seg.next_fire[0] = _rebase_pass(sbar, plastic, inert, sclock, ref, bound,
+                                                    fire, cmin, m1, m1, dto, sigma_y, sigma_uy,
+                                                    inv_x_loc)
                 else:
-                    nxt = flts[4]
+                    nxt = seg.next_fire[0]
                     for r in range(nrec):
                         k = cand[nc + r]
                         s = sbar[k]
@@ -743,9 +821,245 @@ def thinned_steps(max_steps, n_max, sxx, sxy, plastic, inert, clock, n_plastic, 
                             nxt = min(nxt, fire[k])
                         else:
                             fire[k] = LATER
-                    flts[4] = nxt
+                    seg.next_fire[0] = nxt
             n_plastic = n_after
-        stats[3] += n_plastic * inv_n
+        tot.plastic_fraction[0] += n_plastic * inv_n
         strain[0] += dt * (imposed_rate if imposed else pl_rate)
         done += 1
+        if conv.enabled:
+            c = cursor[0]
+            cursor[0] = c + _convect(conv, step0 + done, imposed, imposed_rate, dt, pool, c)
+            if conv.pending[0]:  # rows to shift: the state, exact, then the shifts
+                if seg.open[0]:
+                    peek_segment(lat, par, drive, seg, cols)
+                    seg.open[0] = 0
+                _shift_rows(lat, conv)
     return done, n_plastic
+
+
+class Convection(NamedTuple):
+    """Convection inside thinned steps (the arrays of the ShearConvection hook and the state);
+    ``enabled = False`` with empty arrays when the run has none."""
+
+    enabled: bool
+    geo: Streamlines
+    inv_lx_mu_tau: float
+    offset_steps: int
+    random_offset: bool
+    velocity: np.ndarray  # (ly,)
+    line_disp: np.ndarray  # (ly,) the state's streamline displacements
+    row_shift: np.ndarray  # (ly,) int64, the state's row shifts
+    shift_counts: np.ndarray  # (ly,) the hook's count of shifts
+    offset: np.ndarray  # (1,) the common random offset (the state's)
+    rowsum: np.ndarray  # (ly,) sum of n sigma_xy at the start of the step, per row
+    row_rate: np.ndarray  # (ly,) scratch
+    pending: np.ndarray  # (1,) uint8: rows wait to be shifted
+    tmp: np.ndarray  # (lx,) scratch
+    tmp_u8: np.ndarray  # (lx,) uint8 scratch
+
+
+@numba.njit(**_JIT)
+def _convect(conv, step, imposed, imposed_rate, dt, pool, c):  # pragma: no cover - compiled
+    """After the step that ends at lattice step ``step``: the offset redraw (from ``pool[c]``),
+    the streamline velocities of the step, the displacements; sets ``conv.pending`` if some
+    row must shift. Returns the pool values used (0 or 1)."""
+    used = 0
+    if step % conv.offset_steps == 0:
+        if conv.random_offset:
+            conv.offset[0] = -math.expm1(-pool[c])
+            used = 1
+        else:
+            conv.offset[0] = 0.0
+    ly = conv.rowsum.size
+    mean = 0.0
+    for j in range(ly):
+        r = conv.rowsum[j] * conv.inv_lx_mu_tau
+        conv.row_rate[j] = r
+        mean += r
+        conv.rowsum[j] = 0.0
+    affine = imposed_rate if imposed else mean / ly
+    line_velocity(conv.row_rate, conv.geo, affine, conv.velocity)
+    pending = False
+    off = conv.offset[0]
+    for j in range(ly):
+        conv.line_disp[j] += conv.velocity[j] * dt
+        if np.int64(math.floor(conv.line_disp[j] + off)) != conv.row_shift[j]:
+            pending = True
+    conv.pending[0] = pending
+    return used
+
+
+@numba.njit(**_JIT)
+def _shift_rows(lat, conv):  # pragma: no cover - compiled
+    """Shift the rows whose ``floor(line_disp + offset)`` changed (stress, state, clock; the
+    propagator's work arrays are rebuilt by the caller once the segment is closed)."""
+    ly = conv.rowsum.size
+    lx = lat.sxx.size // ly
+    off = conv.offset[0]
+    for j in range(ly):
+        target = np.int64(math.floor(conv.line_disp[j] + off))
+        move = target - conv.row_shift[j]
+        if move != 0:
+            roll_lattice_row(lat, j, lx, move % lx, conv.tmp, conv.tmp_u8)
+            conv.row_shift[j] = target
+            conv.shift_counts[j] += 1.0
+    conv.pending[0] = 0
+
+
+class ThinnedStepper(Stepper):
+    """Thinned segments (statistically exact, lazy far field) up to ``thinned_max`` plastic
+    blocks (``run.thinned_max_plastic``; -1: :func:`auto_thinned_max`); see the module
+    docstring. The open segment is the stepper's state (checkpointed)."""
+
+    name = "thinned"
+    priority = 20
+
+    def __init__(self, sim):
+        super().__init__(sim)
+        run_cfg = sim.config.run
+        ly, lx = sim.shape
+        n = ly * lx
+        wanted = (run_cfg.thinned_max_plastic if run_cfg.thinned_max_plastic >= 0
+                  else auto_thinned_max(ly, lx))
+        self.n_max = min(wanted, n, MAX_CAP)  # what a Segment can hold
+        self._strain = np.zeros(1)
+        self._seg = None
+        self._kernels = None
+        self._drive = None  # the drive of the open segment
+        self._offset = np.zeros(1)
+        self._conv_hook = next((h for h in sim.hooks if h.name == "convection"), None)
+
+    def _convection(self) -> Convection:
+        """The convection arguments of the kernel (views of the hook's and the state's)."""
+        sim = self.sim
+        ly, lx = sim.shape
+        hook = self._conv_hook
+        st = sim.state
+        if hook is None:
+            z = np.zeros(0)
+            return Convection(False, streamline_coefficients(1, "periodic"), 0.0, 1, False,
+                              z, z, np.zeros(0, dtype=np.int64), z, self._offset, z, z,
+                              np.zeros(1, dtype=np.uint8), z, np.zeros(0, dtype=np.uint8))
+        return Convection(True, hook.geo, hook._inv, hook.offset_steps, hook.random_offset,
+                          hook.velocity, st.line_displacement, st.row_shift,
+                          hook.shift_counts, self._offset, np.zeros(ly), np.zeros(ly),
+                          np.zeros(1, dtype=np.uint8), np.zeros(lx),
+                          np.zeros(lx, dtype=np.uint8))
+
+    @classmethod
+    def supports(cls, protocol, config) -> bool:
+        run_cfg = config.run
+        if run_cfg.backend != "cpu" or run_cfg.thinned_max_plastic == 0:
+            return False
+        if not set(protocol.step_hook_names()) <= {"convection"}:  # it convects itself
+            return False
+        if run_cfg.thinned_max_plastic > 0:
+            return True
+        return auto_thinned_max(config.lattice.ly, config.lattice.lx) > 0
+
+    # -- the segment and its compiled kernels (built on first use) ---------------------
+    @property
+    def segment(self) -> Segment:
+        if self._seg is None:
+            sim = self.sim
+            ker = sim.shared("columns", lambda: SparseKernel(sim.propagator))
+            ly, lx = sim.shape
+            n = ly * lx
+            self._cols = ker.columns
+            self._norms = Norms(_block_norms(ker.table), _column_sums(ker.table, ker.periodic,
+                                                                       ly))
+            self._seg = Segment.empty(n, max(1, min(4 * self.n_max, n, MAX_CAP)))
+        return self._seg
+
+    def _bind(self, drive: Drive):
+        if self._kernels is None:
+            sim = self.sim
+            seg = self.segment
+            self._conv = self._convection()
+            self._kernels = (
+                compiled(thinned_steps, 1, 1, sim.lattice, sim.params, drive, sim.draws,
+                         sim.acc, seg, self._cols, self._norms, self._strain, 0, self._conv,
+                         0),
+                compiled(peek_segment, sim.lattice, sim.params, drive, seg, self._cols))
+        return self._kernels
+
+    @property
+    def open(self) -> bool:
+        return self._seg is not None and bool(self._seg.open[0])
+
+    @property
+    def violations(self) -> int:
+        """Evaluated rates found above their bound (0 unless the bound is wrong)."""
+        return 0 if self._seg is None else int(self._seg.violations[0])
+
+    def counters(self) -> dict[str, int]:
+        seg = self._seg
+        out = {self.name: self.steps}
+        if seg is not None:
+            out.update(segments=int(seg.opens[0]), firings=int(seg.firings[0]),
+                       incremental_switches=int(seg.incremental[0]))
+        return out
+
+    # -- stepping ----------------------------------------------------------------------
+    def wants(self, drive: Drive) -> bool:
+        if self._seg is not None and self._seg.open[0]:
+            return True
+        return self.sim.n_plastic <= self.n_max and drive.steps >= MIN_STRETCH
+
+    def _close(self, drive: Drive) -> None:
+        """Evaluate the open segment into the state and close it (before a new drive)."""
+        sim = self.sim
+        self._bind(drive)[1](sim.lattice, sim.params, drive, self._seg, self._cols)
+        self._seg.open[0] = 0
+        sim.n_plastic = plastic_source(sim.state.stress, sim.state.plastic,
+                                       sim.params.inv_tau, sim.propagator.buffer)
+
+    def advance(self, drive: Drive, max_steps: int) -> int:
+        sim = self.sim
+        if self.open and self._drive is not None and drive[:4] != self._drive[:4]:
+            self._close(self._drive)  # the segment belongs to another drive
+        steps_kernel, _ = self._bind(drive)
+        self._drive = drive
+        sim.pool.ensure()
+        st = sim.state
+        seg = self.segment
+        self._strain[0] = st.strain
+        self._offset[0] = st.convection_offset
+        conv = self._conv
+        if conv.enabled and conv.line_disp is not st.line_displacement:
+            self._conv = conv = self._convection()  # the state was replaced
+        limit = min(max_steps, drive.steps)
+        k, sim.n_plastic = steps_kernel(limit, self.n_max, sim.lattice, sim.params, drive,
+                                        sim.draws, sim.acc, seg, self._cols, self._norms,
+                                        self._strain, sim.n_plastic, conv, st.step)
+        st.strain = float(self._strain[0])
+        st.convection_offset = float(self._offset[0])
+        st.step += k
+        self.steps += k
+        if not seg.open[0]:  # the dense and sparse steps take the source from the buffer
+            sim.n_plastic = plastic_source(st.stress, st.plastic, sim.params.inv_tau,
+                                           sim.propagator.buffer)
+        elif k == drive.steps:  # the drive changes at the next step: a new segment then
+            self._close(drive)
+        return k
+
+    def end_call(self) -> None:
+        if self.open:  # keep the state current between calls
+            sim = self.sim
+            self._bind(self._drive)[1](sim.lattice, sim.params, self._drive, self._seg,
+                                       self._cols)
+
+    # -- restarts ----------------------------------------------------------------------
+    def get_state(self) -> dict[str, np.ndarray] | None:
+        """The open segment's arrays (None when none is open)."""
+        if not self.open:
+            return None
+        return {name: getattr(self._seg, name).copy() for name in SEGMENT_STATE}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        seg = self.segment
+        for name in SEGMENT_STATE:
+            getattr(seg, name)[...] = state[name]
+        _pair_matrix(seg.idx, int(seg.count[0]), seg.gpp, self._cols.table,
+                     self._cols.periodic, self._cols.ly)
+        _chunk_mins(seg.fire, seg.cmin)

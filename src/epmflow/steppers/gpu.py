@@ -3,9 +3,10 @@ NumPy, which runs the same logic on the CPU for testing.
 
 What it computes
 ----------------
-Exactly the step of :func:`epmflow.dynamics.euler_update` as
-:meth:`epmflow.run.Simulation._advance_cpu` takes it on its dense path, for the periodic
-geometry (protocols ``shear_rate`` and ``shear_stress``):
+Exactly the step of :func:`epmflow.dynamics.euler_update` as the dense stepper
+(:mod:`epmflow.steppers.dense`) takes it, for the periodic geometry without step hooks
+(simple shear at imposed rate or stress, start-up, relaxation, oscillatory shear), under the
+drive the protocol gives for each stretch of steps:
 
 1. the plastic source ``s = n sigma / tau`` and the rate ``l`` (elastic block) or ``e``
    (plastic block) at the start-of-step stress (``Theta`` strict, inert blocks never switch,
@@ -18,18 +19,18 @@ geometry (protocols ``shear_rate`` and ``shear_stress``):
    the run's :class:`~epmflow.dynamics.ExponentialPool`: the ``r``-th switching block in
    raster order (``r`` from an inclusive prefix sum over the switching mask) takes
    ``pool.values[cursor + r - 1]``, and the cursor moves by the number of switches;
-5. ``stats`` (:data:`~epmflow.dynamics.N_STATS`) accumulates ``[1, <sigma_xx>, <sigma_xy>,
-   n_plastic / N, <n sigma_xy> / (mu tau)]`` (new stress, plastic fraction after the
-   switches, plastic rate at the start of the step), the strain ``dt * (imposed rate or the
-   plastic rate)``, the step 1.
+5. the running sums (:data:`~epmflow.dynamics.TOTALS`: steps, ``<sigma_xx>``,
+   ``<sigma_xy>``, ``n_plastic / N``, ``<n sigma_xy> / (mu tau)``: new stress, plastic fraction
+   after the switches, plastic rate at the start of the step), the strain ``dt * (imposed
+   rate or the plastic rate)``, the step 1.
 
 So the GPU and CPU trajectories agree up to floating-point round-off (FFT, ``exp``, ``sqrt``
 and the order of the lattice sums): same switches, same pool values, same generator use.
-It always takes the *dense* step: the CPU path's sparse steps (``run.sparse_max_plastic``) and
-event-driven jumps (``run.event_driven``) are not taken here, so the exact reference is the CPU
-run with ``sparse_max_plastic = 0`` and ``event_driven = false`` (the sparse step agrees with it
-up to round-off as well; event-driven jumps under an imposed shear rate only statistically).
-``sim.rows`` and ``sim.yield_stats`` (used by the channel observer only) are not maintained.
+It always takes the *dense* step (with ``backend = "gpu"`` it is the only stepper): the exact
+reference is the CPU run with ``sparse_max_plastic = 0``, ``thinned_max_plastic = 0`` and
+``event_driven = false`` (sparse steps agree with it up to round-off as well, thinned segments
+and event-driven jumps only in law). The per-row sums of ``sim.work`` and the yield angles of
+``sim.acc`` (read by step hooks only) are not maintained.
 
 The pool and the generator
 --------------------------
@@ -49,10 +50,10 @@ Host state contract
   device; ``sim.state.stress``, ``.plastic``, ``.clock`` and ``sim.propagator.buffer`` are
   current only after :meth:`ArrayEngine.sync_host` (``sim.sync_host()``), which copies them
   *in place* (other code holds views of those arrays). Recorders and checkpoints call it.
-* The scalars are current on the host whenever :meth:`advance` returns (``sim.stats``,
+* The scalars are current on the host whenever :meth:`advance` returns (``sim.totals``,
   ``sim.state.strain``, ``sim.state.step``, ``sim.n_plastic``, ``sim.pool.cursor``) and are
   *read from the host* at the start of every call, so host-side changes to them (a resume
-  setting ``sim.stats``) are picked up.
+  setting ``sim.totals``) are picked up.
 * The fields are uploaded when the engine is built (a resumed Simulation is built from the
   restored state, so that is enough); code that changes the host fields between calls must
   call :meth:`ArrayEngine.upload` afterwards. A pool whose cursor was moved on the host is
@@ -77,9 +78,12 @@ from typing import Any
 
 import numpy as np
 
-from ..dynamics import N_STATS
+from ..dynamics import TOTALS, Drive
+from .base import Stepper
 
 __all__ = ["XP_ENV", "array_module", "ArrayEngine", "GpuEngine"]
+
+N_TOTALS = len(TOTALS)
 
 XP_ENV = "EPMFLOW_GPU_XP"
 """Environment variable naming the array module of :class:`GpuEngine` (``cupy``/``numpy``)."""
@@ -123,15 +127,16 @@ def array_module(name: str | None = None) -> ModuleType:
 
 
 def _check_supported(sim) -> None:
-    if N_STATS != 5:  # pragma: no cover - a guard for changes to epmflow.dynamics
-        raise RuntimeError("epmflow.backends.gpu accumulates 5 statistics; N_STATS is "
-                           f"{N_STATS}: update the engine")
+    if N_TOTALS != 5:  # pragma: no cover - a guard for changes to epmflow.dynamics
+        raise RuntimeError("epmflow.steppers.gpu accumulates 5 running sums; TOTALS has "
+                           f"{N_TOTALS}: update the engine")
     prot = sim.protocol
-    if getattr(prot, "geometry", None) != "periodic" or sim.observer is not None:
-        raise ValueError(f'run.backend = "gpu" supports the periodic geometry without a per-step '
-                         f"observer (protocols shear_rate and shear_stress); protocol "
-                         f"{prot.name!r} (geometry {getattr(prot, 'geometry', None)!r}) needs "
-                         f'backend = "cpu"')
+    if getattr(prot, "geometry", None) != "periodic" or prot.has_step_hooks():
+        raise ValueError(f'run.backend = "gpu" supports the periodic geometry without step '
+                         f"hooks (simple shear without convection); protocol {prot.name!r} "
+                         f"(geometry {getattr(prot, 'geometry', None)!r}"
+                         f"{', convection' if prot.has_step_hooks() else ''}) needs "
+                         f'backend = "cpu" (or convection.enabled = false)')
     if getattr(sim.propagator, "full_multipliers", None) is None:
         raise ValueError('run.backend = "gpu" needs a periodic propagator with '
                          "full_multipliers")
@@ -234,8 +239,10 @@ def _cupy_kernels(cp: ModuleType) -> dict[str, Any]:
     return kernels
 
 
-class ArrayEngine:
-    """The dense periodic step on the arrays of ``xp`` (NumPy or CuPy).
+class ArrayEngine(Stepper, register=False):
+    """The dense periodic step on the arrays of ``xp`` (NumPy or CuPy), as a stepper (the
+    registered one is :class:`GpuEngine`; this one is built by hand, e.g. for tests:
+    ``sim.use_steppers(ArrayEngine(sim, numpy))``).
 
     Parameters
     ----------
@@ -262,9 +269,14 @@ class ArrayEngine:
         For another geometry, a protocol with an observer (channel), or ``fused`` on NumPy.
     """
 
+    name = "gpu"
+    priority = 0
+    keeps_row_sums = False
+
     def __init__(self, sim, xp: ModuleType = np, fused: bool | None = None,
                  max_chunk: int = 256):
         _check_supported(sim)
+        super().__init__(sim)
         self.xp = xp
         self.is_numpy = xp is np
         self.fused = (not self.is_numpy) if fused is None else bool(fused)
@@ -285,16 +297,23 @@ class ArrayEngine:
         self._rank = xp.zeros(ly * lx, dtype=np.int32)
         # device scalars: ints = [cursor, n_plastic, steps that needed no refill]
         self._ints = xp.zeros(3, dtype=np.int64)
-        self._floats = xp.zeros(N_STATS + 1)  # stats, then the strain
+        self._floats = xp.zeros(N_TOTALS + 1)  # running sums, then the strain
         self._per_step = None  # measured pool values used per step (chunk sizing)
         self._kernels = _cupy_kernels(xp) if self.fused else None
         self._inverse = self._inverse_fft()
         self._asnumpy = np.array if self.is_numpy else xp.asnumpy  # always a host copy
         self._snap = None
-        self.upload(sim)
+        self.upload()
+
+    @classmethod
+    def supports(cls, protocol, config) -> bool:
+        return False  # built by hand; GpuEngine is the registered GPU stepper
+
+    def wants(self, drive: Drive) -> bool:
+        return True
 
     # -- host <-> device ------------------------------------------------------------------
-    def upload(self, sim) -> None:
+    def upload(self) -> None:
         """Copy the host fields and the pool to the device (after a host-side change).
 
         ``stress`` (2, ly, lx), ``plastic`` (ly, lx) and ``clock`` (ly, lx) come from
@@ -302,6 +321,7 @@ class ArrayEngine:
         :func:`epmflow.dynamics.plastic_source` does.
         """
         xp = self.xp
+        sim = self.sim
         st = sim.state
         self._stress = xp.array(np.ascontiguousarray(st.stress, dtype=np.float64))
         self._plastic = xp.array(np.ascontiguousarray(st.plastic, dtype=np.uint8))
@@ -316,10 +336,11 @@ class ArrayEngine:
         self._pool_host = sim.pool.values
         self._pool_cursor = int(sim.pool.cursor[0])
 
-    def sync_host(self, sim) -> None:
+    def sync_host(self) -> None:
         """Copy stress, plastic state, clocks and the plastic source (into
         ``sim.propagator.buffer``) back into the host arrays, in place; the pool cursor and
         the scalars are already current after :meth:`advance`."""
+        sim = self.sim
         st = sim.state
         st.stress[...] = self._asnumpy(self._stress)
         st.plastic[...] = self._asnumpy(self._plastic)
@@ -327,13 +348,15 @@ class ArrayEngine:
         sim.propagator.buffer[...] = self._asnumpy(self._src)
 
     # -- stepping -------------------------------------------------------------------------
-    def advance(self, sim, n_steps: int) -> int:
-        """Take up to ``n_steps`` dense steps (fewer if ``sim.interrupted``).
+    def advance(self, drive: Drive, max_steps: int) -> int:
+        """Take up to ``max_steps`` dense steps under ``drive`` (fewer if
+        ``sim.interrupted``).
 
-        Returns the steps taken; the scalars (``sim.stats``, ``sim.state.strain`` and
+        Returns the steps taken; the scalars (``sim.totals``, ``sim.state.strain`` and
         ``.step``, ``sim.n_plastic``, ``sim.pool.cursor``) are current on return.
         """
-        n_steps = int(n_steps)
+        sim = self.sim
+        n_steps = int(max_steps)
         if n_steps <= 0 or sim.interrupted:
             return 0
         xp = self.xp
@@ -342,9 +365,9 @@ class ArrayEngine:
             self._upload_pool(sim)
         self._ints[...] = xp.asarray(np.array([pool.cursor[0], sim.n_plastic, 0],
                                               dtype=np.int64))
-        self._floats[...] = xp.asarray(np.append(np.asarray(sim.stats, dtype=float),
+        self._floats[...] = xp.asarray(np.append(np.asarray(sim.totals, dtype=float),
                                                  float(sim.state.strain)))
-        ctx = self._context(sim)
+        ctx = self._context(drive)
         done = 0
         while done < n_steps and not sim.interrupted:
             if pool.values.size - int(pool.cursor[0]) < pool.reserve:
@@ -359,18 +382,17 @@ class ArrayEngine:
             if taken == 0:  # interrupted
                 break
         floats = self._asnumpy(self._floats)
-        sim.stats[:] = floats[:N_STATS]
-        sim.state.strain = float(floats[N_STATS])
+        sim.totals[:] = floats[:N_TOTALS]
+        sim.state.strain = float(floats[N_TOTALS])
         sim.state.step += done
-        paths = getattr(sim, "path_steps", None)
-        if isinstance(paths, dict) and "dense" in paths:
-            paths["dense"] += done
+        self.steps += done
         return done
 
-    def _context(self, sim) -> dict[str, Any]:
+    def _context(self, drive: Drive) -> dict[str, Any]:
+        sim = self.sim
         mat = sim.material
-        ext_xx, ext_xy = sim.protocol.external_rate()
-        imposed = sim.protocol.imposed_rate
+        ext_xx, ext_xy = drive.ext_xx, drive.ext_xy
+        imposed = drive.imposed_rate if drive.imposed else None
         dt = float(sim.dt)
         inv_tau = 1.0 / mat.tau
         return dict(ext_xx=float(ext_xx), ext_xy=float(ext_xy), dt=dt, inv_tau=inv_tau,
@@ -515,7 +537,7 @@ class ArrayEngine:
         f[2] += sums[1] * inv_n
         f[3] += ints[1] * inv_n
         f[4] += pl_rate
-        f[N_STATS] += c["dt"] * (c["imposed"] if c["imposed"] is not None else pl_rate)
+        f[N_TOTALS] += c["dt"] * (c["imposed"] if c["imposed"] is not None else pl_rate)
 
     def _step_fused(self, c: dict[str, Any]) -> None:
         """One step in five fused CuPy kernels plus the FFTs, two sums and a prefix sum."""
@@ -540,8 +562,8 @@ class ArrayEngine:
                       self._ints, self._floats, size=1)
 
 
-class GpuEngine(ArrayEngine):
-    """The engine of ``[run] backend = "gpu"``: :class:`ArrayEngine` on CuPy.
+class GpuEngine(ArrayEngine, register=True):
+    """The stepper of ``[run] backend = "gpu"``: :class:`ArrayEngine` on CuPy.
 
     Parameters
     ----------
@@ -558,3 +580,7 @@ class GpuEngine(ArrayEngine):
         _check_supported(sim)  # a clear refusal before the CuPy import
         super().__init__(sim, array_module() if xp is None else xp, fused=fused,
                          max_chunk=max_chunk)
+
+    @classmethod
+    def supports(cls, protocol, config) -> bool:
+        return config.run.backend == "gpu"

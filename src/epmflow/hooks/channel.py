@@ -1,0 +1,329 @@
+r"""The channel's step hook: streamline velocities, homogeneity, local shear rates, profiles,
+convection (pressure-driven flow and plane Couette flow between walls).
+
+Per step (:class:`ChannelHook`, called around the Euler update):
+
+* **Streamline velocity** (Appendix B; :mod:`epmflow.hooks.convection`): the velocity gradient
+  is the plastic shear rate minus its mean over the channel, plus the wall's ``V / W`` in plane
+  Couette flow; ``v = 0`` on the lower wall, ``V`` (0 for pressure-driven flow) on the upper.
+* **Local shear rate** ``gamma_dot(x, y) = 2 (eps_pl_dot_xy + eps1_dot_xy) = (s_xy +
+  Sigma_ext_dot_xy + (G * s)_xy) / mu``, taken from the rates of the step (no differentiation
+  of velocities; ``Sigma_ext_dot = 0`` in pressure-driven flow). It is averaged over windows of
+  ``[channel] shear_rate_window`` (default 1 tau): the fluctuation ``delta_gamma_dot =
+  sqrt(<g^2> - <g>^2)`` is over these window means, then averaged along x. Longer windows give
+  smaller fluctuations, so the window is part of the measurement.
+* **Streamline homogeneity.** Mechanical equilibrium keeps the x-averaged ``sigma_xy`` linear
+  with slope ``grad_p`` (0 in Couette flow) plus a uniform part. After each step the deviation
+  of each row's mean from that profile (the uniform part fitted) is measured and, with
+  ``[channel] restore_homogeneity``, removed by a uniform shear stress on the row (the paper's
+  ad hoc correction); the largest correction of each sample interval is recorded. The
+  propagator's streamwise-mean mode is exact, so the correction is round-off unless something
+  else (wall noise, a future extension) breaks equilibrium.
+* **Coarse-grained convection** (:mod:`epmflow.hooks.convection`, ``[convection]``): rows
+  shifted by whole blocks as their displacement, plus a random offset common to all
+  streamlines, passes block boundaries.
+* **Yield angles**: each block that yields records the principal direction ``theta`` of its
+  stress, folded into [-45, 45) degrees (:func:`epmflow.dynamics.record_yield`); they are
+  reset when the transient ends.
+
+Time-averaged profiles accumulate from ``[channel] transient`` on, as running sums: memory does
+not grow with the length of the run (only the sampled velocity profiles do, ``ly`` numbers per
+sample).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numba
+import numpy as np
+import xarray as xr
+
+from ..dynamics import _JIT, Drive, compiled
+from .base import StepHook, draw_uniform
+from .convection import convect_rows, line_velocity, streamline_coefficients
+
+__all__ = ["ChannelHook", "ChannelSums", "CHANNEL_STATE"]
+
+
+class ChannelSums(NamedTuple):
+    """The hook's running sums (in place; all but the window accumulator are checkpointed)."""
+
+    rate_acc: np.ndarray  # (N,) local shear rate summed over the open window
+    rate_sum: np.ndarray  # (N,) sum over closed windows of the window means
+    rate_sum_sq: np.ndarray  # (N,) sum of their squares
+    interval_velocity: np.ndarray  # (ly,) velocities summed over the sample interval
+    profile_stress_xy: np.ndarray  # (ly,) after the transient: row means of sigma_xy, summed
+    profile_stress_xx: np.ndarray  # (ly,) row means of sigma_xx
+    profile_plastic: np.ndarray  # (ly,) plastic blocks on the row
+    profile_velocity: np.ndarray  # (ly,) velocities
+    profile_plastic_rate: np.ndarray  # (ly,) plastic shear rates of the row
+    profile_steps: np.ndarray  # (ly,) steps summed
+    shift_counts: np.ndarray  # (ly,) convection shifts after the transient
+    interval_steps: np.ndarray  # (1,) steps in the sample interval
+    interval_max_correction: np.ndarray  # (1,) largest homogeneity correction in it
+    total_correction: np.ndarray  # (1,) sum of the largest correction of each step
+    windows: np.ndarray  # (1,) closed shear-rate windows
+    window_fill: np.ndarray  # (1,) steps in the open window
+
+    @classmethod
+    def zeros(cls, n: int, ly: int) -> ChannelSums:
+        big = {k: np.zeros(n) for k in cls._fields[:3]}
+        rows = {k: np.zeros(ly) for k in cls._fields[3:11]}
+        one = {k: np.zeros(1) for k in cls._fields[11:]}
+        return cls(**big, **rows, **one)
+
+
+CHANNEL_STATE = ChannelSums._fields  # (rate_acc too: a window may be open at a checkpoint)
+
+
+class ChannelOptions(NamedTuple):
+    inv_lx_mu_tau: float
+    inv_mu: float
+    dt: float
+    inv_tau: float
+    restore: bool
+    convection: bool
+    transient_step: int
+    window_steps: int
+    affine_rate: float  # V / W of plane Couette flow (0: pressure-driven)
+
+
+@numba.njit(fastmath={"contract", "reassoc", "nsz", "arcp"}, **_JIT)
+def _accumulate_local_rate(sxy, plastic, wxy, inv_tau, inv_mu, ext, acc):  # pragma: no cover
+    for k in range(acc.size):
+        s = sxy[k] * inv_tau if plastic[k] == 1 else 0.0
+        acc[k] += (s + wxy[k] + ext) * inv_mu
+
+
+@numba.njit(**_JIT)
+def _close_window(acc, steps, total, total_sq):  # pragma: no cover - compiled
+    inv = 1.0 / steps
+    for k in range(acc.size):
+        g = acc[k] * inv
+        total[k] += g
+        total_sq[k] += g * g
+        acc[k] = 0.0
+
+
+@numba.njit(**_JIT)
+def _restore_rows(sxy, plastic, wxy, delta, inv_tau, apply, counts):  # pragma: no cover
+    ly = counts.size
+    lx = sxy.size // ly
+    for j in range(ly):
+        d = delta[j]
+        c = 0
+        for i in range(lx):
+            k = j * lx + i
+            n = plastic[k] == 1
+            if apply:
+                sxy[k] -= d
+                if n:  # exactly as plastic_source computes it (restarts rebuild it so)
+                    wxy[k] = sxy[k] * inv_tau
+            c += n
+        counts[j] = c
+
+
+@numba.njit(**_JIT)
+def _post_step(lat, work, acc, geo, opt, sums, target, step, offset, velocity, delta, counts,
+               line_disp, row_shift, tmp, tmp_u8):  # pragma: no cover - compiled
+    """Everything the channel does after an Euler step, in one call (see the module doc)."""
+    ly = velocity.size
+    lx = lat.sxy.size // ly
+    # streamline velocity from the start-of-step plastic shear rate of each row
+    row_rate = np.empty(ly)
+    for j in range(ly):
+        row_rate[j] = work.row_plastic_xy[j] * opt.inv_lx_mu_tau
+    line_velocity(row_rate, geo, opt.affine_rate, velocity)
+    # streamline homogeneity: deviation from the linear profile, uniform part removed
+    mean_dev = 0.0
+    for j in range(ly):
+        delta[j] = work.row_xy[j] / lx - target[j]
+        mean_dev += delta[j]
+    mean_dev /= ly
+    worst = 0.0
+    for j in range(ly):
+        delta[j] -= mean_dev
+        worst = max(worst, abs(delta[j]))
+    _restore_rows(lat.sxy, lat.plastic, work.wxy, delta, opt.inv_tau, opt.restore, counts)
+    sums.interval_steps[0] += 1.0
+    sums.interval_max_correction[0] = max(sums.interval_max_correction[0], worst)
+    for j in range(ly):
+        sums.interval_velocity[j] += velocity[j]
+    after = step > opt.transient_step
+    if after:
+        for j in range(ly):
+            m = work.row_xy[j] / lx
+            sums.profile_stress_xy[j] += m - delta[j] if opt.restore else m
+            sums.profile_stress_xx[j] += work.row_xx[j] / lx
+            sums.profile_plastic[j] += counts[j]
+            sums.profile_velocity[j] += velocity[j]
+            sums.profile_plastic_rate[j] += row_rate[j]
+            sums.profile_steps[j] += 1.0
+        sums.total_correction[0] += worst
+    if step == opt.transient_step:
+        acc.yield_count[:] = 0.0
+        acc.yield_angle[:] = 0.0
+        acc.yield_angle_sq[:] = 0.0
+    if step % opt.window_steps == 0:
+        if sums.window_fill[0] >= opt.window_steps:
+            _close_window(sums.rate_acc, sums.window_fill[0], sums.rate_sum, sums.rate_sum_sq)
+            sums.windows[0] += 1.0
+        else:
+            sums.rate_acc[:] = 0.0  # a window that began before the transient
+        sums.window_fill[0] = 0.0
+    convect_rows(lat, work, velocity, line_disp, row_shift, opt.dt, offset, opt.convection,
+                 after, sums.shift_counts, tmp, tmp_u8)
+
+
+class ChannelHook(StepHook):
+    """Per-step channel machinery; see the module docstring."""
+
+    name = "channel"
+
+    def __init__(self, sim):
+        super().__init__(sim)
+        cfg = sim.config
+        cc = cfg.channel
+        conv = cfg.convection
+        proto = sim.protocol
+        ly, lx = sim.shape
+        self.ly, self.lx = ly, lx
+        dt = sim.dt
+        steps = lambda t: max(1, int(round(t / dt)))  # noqa: E731
+        self.window_steps = steps(cc.shear_rate_window)
+        self.offset_steps = steps(conv.offset_interval)
+        self.transient_step = int(math.ceil(cc.transient / dt - 1e-9))
+        self.convection = proto.convection
+        self.random_offset = conv.random_offset
+        self.restore = cc.restore_homogeneity
+        self.grad_p = proto.grad_p
+        self.y = proto.row_centres()
+        self.geo = streamline_coefficients(ly, proto.walls)
+        self.profile_target = self.grad_p * (self.y - ly / 2.0)
+        m = sim.material
+        self.options = ChannelOptions(1.0 / (lx * m.mu * m.tau), 1.0 / m.mu, dt, 1.0 / m.tau,
+                                      bool(self.restore), bool(self.convection),
+                                      self.transient_step, self.window_steps,
+                                      float(getattr(proto, "affine_rate", 0.0)))
+        self.sums = ChannelSums.zeros(ly * lx, ly)
+        # scratch
+        self.velocity = np.zeros(ly)
+        self.delta = np.zeros(ly)
+        self.counts = np.zeros(ly, dtype=np.int64)
+        self._tmp = np.zeros(lx)
+        self._tmp_u8 = np.zeros(lx, dtype=np.uint8)
+        if sim.state.step == 0 and not sim.restoring:
+            self._redraw_offset()
+        self._post_step = None  # compiled on first use, for these argument types
+
+    # -- hooks ---------------------------------------------------------------------------
+    def before_update(self, drive: Drive) -> None:
+        """After the response of the step, before the Euler update."""
+        sim = self.sim
+        if sim.state.step >= self.transient_step:
+            lat = sim.lattice
+            opt = self.options
+            _accumulate_local_rate(lat.sxy, lat.plastic, sim.work.wxy, opt.inv_tau,
+                                   opt.inv_mu, drive.ext_xy, self.sums.rate_acc)
+            self.sums.window_fill[0] += 1
+
+    def after_update(self, drive: Drive) -> None:
+        """After the Euler update and the step count increment."""
+        sim = self.sim
+        st = sim.state
+        step = st.step
+        if self.convection and step % self.offset_steps == 0:
+            self._redraw_offset()
+        args = (sim.lattice, sim.work, sim.acc, self.geo, self.options, self.sums,
+                self.profile_target, step, st.convection_offset, self.velocity, self.delta,
+                self.counts, st.line_displacement, st.row_shift, self._tmp, self._tmp_u8)
+        if self._post_step is None:
+            self._post_step = compiled(_post_step, *args)
+        self._post_step(*args)
+
+    def _redraw_offset(self) -> None:
+        st = self.sim.state
+        st.convection_offset = draw_uniform(self.sim.pool) if self.random_offset else 0.0
+
+    # -- checkpoint ----------------------------------------------------------------------
+    def get_state(self) -> dict[str, np.ndarray]:
+        out = {k: getattr(self.sums, k).copy() for k in CHANNEL_STATE}
+        acc = self.sim.acc
+        out.update(yield_count=acc.yield_count.copy(), yield_angle=acc.yield_angle.copy(),
+                   yield_angle_sq=acc.yield_angle_sq.copy())
+        return out
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        for k in CHANNEL_STATE:
+            getattr(self.sums, k)[...] = state[k]
+        acc = self.sim.acc
+        for k in ("yield_count", "yield_angle", "yield_angle_sq"):
+            getattr(acc, k)[...] = state[k]
+
+    # -- results -------------------------------------------------------------------------
+    def take_interval(self) -> tuple[np.ndarray, float]:
+        """The mean velocity profile and the largest correction since the last call."""
+        s = self.sums
+        n = max(1.0, s.interval_steps[0])
+        v = s.interval_velocity / n
+        corr = float(s.interval_max_correction[0])
+        s.interval_velocity[:] = 0.0
+        s.interval_steps[0] = 0.0
+        s.interval_max_correction[0] = 0.0
+        return v, corr
+
+    def profiles(self) -> xr.Dataset:
+        """Time-averaged profiles (dim y) since the end of the transient."""
+        ly, lx = self.ly, self.lx
+        s = self.sums
+        steps = s.profile_steps
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = lambda a: a / steps  # noqa: E731
+            stress_xy = mean(s.profile_stress_xy)
+            nw = s.windows[0]
+            g_mean = (s.rate_sum / nw).reshape(ly, lx) if nw else np.full((ly, lx), np.nan)
+            g_var = ((s.rate_sum_sq / nw).reshape(ly, lx) - g_mean**2) if nw else g_mean
+            fluct = np.sqrt(np.clip(g_var, 0.0, None)).mean(axis=1)
+            rate_mean = g_mean.mean(axis=1)
+            acc = self.sim.acc
+            count = acc.yield_count
+            theta = acc.yield_angle / count
+            theta_std = np.sqrt(np.clip(acc.yield_angle_sq / count - theta**2, 0.0, None))
+            fluidity = rate_mean / stress_xy
+        meta = {
+            "line_stress_xy": (stress_xy, "sigma_y", "time and x average of sigma_xy "
+                                                     "(streamline shear stress)"),
+            "line_stress_xx": (mean(s.profile_stress_xx), "sigma_y",
+                               "time and x average of sigma_xx"),
+            "line_plastic_fraction": (mean(s.profile_plastic) / lx, "1",
+                                      "time-averaged fraction of plastic blocks on the row"),
+            "velocity_mean": (mean(s.profile_velocity), "a/tau",
+                              "time-averaged streamline velocity"),
+            "line_plastic_shear_rate": (mean(s.profile_plastic_rate), "1/tau",
+                                        "time-averaged plastic shear rate 2 eps_pl_dot_xy on "
+                                        "the row"),
+            "shear_rate_mean": (rate_mean, "1/tau", "time mean of the local shear rate "
+                                                    "2 (eps_pl_dot_xy + eps1_dot_xy), averaged "
+                                                    "along x"),
+            "shear_rate_fluctuation": (fluct, "1/tau", "sqrt(<g^2> - <g>^2) of the local "
+                                                       "shear rate g (window means), averaged "
+                                                       "along x"),
+            "fluidity": (fluidity, "1/(sigma_y tau)", "local fluidity shear_rate_mean / "
+                                                      "line_stress_xy"),
+            "yield_angle_mean": (theta, "degree", "mean principal direction of the stress "
+                                                  "of blocks at yield, in [-45, 45)"),
+            "yield_angle_std": (theta_std, "degree", "standard deviation of the principal "
+                                                     "direction at yield"),
+            "yield_count": (count, "1", "number of blocks that yielded on the row"),
+            "row_shift_count": (s.shift_counts, "1", "number of convection shifts of the "
+                                                     "row"),
+        }
+        return xr.Dataset({k: ("y", np.array(v, dtype=float), {"units": u, "long_name": ln})
+                           for k, (v, u, ln) in meta.items()})
+
+    def attrs(self) -> dict:
+        conv = self.sim.config.convection
+        return {"convection": int(self.convection), "random_offset": int(conv.random_offset),
+                "offset_interval": conv.offset_interval}

@@ -1,0 +1,49 @@
+"""Per-streamline totals of a simple-shear run: yields and convection shifts of each row.
+
+Recorded once, at the end of the run (running sums that the steppers keep: the yield angles
+of :class:`~epmflow.dynamics.Totals`, the shift counts of the convection hook): ``yield_count``
+(dim ``y``: blocks of the row that yielded since t = 0), ``yield_angle_mean``,
+``yield_angle_std`` (principal direction at yield, degrees) and, with convection,
+``row_shift_count``. Plastic activity per streamline shows whether some lines concentrate it
+(the paper's artificial pinning, section "Coarse-grained convection").
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+
+from ..trackers import Tracker
+
+__all__ = ["StreamlineTotals"]
+
+
+class StreamlineTotals(Tracker):
+    """Per-row totals (see the module docstring); no samples, nothing to checkpoint."""
+
+    def to_dataset(self, sim) -> xr.Dataset:
+        if not all(s.keeps_row_sums for s in sim.steppers):  # the GPU stepper keeps none
+            return xr.Dataset()
+        count, total, total_sq = sim.yields
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = total / count
+            std = np.sqrt(np.clip(total_sq / count - mean**2, 0.0, None))
+        data = {
+            "yield_count": ("y", count.copy(), {"units": "1", "long_name": "blocks of the row "
+                                                "that yielded since t = 0"}),
+            "yield_angle_mean": ("y", mean, {"units": "degree", "long_name": "mean principal "
+                                             "direction of the stress at yield, in [-45, 45)"}),
+            "yield_angle_std": ("y", std, {"units": "degree", "long_name": "standard deviation "
+                                           "of the principal direction at yield"}),
+        }
+        if sim.protocol.convection:
+            data["row_shift_count"] = ("y", sim.hook("convection").shift_counts.copy(),
+                                       {"units": "1", "long_name": "convection shifts of the "
+                                        "row since t = 0"})
+        return xr.Dataset(data)
+
+    def get_state(self) -> dict:
+        return {}
+
+    def set_state(self, state: dict, data: xr.Dataset) -> None:
+        pass

@@ -1,0 +1,115 @@
+"""The interface every stepping path implements, and the registry that orders them.
+
+A *stepper* takes steps of the same Markov chain (the dense step of :mod:`epmflow.dynamics`)
+by its own means. The :class:`~epmflow.run.Simulation` keeps the steppers that
+:meth:`Stepper.supports` its protocol and configuration, in the registry's priority order,
+and before every stretch of steps asks them in turn whether they :meth:`Stepper.wants` the
+current state and drive; the first that does takes up to the number of steps allowed
+(:meth:`Stepper.advance`). The lowest-priority stepper (dense) always wants, so the loop
+never stalls, and a stepper that takes many steps in one call stops as soon as a stepper of
+higher priority would want the state (``preempt``).
+
+A new stepping path is one module in this package with one subclass: setting ``name``
+registers it (``priority`` orders it). It reads the run's arrays through the simulation's
+argument groups (``sim.lattice``, ``sim.work``, ``sim.params``, ``sim.draws``, ``sim.acc``;
+:mod:`epmflow.dynamics`) and keeps whatever else it needs in itself; what must survive a
+restart it returns from :meth:`Stepper.get_state` (a dict of arrays, saved by the checkpoint
+like every other part of a run) and takes back in :meth:`Stepper.set_state`.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, ClassVar
+
+import numpy as np
+
+from ..dynamics import Drive
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ..run import Simulation
+
+__all__ = ["Stepper", "STEPPERS", "MIN_STRETCH"]
+
+STEPPERS: dict[str, type[Stepper]] = {}
+"""Registered steppers by name, in priority order (first asked first)."""
+
+MIN_STRETCH = 256
+"""Steps of constant drive below which the steppers that assume a constant drive (thinned
+segments, event-driven jumps) leave the steps to the others: a drive that changes every step
+(oscillatory shear) would renew their bookkeeping every step."""
+
+
+class Stepper:
+    """Base stepping path. Subclasses set ``name`` and ``priority`` and override the hooks.
+
+    Attributes
+    ----------
+    sim : Simulation
+        The simulation whose arrays the stepper advances.
+    steps : int
+        Steps this stepper has taken (reported in the run's ``stepping_paths`` attribute).
+    preempt : list of Stepper
+        The simulation's steppers of higher priority (set by the simulation): a stepper that
+        takes several steps in one call stops before a step that one of them wants.
+    """
+
+    name: ClassVar[str] = "abstract"
+    priority: ClassVar[int] = 100
+    keeps_row_sums: ClassVar[bool] = True  # maintains sim.work's row sums and the yields
+
+    def __init_subclass__(cls, register: bool | None = None, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if register is None:
+            register = cls.__dict__.get("name", "abstract") != "abstract"
+        if register:
+            STEPPERS[cls.name] = cls
+            ordered = sorted(STEPPERS.items(), key=lambda kv: kv[1].priority)
+            STEPPERS.clear()
+            STEPPERS.update(ordered)
+
+    def __init__(self, sim: Simulation):
+        self.sim = sim
+        self.steps = 0
+        self.preempt: list[Stepper] = []
+
+    # -- what the simulation asks ------------------------------------------------------
+    @classmethod
+    def supports(cls, protocol, config) -> bool:
+        """Whether this path can step ``protocol`` under ``config`` at all (static: the
+        geometry, the step hooks, the ``[run]`` options)."""
+        return False
+
+    def wants(self, drive: Drive) -> bool:
+        """Whether it takes the next steps from the current state under ``drive``."""
+        return False
+
+    def advance(self, drive: Drive, max_steps: int) -> int:  # pragma: no cover - interface
+        """Take between 0 and ``max_steps`` steps under ``drive`` (constant over them);
+        return how many. 0 hands the step to the next stepper."""
+        raise NotImplementedError
+
+    def preempted(self, drive: Drive) -> bool:
+        """Whether a stepper of higher priority wants the state."""
+        for other in self.preempt:
+            if other.wants(drive):
+                return True
+        return False
+
+    def end_call(self) -> None:
+        """Called when ``Simulation.advance`` returns: leave ``sim.state`` complete and
+        current (a stepper with lazy bookkeeping evaluates it here)."""
+
+    def sync_host(self) -> None:
+        """Copy a state kept elsewhere (a device) into ``sim.state``."""
+
+    # -- restarts ----------------------------------------------------------------------
+    def get_state(self) -> dict[str, np.ndarray] | None:
+        """What a restart needs beyond ``sim.state`` (None: nothing)."""
+        return None
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        """Take back what :meth:`get_state` returned."""
+
+    def counters(self) -> dict[str, int]:
+        """Counts worth reporting (steps, and the stepper's own)."""
+        return {self.name: self.steps}

@@ -1,0 +1,78 @@
+"""The dense step: the response ``G * s`` by FFT, then the elementwise Euler update.
+
+The reference path, and the one that always applies: every other stepper reproduces its
+trajectory (up to round-off) or its law. One step is
+
+1. ``work <- G * s`` (the propagator's :meth:`~epmflow.propagators.base.Propagator.convolve`;
+   skipped when no block is plastic: the transform of zeros is zero);
+2. the step hooks' ``before_update`` (they see the response);
+3. :func:`epmflow.dynamics.euler_update` (rates at the start of the step, Euler, switches);
+4. the strain and the step counter, then the hooks' ``after_update`` (convection, the
+   channel's observables).
+
+:func:`take_step` is steps 2-4, shared with the sparse stepper, which takes the response by
+real-space columns instead.
+"""
+
+from __future__ import annotations
+
+from ..dynamics import NEVER, Drive, compiled, euler_update
+from .base import Stepper
+
+__all__ = ["DenseStepper", "take_step", "bind_update"]
+
+
+def bind_update(sim):
+    """:func:`~epmflow.dynamics.euler_update` compiled for ``sim``'s argument groups."""
+    probe = Drive(0.0, 0.0, False, 0.0, NEVER)
+    return compiled(euler_update, sim.lattice, sim.work, sim.params, probe, sim.draws, sim.acc,
+                    0)
+
+
+def take_step(sim, drive: Drive, update) -> None:
+    """One step whose response ``G * s`` is already in ``sim.work``: hooks, Euler update and
+    switches, strain, step count (``update`` from :func:`bind_update`)."""
+    hooks = sim.hooks
+    for hook in hooks:
+        hook.before_update(drive)
+    sim.pool.ensure()
+    sim.n_plastic, pl_rate = update(sim.lattice, sim.work, sim.params, drive, sim.draws,
+                                    sim.acc, sim.n_plastic)
+    st = sim.state
+    st.strain += sim.dt * (drive.imposed_rate if drive.imposed else pl_rate)
+    st.step += 1
+    for hook in hooks:
+        hook.after_update(drive)
+
+
+class DenseStepper(Stepper):
+    """FFT response and the dense elementwise update; always applies on the CPU."""
+
+    name = "dense"
+    priority = 100
+
+    def __init__(self, sim):
+        super().__init__(sim)
+        self._update = bind_update(sim)
+
+    @classmethod
+    def supports(cls, protocol, config) -> bool:
+        return config.run.backend == "cpu"
+
+    def wants(self, drive: Drive) -> bool:
+        return True
+
+    def advance(self, drive: Drive, max_steps: int) -> int:
+        sim = self.sim
+        convolve = sim.propagator.convolve
+        update = self._update
+        done = 0
+        while done < max_steps and not sim.interrupted:
+            if done and self.preempted(drive):
+                break
+            if sim.n_plastic:
+                convolve()
+            take_step(sim, drive, update)
+            done += 1
+        self.steps += done
+        return done
