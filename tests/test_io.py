@@ -71,3 +71,21 @@ def test_restart_is_bit_for_bit(tmp_path, protocol, thinned):
         np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
     assert a.attrs["rng_state"] == b.attrs["rng_state"]
     assert a.attrs["checkpoint_strain"] == b.attrs["checkpoint_strain"]
+
+
+@pytest.mark.parametrize("name", ["shear", "channel"])
+def test_checkpoints_of_epmflow_0_1_resume_as_0_1_ran(tmp_path, name):
+    """Checkpoints written by epmflow 0.1 (tests/data: at t = 17.37, one with a thinned
+    segment open, one with the channel's running sums, index-coded) resume to exactly the
+    series 0.1 recorded in the uninterrupted run to t = 40 (scipy FFT: no planning)."""
+    import shutil
+    from pathlib import Path
+
+    data = Path(__file__).parent / "data"
+    ck = tmp_path / "old.ckpt.nc"
+    shutil.copy(data / f"v01_{name}.ckpt.nc", ck)
+    ds = epmflow.resume(ck, t_end=40.0, progress=False)
+    expected = np.load(data / f"v01_{name}_expected.npz")
+    for var in expected.files:
+        np.testing.assert_array_equal(ds[var].values, expected[var], err_msg=var)
+    assert "part_stepper_thinned__open" in open_dataset(ck) or name == "channel"

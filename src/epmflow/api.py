@@ -121,6 +121,6 @@ def resume(checkpoint: str | Path, output: str | Path | None = None,
     sim = Simulation(config, snapshot=ck.snapshot)
     trackers = build_trackers(sim, progress)
     recs = [t for t in trackers if hasattr(t, "to_dataset")]
-    for i, r in enumerate(recs):
-        r.set_state(ck.tracker_state[f"recorder_{i}"], ck.data)
+    for i, r in enumerate(recs):  # (recorders without state may be newer than the file)
+        r.set_state(ck.tracker_state.get(f"recorder_{i}", {}), ck.data)
     return _execute(sim, trackers, output, new_checkpoint or checkpoint, t_end)

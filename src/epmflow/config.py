@@ -19,7 +19,14 @@ from pathlib import Path
 from typing import Any, Literal
 
 import tomli_w
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from .propagators.channel import WALLS
 from .protocols import PROTOCOLS as _PROTOCOL_REGISTRY
@@ -144,11 +151,12 @@ class OscillatoryConfig(_Table):
                                  description="odd harmonics fitted together (1 is always "
                                              "included)")
 
-    @model_validator(mode="after")
-    def _check(self):
-        if any(h < 1 or h % 2 == 0 for h in self.harmonics):
-            raise ValueError("harmonics must be odd positive integers")
-        return self
+    @field_validator("harmonics")
+    @classmethod
+    def _odd(cls, value: list[int]) -> list[int]:
+        if any(h < 1 or h % 2 == 0 for h in value):
+            raise ValueError("must be odd positive integers")
+        return value
 
 
 class StartupConfig(_Table):
@@ -163,11 +171,12 @@ class StartupConfig(_Table):
     sample_strain: float = Field(0.005, gt=0, description="strain between recorded samples "
                                                            "(replaces run.record_interval)")
 
-    @model_validator(mode="after")
-    def _check(self):
-        if self.initial_state and not Path(self.initial_state).is_file():
-            raise ValueError(f"initial_state: no such file {self.initial_state!r}")
-        return self
+    @field_validator("initial_state")
+    @classmethod
+    def _exists(cls, value: str) -> str:
+        if value and not Path(value).is_file():
+            raise ValueError("no such file")
+        return value
 
 
 class RelaxationConfig(_Table):
@@ -196,6 +205,15 @@ class ConvectionConfig(_Table):
 
 _MOVED_TO_CONVECTION = {"convection": "enabled", "random_offset": "random_offset",
                         "offset_interval": "offset_interval"}
+
+
+def _from_channel_table(old: str, value):
+    """A ``[channel]`` value of epmflow 0.1 as the ``[convection]`` one: there,
+    ``convection = true`` convected channels only (simple shear never was), which is
+    ``enabled = "auto"``."""
+    if old == "convection" and value is True:
+        return "auto"
+    return value
 
 
 class ChannelConfig(_Table):
@@ -268,7 +286,7 @@ class Config(_Table):
         conv = dict(data.get("convection") or {})
         for old, new in moved.items():
             if old in channel:
-                value = channel.pop(old)
+                value = _from_channel_table(old, channel.pop(old))
                 if new in conv and conv[new] != value:
                     raise ValueError(f"channel.{old} (the old name of convection.{new}) and "
                                      f"convection.{new} disagree")
@@ -284,6 +302,10 @@ class Config(_Table):
                              f"(got {self.run.dt:g})")
         if self.run.record_interval < self.run.dt:
             raise ValueError("run.record_interval must be >= run.dt")
+        if (self.loading.protocol == "oscillatory"
+                and 2 * math.pi / self.loading.angular_frequency < 8 * self.run.dt):
+            raise ValueError(f"loading.angular_frequency: the period 2 pi / omega must span at "
+                             f"least 8 time steps (omega <= {math.pi / (4 * self.run.dt):g})")
         return self
 
     # -- conversions ------------------------------------------------------------------
@@ -303,7 +325,7 @@ class Config(_Table):
             if name == "channel":  # the old names of [convection] fields (epmflow 0.1)
                 for old, new in _MOVED_TO_CONVECTION.items():
                     if old in fields:
-                        data["convection"][new] = fields.pop(old)
+                        data["convection"][new] = _from_channel_table(old, fields.pop(old))
             data[name].update(fields)
         return Config.model_validate(data)
 
@@ -324,7 +346,7 @@ def format_validation_error(err: ValidationError) -> str:
         parent = loc.rsplit(".", 1)[0] if "." in loc else ""
         allowed = _allowed_keys(parent)
         msg = f"unknown key; allowed: {', '.join(allowed)}"
-    elif "input" in e and typ not in ("missing",) and not msg.startswith("run.dt"):
+    elif "input" in e and typ not in ("missing",) and loc:  # (a whole-config check: no)
         msg = f"{msg} (got {e['input']!r})"
     if not loc or msg.startswith(loc):
         return msg
