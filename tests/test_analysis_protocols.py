@@ -281,8 +281,10 @@ def startup_run(t_w=5.0, rate=0.1, noise=0.002, seed=0, peak=0.6, steady=0.45):
 
 
 def test_startup_overshoot_peak_and_plateau():
-    res = startup_overshoot(startup_run(), steady_strain=2.0)
-    assert abs(float(res.peak_stress) - 0.6) < 0.01  # the rest (at 0.7) is excluded
+    raw = startup_overshoot(startup_run(), steady_strain=2.0, smooth_strain=0.0)
+    assert abs(float(raw.peak_stress) - 0.6) < 0.01  # the rest (at 0.7) is excluded
+    res = startup_overshoot(startup_run(), steady_strain=2.0)  # a cusp loses a little
+    assert -0.02 < float(res.peak_stress) - 0.6 < 0.0
     assert abs(float(res.peak_strain) - 0.6) < 0.03
     st, sem = float(res.steady_stress), float(res.steady_stress_sem)
     assert 0 < sem < 5e-4 and abs(st - 0.45) < 4 * sem
@@ -292,6 +294,16 @@ def test_startup_overshoot_peak_and_plateau():
     assert int(res.n_steady_samples) == 201
     no_rest = startup_overshoot(startup_run(t_w=0.0))
     assert np.isnan(float(no_rest.stress_at_rest_end))
+
+
+def test_smoothing_removes_the_noise_bias_of_the_peak():
+    """A start-up that continues a steady flow (no overshoot) with noisy samples: the largest
+    raw sample sits ~3 noise amplitudes above the plateau, the smoothed peak much closer."""
+    runs = [startup_run(t_w=0.0, peak=0.45, steady=0.45, noise=0.01, seed=s) for s in range(5)]
+    raw = [float(startup_overshoot(r, smooth_strain=0.0).overshoot) for r in runs]
+    smooth = [float(startup_overshoot(r).overshoot) for r in runs]
+    assert np.mean(raw) > 0.05  # > 2.5 noise amplitudes / 0.45
+    assert np.mean(smooth) < 0.5 * np.mean(raw)
 
 
 def test_overshoot_summary_groups_seeds():

@@ -260,10 +260,12 @@ def response(geometry: Annotated[str, typer.Option(
     """Elastic response to a single plastic event: strain change and displacement maps."""
     from .analysis.response import single_event_response
     from .io import write_dataset
+    from .propagators import GEOMETRIES
+    from .propagators.channel import WALLS
 
-    choices = {"geometry": (geometry, ("periodic", "channel")),
+    choices = {"geometry": (geometry, tuple(GEOMETRIES)),
                "component": (component, ("xy", "xx")),
-               "walls": (walls, ("boundary", "centre"))}
+               "walls": (walls, WALLS)}
     for name, (value, allowed) in choices.items():
         if value not in allowed:
             _fail(f"--{name}: must be one of {', '.join(allowed)} (got {value!r})")

@@ -18,7 +18,7 @@ import contextlib
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
-__all__ = ["map_runs", "local_client"]
+__all__ = ["map_runs", "run_points", "local_client"]
 
 
 def map_runs(fn: Callable[[Any], Any], items: Sequence[Any], client=None,
@@ -42,6 +42,29 @@ def map_runs(fn: Callable[[Any], Any], items: Sequence[Any], client=None,
             results[index[fut.key]] = fut.result()
             bar.update(1)
     return results
+
+
+def _simulate_quiet(cfg):
+    from .api import simulate
+
+    return simulate(cfg, progress=False)
+
+
+def run_points(config, points: Sequence[dict], seeds: int = 1, client=None,
+               progress: bool = True, desc: str = "runs") -> list:
+    """One run per point and seed: ``config.replace(**point)`` with seeds ``run.seed + k``
+    (point-major order); returns their Datasets (progress bars and snapshots off).
+
+    ``points`` are dicts of table overrides, e.g. ``[{"loading": {"strain_amplitude": a}}
+    for a in amplitudes]``."""
+    configs = []
+    for point in points:
+        cfg = config.replace(**point)
+        for k in range(int(seeds)):
+            configs.append(cfg.replace(run={"seed": config.run.seed + k, "progress": False,
+                                            "snapshots": False,
+                                            "checkpoint_interval": None}))
+    return map_runs(_simulate_quiet, configs, client=client, progress=progress, desc=desc)
 
 
 @contextlib.contextmanager

@@ -53,6 +53,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 import xarray as xr
+from scipy.ndimage import uniform_filter1d
 from scipy.optimize import OptimizeWarning, curve_fit
 
 from .flowcurve import N_BATCHES, batch_sem
@@ -167,8 +168,15 @@ def startup_curve(ds: xr.Dataset) -> xr.DataArray:
         name="stress", attrs={"units": "sigma_y", "long_name": "macroscopic shear stress"})
 
 
-def startup_overshoot(ds: xr.Dataset, steady_strain: float = 2.0) -> xr.Dataset:
+def startup_overshoot(ds: xr.Dataset, steady_strain: float = 2.0,
+                      smooth_strain: float = 0.05) -> xr.Dataset:
     """Stress overshoot of a start-up run.
+
+    The peak is the largest value, before the steady window (strain ``< steady_strain``),
+    of the stress-strain curve smoothed by a running mean over ``smooth_strain`` of strain:
+    the largest raw sample of a fluctuating curve is biased upward by the noise (it would
+    report an "overshoot" for a run that continues a steady flow). The remaining bias is the
+    overshoot of such a run: measure it as a baseline.
 
     Parameters
     ----------
@@ -177,6 +185,8 @@ def startup_overshoot(ds: xr.Dataset, steady_strain: float = 2.0) -> xr.Dataset:
         and the attributes ``waiting_time`` (0 when absent) and ``shear_rate``.
     steady_strain
         Strain since the start of shearing from which the stress counts as steady.
+    smooth_strain
+        Width in strain of the running mean applied before the peak is located (0: none).
 
     Returns
     -------
@@ -194,24 +204,32 @@ def startup_overshoot(ds: xr.Dataset, steady_strain: float = 2.0) -> xr.Dataset:
     rest_stress = float(stress[rest][-1]) if rest.any() else NAN
     curve = startup_curve(ds)
     s, g = curve.values, curve["strain_since_start"].values
-    ipk = int(np.argmax(s))
+    width = 1
+    if smooth_strain > 0 and g.size > 1:
+        step = float(np.median(np.diff(g)))
+        width = max(1, int(round(smooth_strain / step))) if step > 0 else 1
+    smooth = uniform_filter1d(s, width, mode="nearest") if width > 1 else s
+    before = np.flatnonzero(g < steady_strain - 1e-12)  # an overshoot precedes the plateau
+    ipk = int(before[np.argmax(smooth[before])]) if before.size else int(np.argmax(smooth))
     steady = s[g >= steady_strain - 1e-12]
     if steady.size:
         st, st_sem = batch_sem(steady)
     else:
         st, st_sem = NAN, NAN
     attrs = dict(ds.attrs)
-    attrs.update(kind="startup_overshoot", steady_strain=float(steady_strain))
+    attrs.update(kind="startup_overshoot", steady_strain=float(steady_strain),
+                 smooth_strain=float(smooth_strain), smooth_samples=int(width))
     if not steady.size:
         attrs["note"] = f"no sample reaches the steady strain {steady_strain:g}"
     return xr.Dataset({
-        "peak_stress": _var(float(s[ipk]), "sigma_y", "peak (largest sample) shear stress"),
+        "peak_stress": _var(float(smooth[ipk]), "sigma_y", "peak of the smoothed stress-strain "
+                                                           "curve"),
         "peak_strain": _var(float(g[ipk]), "1", "strain since the start of shearing at the "
                                                 "peak"),
         "steady_stress": _var(st, "sigma_y", "steady shear stress"),
         "steady_stress_sem": _var(st_sem, "sigma_y", "batch-means standard error of the "
                                                      "steady shear stress"),
-        "overshoot": _var(float(s[ipk]) / st - 1.0 if st else NAN, "1",
+        "overshoot": _var(float(smooth[ipk]) / st - 1.0 if st else NAN, "1",
                           "stress overshoot peak / steady - 1"),
         "stress_at_rest_end": _var(rest_stress, "sigma_y", "shear stress of the last sample "
                                                            "of the rest"),

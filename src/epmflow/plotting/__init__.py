@@ -77,11 +77,14 @@ def plot_flow_curve(ds: xr.Dataset, ax=None):
 _BY_KIND = {"run": plot_series, "flowcurve": plot_flow_curve}
 
 
+_BY_PROTOCOL: dict = {}  # the standard plot of a run, by its protocol (default plot_series)
+
+
 def plot_dataset(ds: xr.Dataset, ax=None):
     """The standard plot of a Dataset, chosen by its ``kind`` (and ``protocol``) attribute."""
     kind = ds.attrs.get("kind", "run")
-    if kind == "run" and ds.attrs.get("protocol") == "channel":
-        kind = "channel"
+    if kind == "run" and ds.attrs.get("protocol") in _BY_PROTOCOL:
+        return _BY_PROTOCOL[ds.attrs["protocol"]](ds, ax=ax)
     try:
         fn = _BY_KIND[kind]
     except KeyError:
@@ -90,9 +93,12 @@ def plot_dataset(ds: xr.Dataset, ax=None):
     return fn(ds, ax=ax)
 
 
-def register_plot(kind: str, fn) -> None:
-    """Register the standard plot of a Dataset kind (used by other modules)."""
-    _BY_KIND[kind] = fn
+def register_plot(kind: str, fn, protocol: str | None = None) -> None:
+    """Register the standard plot of a Dataset kind, or of the runs of a protocol."""
+    if protocol is not None:
+        _BY_PROTOCOL[protocol] = fn
+    else:
+        _BY_KIND[kind] = fn
 
 
 from . import channel  # noqa: E402,F401  (registers the channel plots)
@@ -100,3 +106,13 @@ from . import response as _response  # noqa: E402
 
 register_plot("single_event_response", _response.plot_response_map)
 register_plot("wall_self_response_profile", _response.plot_wall_profile)
+
+from . import protocols as _protocols  # noqa: E402
+
+register_plot("run", _protocols.plot_lissajous, protocol="oscillatory")
+register_plot("run", lambda ds, ax=None: _protocols.plot_startup([ds], ax=ax),
+              protocol="startup")
+register_plot("run", lambda ds, ax=None: _protocols.plot_relaxation([ds], ax=ax),
+              protocol="relaxation")
+register_plot("run", lambda ds, ax=None: _protocols.plot_creep([ds], ax=ax),
+              protocol="shear_stress")

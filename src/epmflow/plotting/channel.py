@@ -170,3 +170,5 @@ def _channel_overview(ds: xr.Dataset, ax=None):
 
 
 register_plot("channel", _channel_overview)
+register_plot("run", _channel_overview, protocol="channel")
+register_plot("run", _channel_overview, protocol="couette")

@@ -102,6 +102,12 @@ def plot_moduli_sweep(sweep_ds: xr.Dataset, ax=None):
             ax.axvspan(max(gc - err, gc * 1e-3), gc + err, color="k", alpha=0.1, lw=0)
     ax.set_xscale("log")
     ax.set_yscale("log")
+    values = np.concatenate([sweep_ds[n].values for n in ("storage_modulus", "loss_modulus")])
+    values = values[np.isfinite(values) & (values > 0)]
+    if values.size:  # round-off moduli (G'' ~ 1e-15 of a purely elastic response) are zero
+        top = values.max()
+        shown = values[values > 1e-9 * top]
+        ax.set_ylim(shown.min() / 3, top * 2)
     ax.set_xlabel(r"strain amplitude $\gamma_0$ [1]" if dim == "strain_amplitude"
                   else r"angular frequency $\omega$ [$1/\tau$]")
     ax.set_ylabel(r"moduli $G'$, $G''$ [$\sigma_y$]")
