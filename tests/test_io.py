@@ -76,8 +76,11 @@ def test_restart_is_bit_for_bit(tmp_path, protocol, thinned):
 @pytest.mark.parametrize("name", ["shear", "channel"])
 def test_checkpoints_of_epmflow_0_1_resume_as_0_1_ran(tmp_path, name):
     """Checkpoints written by epmflow 0.1 (tests/data: at t = 17.37, one with a thinned
-    segment open, one with the channel's running sums, index-coded) resume to exactly the
-    series 0.1 recorded in the uninterrupted run to t = 40 (scipy FFT: no planning)."""
+    segment open, one with the channel's running sums, index-coded) resume to the series 0.1
+    recorded in the uninterrupted run to t = 40 (scipy FFT: no planning): the same switches,
+    the same values to round-off (bitwise when both use numba's cached code: a kernel just
+    compiled in the process rounds its fused operations differently in the last bit,
+    docs/model.md, "Determinism and restarts")."""
     import shutil
     from pathlib import Path
 
@@ -87,5 +90,22 @@ def test_checkpoints_of_epmflow_0_1_resume_as_0_1_ran(tmp_path, name):
     ds = epmflow.resume(ck, t_end=40.0, progress=False)
     expected = np.load(data / f"v01_{name}_expected.npz")
     for var in expected.files:
-        np.testing.assert_array_equal(ds[var].values, expected[var], err_msg=var)
+        np.testing.assert_allclose(ds[var].values, expected[var], rtol=1e-11, atol=1e-14,
+                                   err_msg=var)
+    np.testing.assert_array_equal(ds["plastic_fraction"].values, expected["plastic_fraction"])
     assert "part_stepper_thinned__open" in open_dataset(ck) or name == "channel"
+
+
+def test_a_resumed_open_segment_is_complete_before_any_step(tmp_path):
+    """A checkpoint taken inside a thinned segment: the restored simulation's state is the
+    checkpointed one, and advancing it by 0 steps evaluates nothing new."""
+    cfg = small(t_end=17.37, thinned_max_plastic=10**6).replace(
+        loading={"protocol": "shear_rate", "shear_rate": 0.05})
+    epmflow.simulate(cfg, checkpoint=tmp_path / "p.ckpt.nc")
+    ck = epmflow.io.load_checkpoint(tmp_path / "p.ckpt.nc")
+    assert "stepper.thinned" in ck.snapshot.parts
+    sim = epmflow.Simulation(ck.config, snapshot=ck.snapshot)
+    assert sim.stepper("thinned").open
+    assert sim.advance(0) == 0
+    np.testing.assert_array_equal(sim.state.stress, ck.snapshot.state.stress)
+    np.testing.assert_array_equal(sim.state.clock, ck.snapshot.state.clock)

@@ -208,3 +208,35 @@ def test_convection_switch_defaults_and_old_names():
     ds = epmflow.simulate(forced.replace(run={"t_end": 20.0}))
     assert ds.attrs["convection"] == 1 and ds.row_shift_count.dims == ("y",)
     assert ds.yield_count.dims == ("y",)
+
+
+def test_convection_inside_thinned_segments_has_the_dense_law():
+    """With plastic activity and convection, a run in thinned segments (which end at every
+    shift) and one in dense steps with the convection hook: the same steady stress and plastic
+    fraction within 4 combined standard errors; on both, every row's shift is
+    floor(displacement + offset) whenever a call returns."""
+    from epmflow.analysis.flowcurve import batch_sem
+
+    res = {}
+    for name, run in (("dense", {"thinned_max_plastic": 0, "sparse_max_plastic": 0}),
+                      ("thinned", {"thinned_max_plastic": 10**6})):
+        sim = Simulation(base(loading={"shear_rate": 3e-3}, convection={"enabled": True},
+                              run={**run, "seed": 4}))
+        sim.advance(20000)
+        windows = []
+        for _ in range(60):
+            t0 = sim.totals.copy()
+            sim.advance(1000)
+            d = sim.totals - t0
+            windows.append(d[2:4] / d[0])
+            st = sim.state
+            np.testing.assert_array_equal(
+                st.row_shift, np.floor(st.line_displacement + st.convection_offset))
+        res[name] = np.array(windows)
+        assert sim.hook("convection").shift_counts.sum() > 200
+        if name == "thinned":
+            assert sim.path_steps["thinned"] == sim.state.step
+            assert sim.stepper("thinned").violations == 0
+    for col in (0, 1):
+        (m1, e1), (m2, e2) = batch_sem(res["thinned"][:, col]), batch_sem(res["dense"][:, col])
+        assert abs(m1 - m2) < 4 * np.hypot(e1, e2), (col, m1, e1, m2, e2)

@@ -3,8 +3,12 @@
 Tables and fields are a public interface (scripts, sweeps and other tools rely on them):
 
 ``[lattice]`` ``lx``, ``ly``, ``refine``; ``[material]`` ``mu``, ``tau``, ``sigma_y``,
-``sigma_uy``, ``x_loc``, ``x_res``; ``[loading]`` ``protocol`` and its parameters; ``[run]``
-``dt``, ``t_end``, ``seed`` and the recording options; ``[flowcurve]`` the flow-curve protocol.
+``sigma_uy``, ``x_loc``, ``x_res``; ``[loading]`` ``protocol`` (the names of the protocol
+registry, :data:`epmflow.protocols.PROTOCOLS`) and its parameters; ``[run]`` ``dt``,
+``t_end``, ``seed``, the recording options and the stepping paths; ``[convection]`` the
+coarse-grained convection (simple shear and channels); one table per protocol that needs
+one: ``[channel]`` (channel and Couette), ``[oscillatory]``, ``[startup]``, ``[relaxation]``,
+``[flowcurve]`` (the flow-curve protocol).
 Every field has a default, from the paper where it gives one. Unknown keys, wrong types, NaN
 and infinities are rejected; :func:`format_validation_error` turns the first problem into a
 single line that names the field and what is allowed.

@@ -524,7 +524,7 @@ class ArrayEngine(Stepper, register=False):
         dn = xp.sum(xp.where(mask, 1 - 2 * plastic.astype(np.int64), 0))
         plastic[...] = xp.where(mask, 1 - plastic, plastic)
         self._src[...] = xp.where(plastic != 0, s * c["inv_tau"], 0.0)
-        # scalars, as euler_update and _advance_cpu accumulate them
+        # scalars, as euler_update and the dense stepper accumulate them
         ints = self._ints
         ints[2] += (c["pool_size"] - cursor >= c["reserve"]).astype(np.int64)
         ints[0] += rank[-1].astype(np.int64)

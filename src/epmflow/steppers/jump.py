@@ -18,9 +18,9 @@ below 1e-15 relative), a difference of relative order ``dt mu gamma_dot / x_loc`
 (4e-6 at ``gamma_dot = 1e-4``): the activation statistics agree, trajectories do not agree
 bit for bit. A jump is cut where a call to ``Simulation.advance`` ends, and the two pieces'
 integrals differ from the whole one by round-off, so the trajectory can depend on the chunking
-of a run at round-off level. Thinned steps (:mod:`epmflow.thinned`, the default where they
-apply) supersede these jumps and carry their state across calls, so they do not have this
-limitation.
+of a run at round-off level. Thinned steps (:mod:`epmflow.steppers.thinned`, the default
+where they apply) supersede these jumps and carry their state across calls, so they do not
+have this limitation.
 """
 
 from __future__ import annotations

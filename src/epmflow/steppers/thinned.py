@@ -21,7 +21,7 @@ obeys, exactly in exact arithmetic,
     A_l(m) = \sum_{k0 \le k < m} dt\, n_l(t_k) \sigma_l(t_k) / \tau,
 
 with ``G_il`` the real-space propagator (the sparse step's columns, see
-:mod:`epmflow.stepping`). The plastic blocks' stresses are stepped explicitly
+:mod:`epmflow.steppers.sparse`). The plastic blocks' stresses are stepped explicitly
 (``sigma_P += dt (ext + G_PP s_P)``, ``O(n_p^2)``); any other block's stress is evaluated from
 the formula only when it is needed (``O(n_p)``), and the whole field at the end of the segment
 (``O(N n_p)``). Switches do not end a segment: a block that yields joins ``P`` with ``A = 0``;
@@ -928,6 +928,7 @@ class ThinnedStepper(Stepper):
         self._drive = None  # the drive of the open segment
         self._offset = np.zeros(1)
         self._conv_hook = next((h for h in sim.hooks if h.name == "convection"), None)
+        self._open = False  # mirrors segment.open[0] (wants() is asked before every step)
 
     def _convection(self) -> Convection:
         """The convection arguments of the kernel (views of the hook's and the state's)."""
@@ -985,7 +986,7 @@ class ThinnedStepper(Stepper):
 
     @property
     def open(self) -> bool:
-        return self._seg is not None and bool(self._seg.open[0])
+        return self._open
 
     @property
     def violations(self) -> int:
@@ -1002,15 +1003,14 @@ class ThinnedStepper(Stepper):
 
     # -- stepping ----------------------------------------------------------------------
     def wants(self, drive: Drive) -> bool:
-        if self._seg is not None and self._seg.open[0]:
-            return True
-        return self.sim.n_plastic <= self.n_max and drive.steps >= MIN_STRETCH
+        return self._open or (self.sim.n_plastic <= self.n_max and drive.steps >= MIN_STRETCH)
 
     def _close(self, drive: Drive) -> None:
         """Evaluate the open segment into the state and close it (before a new drive)."""
         sim = self.sim
         self._bind(drive)[1](sim.lattice, sim.params, drive, self._seg, self._cols)
         self._seg.open[0] = 0
+        self._open = False
         sim.n_plastic = plastic_source(sim.state.stress, sim.state.plastic,
                                        sim.params.inv_tau, sim.propagator.buffer)
 
@@ -1036,7 +1036,8 @@ class ThinnedStepper(Stepper):
         st.convection_offset = float(self._offset[0])
         st.step += k
         self.steps += k
-        if not seg.open[0]:  # the dense and sparse steps take the source from the buffer
+        self._open = bool(seg.open[0])
+        if not self._open:  # the dense and sparse steps take the source from the buffer
             sim.n_plastic = plastic_source(st.stress, st.plastic, sim.params.inv_tau,
                                            sim.propagator.buffer)
         elif k == drive.steps:  # the drive changes at the next step: a new segment then
@@ -1046,6 +1047,8 @@ class ThinnedStepper(Stepper):
     def end_call(self) -> None:
         if self.open:  # keep the state current between calls
             sim = self.sim
+            if self._drive is None:  # restored with an open segment, not advanced since
+                self._drive = sim.protocol.drive(sim.state.step)
             self._bind(self._drive)[1](sim.lattice, sim.params, self._drive, self._seg,
                                        self._cols)
 
@@ -1063,3 +1066,4 @@ class ThinnedStepper(Stepper):
         _pair_matrix(seg.idx, int(seg.count[0]), seg.gpp, self._cols.table,
                      self._cols.periodic, self._cols.ly)
         _chunk_mins(seg.fire, seg.cmin)
+        self._open = bool(seg.open[0])
