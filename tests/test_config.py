@@ -70,3 +70,14 @@ def test_bad_files(tmp_path):
         load_config(tmp_path / "missing.toml")
     with pytest.raises(ConfigError, match="unknown table"):
         load_config(None, ["nosuch.field=1"])
+
+
+def test_convection_switch_accepts_true_false_auto_only():
+    from epmflow.config import ConfigError, load_config
+
+    for value, expected in (('"auto"', "auto"), ("true", True), ("false", False)):
+        assert load_config(None, [f"convection.enabled={value}"]).convection.enabled == expected
+    for value in ('"sometimes"', "1", '"yes"'):
+        with pytest.raises(ConfigError, match=r'^convection.enabled: must be true, false or '
+                                              r'"auto"'):
+            load_config(None, [f"convection.enabled={value}"])

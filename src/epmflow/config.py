@@ -206,6 +206,13 @@ class ConvectionConfig(_Table):
     offset_interval: float = Field(10.0, gt=0, description="time between redraws of the "
                                                            "common offset")
 
+    @field_validator("enabled", mode="before")
+    @classmethod
+    def _switch(cls, value):
+        if value == "auto" or isinstance(value, bool):
+            return value
+        raise ValueError('must be true, false or "auto"')
+
 
 _MOVED_TO_CONVECTION = {"convection": "enabled", "random_offset": "random_offset",
                         "offset_interval": "offset_interval"}

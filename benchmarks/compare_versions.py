@@ -1,0 +1,104 @@
+"""Same seed, two versions of epmflow: does every stepping path take the same trajectory?
+
+Runs fixed configurations through each path (dense, sparse, thinned, jumps, creep, the
+channel with both wall placements) in chunks of varying size and saves the final states;
+``--compare`` prints, case by case, whether two such files are bitwise equal. Public API only
+(``Simulation``, ``advance``), so an older checkout runs it too:
+
+    PYTHONPATH=/path/to/old/src python benchmarks/compare_versions.py old.npz
+    python benchmarks/compare_versions.py new.npz
+    python benchmarks/compare_versions.py --compare old.npz new.npz
+
+Run each version twice and compare the second runs: the first run after numba compiles the
+kernels rounds in the last bit differently from later ones (docs/model.md, "Determinism and
+restarts").
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+import epmflow
+from epmflow.run import Simulation
+
+
+def shear(rate, n=24, **run):
+    cfg = epmflow.default_config()
+    extra = {"convection": {"enabled": False}} if "convection" in type(cfg).model_fields else {}
+    return cfg.replace(lattice={"lx": n, "ly": n}, loading={"shear_rate": rate},
+                       run={"progress": False, **run}, **extra)
+
+
+def channel(ly, walls, **run):
+    return epmflow.default_config("channel").replace(
+        lattice={"lx": 32, "ly": ly}, loading={"wall_stress": 0.4 if ly == 10 else 0.5},
+        run={"progress": False, **run}, channel={"transient": 5.0, "walls": walls})
+
+
+OFF = {"thinned_max_plastic": 0, "sparse_max_plastic": 0}
+CASES = {
+    "dense_1e-2": (shear(1e-2, **OFF), 3000),
+    "sparse_1e-2": (shear(1e-2, thinned_max_plastic=0, sparse_max_plastic=10**6), 3000),
+    "auto_1e-3": (shear(1e-3), 20000),
+    "auto_3e-3_rect": (shear(3e-3).replace(lattice={"lx": 24, "ly": 12, "refine": 1}), 20000),
+    "thin_all_1e-2": (shear(1e-2, thinned_max_plastic=10**6), 3000),
+    "jump_1e-3": (shear(1e-3, thinned_max_plastic=0, event_driven=True), 20000),
+    "creep_0.45": (shear(1e-2).replace(loading={"protocol": "shear_stress",
+                                                "shear_stress": 0.45}), 5000),
+    "creep_0.45_dense": (shear(1e-2, **OFF).replace(loading={"protocol": "shear_stress",
+                                                             "shear_stress": 0.45}), 5000),
+    "channel": (channel(10, "boundary"), 3000),
+    "channel_dense": (channel(10, "boundary", sparse_max_plastic=0), 3000),
+    "channel_centre": (channel(12, "centre"), 3000),
+}
+FIELDS = ("stress", "plastic", "clock", "totals", "strain", "cursor", "line_disp", "row_shift")
+
+
+def run_all(path: str) -> None:
+    out = {}
+    for name, (cfg, steps) in CASES.items():
+        sim = Simulation(cfg)
+        done, i = 0, 0
+        while done < steps:
+            done += sim.advance(min((1, 7, 64, 500)[i % 4], steps - done))
+            i += 1
+        sim.sync_host()
+        st = sim.state
+        totals = sim.totals if hasattr(sim, "totals") else sim.stats
+        values = (st.stress, st.plastic, st.clock, totals, np.array(st.strain),
+                  np.array(sim.pool.cursor[0]), st.line_displacement, st.row_shift)
+        for field, value in zip(FIELDS, values, strict=True):
+            out[f"{name}/{field}"] = np.array(value, copy=True)
+        print(f"{name:16s} steps {sim.path_steps}")
+    np.savez(path, **out)
+    print(f"wrote {path}")
+
+
+def compare(a_path: str, b_path: str) -> None:
+    a, b = np.load(a_path), np.load(b_path)
+    for name in dict.fromkeys(k.split("/")[0] for k in a.files):
+        diffs = []
+        for field in FIELDS:
+            x, y = a[f"{name}/{field}"], b[f"{name}/{field}"]
+            if x.shape != y.shape or not np.array_equal(x, y):
+                d = np.abs(x.astype(float) - y.astype(float)).max() if x.shape == y.shape \
+                    else np.inf
+                diffs.append(f"{field} {d:.2g}")
+        print(f"{name:16s} {'bitwise equal' if not diffs else 'differs: ' + ', '.join(diffs)}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("output", nargs="?", default="paths.npz")
+    ap.add_argument("--compare", nargs=2, metavar=("A", "B"))
+    args = ap.parse_args()
+    if args.compare:
+        compare(*args.compare)
+    else:
+        run_all(args.output)
+
+
+if __name__ == "__main__":
+    main()
