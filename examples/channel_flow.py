@@ -18,7 +18,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 import epmflow  # noqa: E402
+from epmflow.analysis.cooperativity import plastic_fraction_vs_fluidity  # noqa: E402
 from epmflow.plotting import channel as chplot  # noqa: E402
+from epmflow.plotting import cooperativity as cplot  # noqa: E402
 
 
 def run(width: int, wall_stress: float, t_end: float, lx: int, transient: float):
@@ -49,8 +51,8 @@ def main() -> None:
         "velocity_profiles.png": lambda ax: chplot.plot_velocity_profile(runs, ax=ax),
         "max_velocity.png": lambda ax: chplot.plot_max_velocity([runs[0], runs[-1]], ax=ax),
         "shear_rate_fluctuation.png": lambda ax: chplot.plot_shear_rate_fluctuation(runs, ax=ax),
-        "plastic_vs_fluidity.png": lambda ax: chplot.plot_plastic_fraction_vs_fluidity(runs,
-                                                                                      ax=ax),
+        "plastic_vs_fluidity.png": lambda ax: cplot.plot_plastic_vs_fluidity(
+            plastic_fraction_vs_fluidity(runs), ax=ax),
         "yield_angles.png": lambda ax: chplot.plot_yield_angles(angles, ax=ax, sigma_d=0.134),
     }
     for name, draw in figs.items():

@@ -221,3 +221,57 @@ def test_streamline_velocity_is_the_propagators_line_displacement(walls):
     y = np.arange(ly) + 0.5
     ux = line_displacement(prop, src / 2.0, y)[0].mean(axis=1)  # eps_pl = s / (2 mu)
     np.testing.assert_allclose(v, ux, atol=1e-12)
+
+
+def test_axial_statistics_of_yield_angles():
+    """The principal direction is axial (period 90 degrees): directions spread across the
+    folding boundary +-45 have a circular mean near 45 and a small spread, where the linear
+    statistics of the folded angle say 0 and ~45; a sum of record_yield matches the closed
+    forms of cos 4 theta and sin 4 theta."""
+    from epmflow.dynamics import axial_statistics, record_yield
+
+    rng = np.random.default_rng(2)
+    theta = np.radians(44.0 + 2.0 * rng.standard_normal(2000))  # around the boundary
+    phi = 2 * theta  # theta = atan2(sxx, sxy) / 2
+    sxx, sxy = 0.3 * np.sin(phi), 0.3 * np.cos(phi)
+    count, c, s = np.zeros(1), np.zeros(1), np.zeros(1)
+    for a, b in zip(sxx, sxy, strict=True):
+        record_yield.py_func(count, c, s, 0, a, b)
+    np.testing.assert_allclose(c, np.cos(4 * theta).sum(), rtol=1e-12)
+    np.testing.assert_allclose(s, np.sin(4 * theta).sum(), rtol=1e-12)
+    mean, std, r = axial_statistics(count, c, s)
+    folded = np.degrees(theta) - 90 * np.floor(np.degrees(theta) / 90 + 0.5)
+    assert abs(abs(mean[0]) - 44.0) < 0.3 and abs(std[0] - 2.0) < 0.2
+    assert folded.std() > 30  # what the linear statistics of the folded angle would say
+    assert 0.9 < r[0] < 1.0
+    uniform = np.radians(rng.uniform(-45, 45, 4000))
+    c2, s2 = np.cos(4 * uniform).sum(), np.sin(4 * uniform).sum()
+    assert axial_statistics(np.array([4000.0]), np.array([c2]), np.array([s2]))[2][0] < 0.05
+    assert np.isnan(axial_statistics(np.zeros(1), np.zeros(1), np.zeros(1))[0][0])
+
+
+def test_fluidity_is_masked_where_the_stress_vanishes():
+    cfg = channel(width=9, wall_stress=0.5, t_end=60.0, transient=10.0)  # a centre row at 0
+    ds = epmflow.simulate(cfg.replace(channel={"walls": "centre"}))
+    stress = np.abs(ds.line_stress_xy.values)
+    masked = stress < 0.01
+    assert masked.any() and np.isnan(ds.fluidity.values[masked]).all()
+    assert np.isfinite(ds.fluidity.values[~masked & (stress > 0.2)]).all()
+    assert "fluidity NaN where" in ds.attrs["fluidity_mask"]
+
+
+def test_flow_rate_is_the_integral_of_the_velocity_and_of_the_local_shear_rate():
+    """``Q = int v dy`` sample by sample, its time mean after the transient, and, integrating
+    by parts with v = 0 on the walls, ``Q = -int (y - c) gamma_dot dy`` from the independently
+    accumulated local shear rate."""
+    cfg = channel(width=10, wall_stress=0.6, t_end=60.0, transient=10.0)
+    ds = epmflow.simulate(cfg)
+    v = ds.velocity.values
+    np.testing.assert_allclose(ds.flow_rate.values, v.sum(axis=1), rtol=1e-12)
+    after = ds.flow_rate.sel(time=slice(10.0 + 1e-9, None)).values
+    np.testing.assert_allclose(float(ds.flow_rate_mean), after.mean(), rtol=1e-9)
+    y = ds.y.values
+    by_parts = -np.sum((y - 5.0) * ds.shear_rate_mean.values)
+    np.testing.assert_allclose(float(ds.flow_rate_mean), by_parts, rtol=1e-9)
+    assert float(ds.flow_rate_mean) < 0  # grad_p > 0: toward -x
+    assert ds.flow_rate.attrs["units"] == "a^2/tau"

@@ -89,9 +89,13 @@ def test_checkpoints_of_epmflow_0_1_resume_as_0_1_ran(tmp_path, name):
     shutil.copy(data / f"v01_{name}.ckpt.nc", ck)
     ds = epmflow.resume(ck, t_end=40.0, progress=False)
     expected = np.load(data / f"v01_{name}_expected.npz")
-    for var in expected.files:
+    changed = {"yield_angle_mean", "yield_angle_std"}  # 0.1: linear; now circular statistics
+    for var in set(expected.files) - changed:
         np.testing.assert_allclose(ds[var].values, expected[var], rtol=1e-11, atol=1e-14,
                                    err_msg=var)
+    if name == "channel":  # 0.1's linear sums cannot give circular ones: NaN, not made up
+        assert np.isnan(ds.yield_angle_mean.values).all()
+        np.testing.assert_array_equal(ds.yield_count.values, expected["yield_count"])
     np.testing.assert_array_equal(ds["plastic_fraction"].values, expected["plastic_fraction"])
     assert "part_stepper_thinned__open" in open_dataset(ck) or name == "channel"
 

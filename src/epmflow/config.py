@@ -239,6 +239,9 @@ class ChannelConfig(_Table):
                                                       "from this time on")
     restore_homogeneity: bool = Field(True, description="restore the linear streamline "
                                                         "stress profile each step")
+    fluidity_min_stress: float = Field(0.01, ge=0, description="rows whose streamline stress "
+                                                               "is smaller get no fluidity "
+                                                               "(NaN)")
 
 
 class FlowCurveConfig(_Table):

@@ -67,6 +67,7 @@ __all__ = [
     "TOTALS",
     "NEVER",
     "compiled",
+    "axial_statistics",
 ]
 
 # -- the argument groups of the compiled kernels ------------------------------------------
@@ -133,8 +134,8 @@ class Totals(NamedTuple):
     plastic_fraction: np.ndarray  # sum of the plastic fraction after each step
     plastic_rate: np.ndarray  # sum of <n sigma_xy> / (mu tau) at the start of each step
     yield_count: np.ndarray  # (ly,) blocks that yielded on each row
-    yield_angle: np.ndarray  # (ly,) sum of their principal directions theta (degrees)
-    yield_angle_sq: np.ndarray  # (ly,) sum of theta^2
+    yield_cos: np.ndarray  # (ly,) sum of cos(4 theta), theta their principal directions
+    yield_sin: np.ndarray  # (ly,) sum of sin(4 theta)
 
     @classmethod
     def over(cls, vector: np.ndarray, yields: np.ndarray) -> Totals:
@@ -428,25 +429,48 @@ def euler_component(s, work, plastic, ext, dt, inv_tau, row_new, row_plastic):  
 
 
 @numba.njit(inline="always", **_JIT)
-def record_yield(count, total, total_sq, j, sxx, sxy):  # pragma: no cover - compiled
+def record_yield(count, csum, ssum, j, sxx, sxy):  # pragma: no cover - compiled
     """Add a yielding block of row ``j`` with stress ``(sxx, sxy)``: ``count[j] += 1``,
-    ``total[j] += theta``, ``total_sq[j] += theta^2`` with ``theta = atan2(sxx, sxy) / 2``,
-    the principal direction of the stress, folded into [-45, 45) degrees (0 for a pure shear
-    stress of either sign)."""
-    theta = 0.5 * math.degrees(math.atan2(sxx, sxy))
-    theta -= 90.0 * math.floor(theta / 90.0 + 0.5)
-    count[j] += 1.0
-    total[j] += theta
-    total_sq[j] += theta * theta
+    ``csum[j] += cos(4 theta)``, ``ssum[j] += sin(4 theta)``, ``theta = atan2(sxx, sxy) / 2``
+    the principal direction of the stress (0 for a pure shear stress of either sign). theta is
+    axial with period 90 degrees (folded into [-45, 45)), so its circular statistics are those
+    of ``4 theta = 2 atan2(sxx, sxy)``: ``cos = (sxy^2 - sxx^2) / |sigma|^2``,
+    ``sin = 2 sxx sxy / |sigma|^2`` (see :func:`axial_statistics`)."""
+    r2 = sxx * sxx + sxy * sxy
+    if r2 > 0.0:
+        count[j] += 1.0
+        csum[j] += (sxy * sxy - sxx * sxx) / r2
+        ssum[j] += 2.0 * sxx * sxy / r2
+
+
+def axial_statistics(count, csum, ssum):
+    """Circular mean and spread of the yield angles from :func:`record_yield`'s sums.
+
+    Returns ``(mean, std, resultant)``, arrays like ``count``: the mean direction
+    ``atan2(S, C) / 4`` in degrees, in [-45, 45); the circular standard deviation
+    ``sqrt(-2 ln R) / 4`` in degrees (the axial form: a spread near the folding boundary at
+    +-45 degrees is not underestimated, as the linear one of the folded angle is); the mean
+    resultant length ``R = sqrt(C^2 + S^2) / count`` (1: all equal, 0: uniform). NaN where
+    nothing yielded.
+    """
+    count = np.asarray(count, dtype=float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        resultant = np.hypot(csum, ssum) / count
+        mean = np.degrees(np.arctan2(ssum, csum)) / 4.0
+        std = np.degrees(np.sqrt(-2.0 * np.log(np.clip(resultant, 1e-300, 1.0)))) / 4.0
+    empty = ~(count > 0)
+    for a in (mean, std, resultant):
+        a[empty] = np.nan
+    return mean, std, resultant
 
 
 @numba.njit(**_JIT)
 def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau, pool,
-                   cursor, count, total, total_sq):  # pragma: no cover - compiled
+                   cursor, count, csum, ssum):  # pragma: no cover - compiled
     """Switch every block whose clock ran out, in raster order (only rows that have one);
-    new clocks come from ``pool[cursor[0]:]``. Flat arrays of whole rows; ``count, total,
-    total_sq`` (one entry per row) receive the yield angles (:func:`record_yield`). Returns
-    the change in the number of plastic blocks."""
+    new clocks come from ``pool[cursor[0]:]``. Flat arrays of whole rows; ``count, csum,
+    ssum`` (one entry per row) receive the yield angles (:func:`record_yield`). Returns the
+    change in the number of plastic blocks."""
     c = cursor[0]
     dn = 0
     ly = row_switches.size
@@ -464,7 +488,7 @@ def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau
                     wxx[k] = sxx_a[k] * inv_tau
                     wxy[k] = sxy_a[k] * inv_tau
                     dn += 1
-                    record_yield(count, total, total_sq, j, sxx_a[k], sxy_a[k])
+                    record_yield(count, csum, ssum, j, sxx_a[k], sxy_a[k])
                 else:
                     wxx[k] = 0.0
                     wxy[k] = 0.0
@@ -522,7 +546,7 @@ def euler_update(lat, work, par, drive, draws, acc, n_plastic):  # pragma: no co
             n_plastic += apply_switches(sxx[a:b], sxy[a:b], plastic[a:b], clock[a:b],
                                         row_switches[j0:j1], wxx[a:b], wxy[a:b], inv_tau,
                                         draws.values, draws.cursor, acc.yield_count[j0:j1],
-                                        acc.yield_angle[j0:j1], acc.yield_angle_sq[j0:j1])
+                                        acc.yield_cos[j0:j1], acc.yield_sin[j0:j1])
     inv_n = 1.0 / sxx.size
     pl_rate = sum_pl * inv_n * inv_tau * par.inv_mu
     acc.steps[0] += 1.0

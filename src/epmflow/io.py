@@ -173,7 +173,7 @@ def save_checkpoint(path: str | Path, sim, data: xr.Dataset,
     ds["state_totals"] = xr.DataArray(snap.totals, dims=("total",), attrs={
         "units": "1", "long_name": "running sums over the steps: " + ", ".join(TOTALS)})
     ds["state_yields"] = xr.DataArray(snap.yields, dims=("yield_sum", "y"), attrs={
-        "units": "1", "long_name": "per-row yield-angle sums: count, theta, theta^2 (degree)"})
+        "units": "1", "long_name": "per-row yield-angle sums: count, cos 4 theta, sin 4 theta"})
     for key, arrays in snap.parts.items():
         for name, arr in arrays.items():
             arr = np.atleast_1d(np.asarray(arr))
@@ -266,9 +266,12 @@ def _format1_parts(ds: xr.Dataset, ly: int):
                                            "interval_velocity", "shift_counts")}
         new.update({k: obs["scalars"][i:i + 1].copy() for i, k in enumerate(_CHANNEL_SCALARS)})
         new.update({k: obs["profile_sums"][i].copy() for i, k in enumerate(_CHANNEL_PROFILES)})
+        # 0.1 kept linear sums of the folded angle, which cannot give the circular ones:
+        # NaN until the statistics restart (the channel's at the end of its transient)
         ys = obs["yield_stats"]
-        new.update(yield_count=ys[0].copy(), yield_angle=ys[1].copy(),
-                   yield_angle_sq=ys[2].copy())
-        yields[...] = ys
+        nan = np.full_like(ys[1], np.nan)
+        new.update(yield_count=ys[0].copy(), yield_cos=nan, yield_sin=nan.copy())
+        yields[0] = ys[0]
+        yields[1:] = np.nan
         parts["hook.channel"] = new
     return totals, yields, parts

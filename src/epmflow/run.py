@@ -56,7 +56,7 @@ class Snapshot:
     totals : ndarray, shape (len(TOTALS),)
         The running sums (:data:`~epmflow.dynamics.TOTALS`).
     yields : ndarray, shape (3, ly)
-        The yield-angle sums per row (count, sum, sum of squares).
+        The yield-angle sums per row (count, sum of cos 4 theta, sum of sin 4 theta).
     parts : dict
         The steppers' and hooks' own state, keyed ``"stepper.<name>"`` / ``"hook.<name>"``.
     """

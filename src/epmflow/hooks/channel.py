@@ -22,9 +22,13 @@ Per step (:class:`ChannelHook`, called around the Euler update):
 * **Coarse-grained convection** (:mod:`epmflow.hooks.convection`, ``[convection]``): rows
   shifted by whole blocks as their displacement, plus a random offset common to all
   streamlines, passes block boundaries.
-* **Yield angles**: each block that yields records the principal direction ``theta`` of its
-  stress, folded into [-45, 45) degrees (:func:`epmflow.dynamics.record_yield`); they are
-  reset when the transient ends.
+* **Yield angles**: each block that yields adds ``cos 4 theta`` and ``sin 4 theta`` of the
+  principal direction ``theta`` of its stress to its row's sums
+  (:func:`epmflow.dynamics.record_yield`; reset when the transient ends); the profiles hold
+  their axial circular mean and standard deviation (:func:`epmflow.dynamics.axial_statistics`).
+* **Fluidity** ``shear_rate_mean / line_stress_xy`` is NaN on rows where
+  ``|line_stress_xy| < [channel] fluidity_min_stress`` (default 0.01): dividing a rate by a
+  vanishing stress is noise.
 
 Time-averaged profiles accumulate from ``[channel] transient`` on, as running sums: memory does
 not grow with the length of the run (only the sampled velocity profiles do, ``ly`` numbers per
@@ -40,7 +44,7 @@ import numba
 import numpy as np
 import xarray as xr
 
-from ..dynamics import _JIT, Drive, compiled
+from ..dynamics import _JIT, Drive, axial_statistics, compiled
 from .base import StepHook, draw_uniform
 from .convection import convect_rows, line_velocity, streamline_coefficients
 
@@ -164,8 +168,8 @@ def _post_step(lat, work, acc, geo, opt, sums, target, step, offset, velocity, d
         sums.total_correction[0] += worst
     if step == opt.transient_step:
         acc.yield_count[:] = 0.0
-        acc.yield_angle[:] = 0.0
-        acc.yield_angle_sq[:] = 0.0
+        acc.yield_cos[:] = 0.0
+        acc.yield_sin[:] = 0.0
     if step % opt.window_steps == 0:
         if sums.window_fill[0] >= opt.window_steps:
             _close_window(sums.rate_acc, sums.window_fill[0], sums.rate_sum, sums.rate_sum_sq)
@@ -251,15 +255,15 @@ class ChannelHook(StepHook):
     def get_state(self) -> dict[str, np.ndarray]:
         out = {k: getattr(self.sums, k).copy() for k in CHANNEL_STATE}
         acc = self.sim.acc
-        out.update(yield_count=acc.yield_count.copy(), yield_angle=acc.yield_angle.copy(),
-                   yield_angle_sq=acc.yield_angle_sq.copy())
+        out.update(yield_count=acc.yield_count.copy(), yield_cos=acc.yield_cos.copy(),
+                   yield_sin=acc.yield_sin.copy())
         return out
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
         for k in CHANNEL_STATE:
             getattr(self.sums, k)[...] = state[k]
         acc = self.sim.acc
-        for k in ("yield_count", "yield_angle", "yield_angle_sq"):
+        for k in ("yield_count", "yield_cos", "yield_sin"):
             getattr(acc, k)[...] = state[k]
 
     # -- results -------------------------------------------------------------------------
@@ -289,9 +293,9 @@ class ChannelHook(StepHook):
             rate_mean = g_mean.mean(axis=1)
             acc = self.sim.acc
             count = acc.yield_count
-            theta = acc.yield_angle / count
-            theta_std = np.sqrt(np.clip(acc.yield_angle_sq / count - theta**2, 0.0, None))
-            fluidity = rate_mean / stress_xy
+            theta, theta_std, resultant = axial_statistics(count, acc.yield_cos, acc.yield_sin)
+            min_stress = self.sim.config.channel.fluidity_min_stress
+            fluidity = np.where(np.abs(stress_xy) >= min_stress, rate_mean / stress_xy, np.nan)
         meta = {
             "line_stress_xy": (stress_xy, "sigma_y", "time and x average of sigma_xy "
                                                      "(streamline shear stress)"),
@@ -311,11 +315,15 @@ class ChannelHook(StepHook):
                                                        "shear rate g (window means), averaged "
                                                        "along x"),
             "fluidity": (fluidity, "1/(sigma_y tau)", "local fluidity shear_rate_mean / "
-                                                      "line_stress_xy"),
-            "yield_angle_mean": (theta, "degree", "mean principal direction of the stress "
-                                                  "of blocks at yield, in [-45, 45)"),
-            "yield_angle_std": (theta_std, "degree", "standard deviation of the principal "
-                                                     "direction at yield"),
+                                                      "line_stress_xy (NaN where |stress| < "
+                                                      "channel.fluidity_min_stress)"),
+            "yield_angle_mean": (theta, "degree", "circular mean of the principal direction "
+                                                  "of the stress of blocks at yield (axial, "
+                                                  "period 90 degrees), in [-45, 45)"),
+            "yield_angle_std": (theta_std, "degree", "circular standard deviation of the "
+                                                     "principal direction at yield"),
+            "yield_angle_resultant": (resultant, "1", "mean resultant length of 4 theta at "
+                                                      "yield (1: all equal, 0: uniform)"),
             "yield_count": (count, "1", "number of blocks that yielded on the row"),
             "row_shift_count": (s.shift_counts, "1", "number of convection shifts of the "
                                                      "row"),
@@ -326,4 +334,7 @@ class ChannelHook(StepHook):
     def attrs(self) -> dict:
         conv = self.sim.config.convection
         return {"convection": int(self.convection), "random_offset": int(conv.random_offset),
-                "offset_interval": conv.offset_interval}
+                "offset_interval": conv.offset_interval,
+                "fluidity_mask": f"fluidity NaN where |line_stress_xy| < "
+                                 f"{self.sim.config.channel.fluidity_min_stress:g} sigma_y",
+                "yield_angle_statistics": "axial circular statistics of 4 theta"}

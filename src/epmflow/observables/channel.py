@@ -19,8 +19,10 @@ class ChannelRecorder(Tracker):
     """Sampled velocity profiles and the time-averaged channel profiles of a run.
 
     Samples (dim ``time``, one per ``interval``, the mean over it): ``velocity`` (time, y),
-    ``max_velocity`` (the largest speed ``max_y |v|``), ``homogeneity_correction``. Profiles
-    (dim ``y``): see :meth:`epmflow.hooks.channel.ChannelHook.profiles`.
+    ``max_velocity`` (the largest speed ``max_y |v|``), ``flow_rate`` (``Q = int v dy``, the
+    rows' lengths inside the medium as weights), ``homogeneity_correction``; ``flow_rate_mean``
+    (0-d, from the time-averaged profile). Profiles (dim ``y``): see
+    :meth:`epmflow.hooks.channel.ChannelHook.profiles`.
     """
 
     def __init__(self, interval: float):
@@ -47,6 +49,15 @@ class ChannelRecorder(Tracker):
                                           np.zeros(0), dims="time",
                                           attrs={"units": "a/tau", "long_name": "largest "
                                                  "streamline speed max_y |velocity|"})
+        seg = obs.geo.seg  # the length of each row inside the medium
+        ds["flow_rate"] = xr.DataArray(vel @ seg if vel.size else np.zeros(0), dims="time",
+                                       attrs={"units": "a^2/tau", "long_name": "flow rate Q = "
+                                              "integral of the streamline velocity across the "
+                                              "channel (per unit depth), mean over the sample "
+                                              "interval"})
+        ds["flow_rate_mean"] = xr.DataArray(
+            float(np.asarray(ds["velocity_mean"].values) @ seg), attrs={
+                "units": "a^2/tau", "long_name": "time-averaged flow rate (after the transient)"})
         ds["homogeneity_correction"] = xr.DataArray(
             np.asarray(self.correction, dtype=float), dims="time",
             attrs={"units": "sigma_y", "long_name": "largest per-row deviation of the "

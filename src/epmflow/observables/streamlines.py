@@ -10,9 +10,9 @@ of :class:`~epmflow.dynamics.Totals`, the shift counts of the convection hook): 
 
 from __future__ import annotations
 
-import numpy as np
 import xarray as xr
 
+from ..dynamics import axial_statistics
 from ..trackers import Tracker
 
 __all__ = ["StreamlineTotals"]
@@ -24,17 +24,16 @@ class StreamlineTotals(Tracker):
     def to_dataset(self, sim) -> xr.Dataset:
         if not all(s.keeps_row_sums for s in sim.steppers):  # the GPU stepper keeps none
             return xr.Dataset()
-        count, total, total_sq = sim.yields
-        with np.errstate(invalid="ignore", divide="ignore"):
-            mean = total / count
-            std = np.sqrt(np.clip(total_sq / count - mean**2, 0.0, None))
+        count, csum, ssum = sim.yields
+        mean, std, _ = axial_statistics(count, csum, ssum)
         data = {
             "yield_count": ("y", count.copy(), {"units": "1", "long_name": "blocks of the row "
                                                 "that yielded since t = 0"}),
-            "yield_angle_mean": ("y", mean, {"units": "degree", "long_name": "mean principal "
-                                             "direction of the stress at yield, in [-45, 45)"}),
-            "yield_angle_std": ("y", std, {"units": "degree", "long_name": "standard deviation "
-                                           "of the principal direction at yield"}),
+            "yield_angle_mean": ("y", mean, {"units": "degree", "long_name": "circular (axial) "
+                                             "mean principal direction of the stress at yield, "
+                                             "in [-45, 45)"}),
+            "yield_angle_std": ("y", std, {"units": "degree", "long_name": "circular standard "
+                                           "deviation of the principal direction at yield"}),
         }
         if sim.protocol.convection:
             data["row_shift_count"] = ("y", sim.hook("convection").shift_counts.copy(),

@@ -212,7 +212,7 @@ def finish_jump(steps, lat, work, par, drive, draws, acc, hazard):  # pragma: no
     if from_pool:
         n_plastic = apply_switches(sxx, sxy, plastic, clock, row_switches, work.wxx, work.wxy,
                                    par.inv_tau, draws.values, draws.cursor, acc.yield_count,
-                                   acc.yield_angle, acc.yield_angle_sq)
+                                   acc.yield_cos, acc.yield_sin)
     inv_n = 1.0 / n
     delta = dt * ext_xy
     acc.steps[0] += steps

@@ -717,7 +717,7 @@ def thinned_steps(max_steps, n_max, lat, par, drive, draws, tot, seg, cols, norm
                     if k >= 0:
                         plastic[k] = 1
                         clock[k] = sclock[k]
-                        record_yield(tot.yield_count, tot.yield_angle, tot.yield_angle_sq,
+                        record_yield(tot.yield_count, tot.yield_cos, tot.yield_sin,
                                      k // lx, sxx[k], sxy[k])
                 c = cursor[0]
                 for a in range(count):
@@ -794,7 +794,7 @@ def thinned_steps(max_steps, n_max, lat, par, drive, draws, tot, seg, cols, norm
                         budget[a] = _budget(vxx, vxy, inv_tau)
                         plastic[k] = 1
                         clock[k] = sclock[k]
-                        record_yield(tot.yield_count, tot.yield_angle, tot.yield_angle_sq,
+                        record_yield(tot.yield_count, tot.yield_cos, tot.yield_sin,
                                      k // lx, vxx, vxy)
                         _add_norms(sbar, k, budget[a], gnorm, periodic, ly)
                 seg.count[0] = count
