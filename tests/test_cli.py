@@ -6,6 +6,7 @@ import subprocess
 import sys
 import time
 import tomllib
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -169,3 +170,50 @@ def test_ctrl_c_writes_data_and_checkpoint_then_resume_equals_straight_run(tmp_p
     np.testing.assert_array_equal(a.mean_stress_xy.values, b.mean_stress_xy.values)
     np.testing.assert_array_equal(a.time.values, b.time.values)
     assert Path(tmp_path / "resumed.nc").exists()
+
+
+def test_analyze_channel_runs_against_a_flow_curve(tmp_path):
+    """epmflow analyze bulk | fluidity | babel read saved runs and a flow curve, write a
+    Dataset and its figure; bad input is a one-line error with status 2, nothing written."""
+    import epmflow
+    from epmflow.analysis.flowcurve import run_flow_curve
+    from epmflow.io import open_dataset, write_dataset
+
+    with warnings.catch_warnings():  # a 1-strain curve is not stationary: the check says so
+        warnings.filterwarnings("ignore", "flow curve: runs not stationary")
+        fc = run_flow_curve(epmflow.default_config().replace(
+            lattice={"lx": 12, "ly": 12},
+            flowcurve={"strain_total": 1.0, "strain_transient": 0.3, "min_duration": 10.0}),
+            rates=[3e-3, 1e-2, 0.1, 1.0], progress=False)
+    write_dataset(fc, tmp_path / "fc.nc")
+    for s in (0.4, 0.7):
+        ds = epmflow.simulate(epmflow.default_config("channel").replace(
+            lattice={"lx": 16, "ly": 8}, loading={"wall_stress": s},
+            run={"t_end": 60.0, "progress": False}, channel={"transient": 10.0}))
+        write_dataset(ds, tmp_path / f"ch{s}.nc")
+    runs = [str(tmp_path / "ch0.4.nc"), str(tmp_path / "ch0.7.nc")]
+    fcp = str(tmp_path / "fc.nc")
+    res = runner.invoke(app, ["analyze", "bulk", runs[1], "--flowcurve", fcp,
+                              "-o", str(tmp_path / "bulk.nc")])
+    assert res.exit_code == 0, res.output
+    assert "velocity_bulk" in open_dataset(tmp_path / "bulk.nc")
+    assert (tmp_path / "bulk.png").stat().st_size > 1000
+    res = runner.invoke(app, ["analyze", "fluidity", *runs, "--flowcurve", fcp,
+                              "-o", str(tmp_path / "fl.nc")])
+    assert res.exit_code == 0, res.output
+    assert "xi0 = " in res.output and open_dataset(tmp_path / "fl.nc").attrs["xi_xi0"] > 0
+    res = runner.invoke(app, ["analyze", "babel", *runs, "--flowcurve", fcp, "--xi0", "0.5",
+                              "-o", str(tmp_path / "ba.nc")])
+    assert res.exit_code == 0, res.output
+    assert "babel" in open_dataset(tmp_path / "ba.nc")
+    for args, message in ((["viscosity", runs[0]], "mode: must be one of"),
+                          (["bulk", *runs], "bulk: takes one channel file"),
+                          (["bulk", runs[0], "--form", "cubic"], "--form: must be one of"),
+                          (["babel", runs[0], "--xi0", "-1"], "--xi0: must be > 0"),
+                          (["bulk", str(tmp_path / "none.nc")], "no such file"),
+                          (["bulk", fcp], "must be channel runs")):
+        res = runner.invoke(app, ["analyze", *args, "--flowcurve", fcp,
+                                  "-o", str(tmp_path / "bad.nc")])
+        assert res.exit_code == 2, (args, res.output)
+        assert message in res.output and res.output.count("\n") == 1, res.output
+        assert not (tmp_path / "bad.nc").exists()

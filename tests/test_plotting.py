@@ -25,7 +25,8 @@ def fake_channel(width=10, grad_p=0.12):
         "yield_count": ("y", 10 + 0 * y),
         "max_velocity": ("time", np.linspace(1, 2, 5)),
     }, coords={"y": y, "time": np.arange(5.0)})
-    ds.attrs.update(wall_stress=grad_p * width / 2, walls="boundary", profile_start_time=0.0)
+    ds.attrs.update(wall_stress=grad_p * width / 2, walls="boundary", profile_start_time=0.0,
+                    channel_width=float(width))
     return ds
 
 
@@ -41,32 +42,25 @@ def test_velocity_profile_plot_shows_speed_minus_max():
     plt.close(fig)
 
 
-def test_bulk_velocity_profile_bingham_plug():
-    """n = 1 (Bingham): zero shear where |sigma| <= sigma_d (a plug), v = 0 at both walls
-    (the rates are antisymmetric), symmetric profile."""
-    ds = fake_channel(width=20, grad_p=0.05)
-    v = chplot.bulk_velocity_profile(ds, (0.2, 10.0, 1.0))
-    sigma = np.abs(ds.line_stress_xy.values)
-    plug = sigma <= 0.2
-    assert np.ptp(v[plug]) < 1e-15
-    np.testing.assert_allclose(v, v[::-1], atol=1e-15)
-    # outside the plug: dv/dy = (|sigma|/sigma_d - 1)/tau_HB row by row
-    rate = np.sign(ds.line_stress_xy.values) * np.clip(sigma / 0.2 - 1, 0, None) / 10.0
-    np.testing.assert_allclose(np.diff(v), 0.5 * (rate[1:] + rate[:-1]), atol=1e-15)
-
-
 def test_other_channel_plots_draw_their_variables():
     ds = fake_channel()
     fig, axes = plt.subplots(2, 3)
     chplot.plot_yield_angles(ds, ax=axes[0, 0], sigma_d=0.134)
     chplot.plot_max_velocity(ds, ax=axes[0, 1])
     chplot.plot_shear_rate_fluctuation([ds, ds], ax=axes[0, 2])
-    chplot.plot_plastic_fraction_vs_fluidity(ds, ax=axes[1, 0])
-    chplot.plot_fluctuation_vs_fluidity(ds, ax=axes[1, 1])
-    chplot.plot_local_flow_curve(ds, ax=axes[1, 2])
+    from epmflow.analysis.cooperativity import plastic_fraction_vs_fluidity
+    from epmflow.plotting import cooperativity as cplot
+
+    cplot.plot_plastic_vs_fluidity(plastic_fraction_vs_fluidity([ds]), ax=axes[1, 0])
+    cplot.plot_fluctuation_vs_fluidity(ds, ax=axes[1, 1])
+    fc = xr.Dataset({"stress": ("shear_rate", [0.14, 0.2, 0.4]),
+                     "stress_sem": ("shear_rate", [0.001, 0.001, 0.002])},
+                    coords={"shear_rate": [1e-4, 1e-2, 0.1]})
+    cplot.plot_local_flow_curve(ds, fc, ax=axes[1, 2])
     np.testing.assert_allclose(axes[0, 1].lines[0].get_ydata(), np.linspace(1, 2, 5) / 1.5)
     assert len(axes[0, 2].lines) == 2
-    np.testing.assert_allclose(axes[1, 0].lines[0].get_ydata(), ds.line_plastic_fraction)
+    np.testing.assert_allclose(np.sort(axes[1, 0].lines[0].get_ydata()),
+                               np.sort(ds.line_plastic_fraction.values))
     np.testing.assert_allclose(axes[1, 2].lines[0].get_xdata(), np.abs(ds.shear_rate_mean))
     plt.close(fig)
 
@@ -91,7 +85,7 @@ def test_series_and_flow_curve_plots():
     plt.close("all")
 
 
-@pytest.mark.parametrize("fn", [chplot.plot_velocity_profile, chplot.plot_local_flow_curve])
+@pytest.mark.parametrize("fn", [chplot.plot_velocity_profile, chplot.plot_shear_rate_fluctuation])
 def test_new_axes_when_none(fn):
     """Without an Axes the function opens one new figure and draws the profile there."""
     plt.close("all")

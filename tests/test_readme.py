@@ -67,5 +67,5 @@ def test_cli_examples(tmp_path):
                                  timeout=300)
         assert res.returncode == 0, (line, res.stderr)
     for name in ("shear.toml", "shear.nc", "shear.ckpt.nc", "flowcurve.nc", "flowcurve.png",
-                 "channel.nc", "event.nc"):
+                 "channel.nc", "event.nc", "fluidity.nc", "fluidity.png"):
         assert (tmp_path / name).exists(), name

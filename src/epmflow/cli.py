@@ -287,6 +287,89 @@ def response(geometry: Annotated[str, typer.Option(
     typer.echo(f"wrote {output}")
 
 
+ANALYSES = ("bulk", "fluidity", "babel")
+
+
+@app.command()
+def analyze(mode: Annotated[str, typer.Argument(
+                help="bulk (the bulk flow curve's prediction of a channel, Fig. 9), fluidity "
+                     "(fit of the cooperativity length xi0, Fig. 10) or babel (relative "
+                     "deviations vs the Babel number, Fig. 11).")],
+            channels: Annotated[list[Path], typer.Argument(
+                help="Channel run files (netCDF); bulk takes one.")],
+            flowcurve: Annotated[Path, typer.Option(
+                help="Flow-curve file (epmflow flowcurve) giving the bulk rheology.")],
+            output: OutOpt = None,
+            form: Annotated[str, typer.Option(
+                help="xi law: constant (xi = xi0) or power (xi0 (gamma_dot tau)^-1/4).")
+            ] = "constant",
+            xi0: Annotated[float | None, typer.Option(
+                help="babel: the cooperativity length (default: fitted to the runs).",
+                show_default=False)] = None,
+            method: Annotated[str, typer.Option(
+                help="Inverse flow curve: interpolate (the points) or hb (the fit).")
+            ] = "interpolate") -> None:
+    """Cooperativity analyses of channel runs against the bulk flow curve (paper section
+    "Cooperativity in the bulk flow"); writes a Dataset and its figure (OUTPUT with .png)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    for name, value, allowed in (("mode", mode, ANALYSES), ("--form", form,
+                                                            ("constant", "power")),
+                                 ("--method", method, ("interpolate", "hb"))):
+        if value not in allowed:
+            _fail(f"{name}: must be one of {', '.join(allowed)} (got {value!r})")
+    if xi0 is not None and not xi0 > 0:
+        _fail(f"--xi0: must be > 0 (got {xi0})")
+    if mode == "bulk" and len(channels) != 1:
+        _fail(f"bulk: takes one channel file (got {len(channels)})")
+    for path in [*channels, flowcurve]:
+        if not path.exists():
+            _fail(f"{path}: no such file")
+    from .analysis import cooperativity as coop
+    from .io import open_dataset, write_dataset
+    from .plotting import cooperativity as cplot
+
+    try:
+        runs = [open_dataset(p) for p in channels]
+        fc = open_dataset(flowcurve)
+        if any(r.attrs.get("geometry") != "channel" for r in runs):
+            _fail("analyze: the run files must be channel runs (protocol channel or couette)")
+        if fc.attrs.get("kind") != "flowcurve":
+            _fail(f"{flowcurve}: not a flow-curve file (kind {fc.attrs.get('kind')!r})")
+        if mode == "bulk":
+            ds = coop.bulk_prediction(runs[0], fc, method=method)
+            ax = cplot.plot_bulk_prediction(runs[0], ds)
+        elif mode == "fluidity":
+            fit, ds = coop.fit_channel_xi0(runs, fc, form=form, method=method)
+            ax = cplot.plot_fluidity_fits(runs, [fit])
+            typer.echo(f"xi0 = {fit.xi0:.4g} +- {fit.xi0_err:.2g} a ({fit.form}), rms "
+                       f"residual {fit.rms_residual:.3g}, {fit.n_points} points")
+        else:
+            if xi0 is None:
+                xi0 = coop.fit_channel_xi0(runs, fc, form=form, method=method)[0].xi0
+            ds = coop.collect_babel(runs, fc, xi0, form=form, method=method)
+            ax = cplot.plot_babel(ds)
+            typer.echo(f"{ds.sizes['point']} points, Spearman rho = "
+                       f"{ds.attrs['spearman_rho']:.3f} (xi0 = {xi0:.4g})")
+    except (ValueError, KeyError, OSError) as err:
+        _fail(f"analyze {mode}: {err}")
+    from .config import Config
+    from .io import standard_attrs
+
+    ds.attrs.setdefault("kind", f"analysis_{mode}")
+    ds.attrs.update({k: v for k, v in standard_attrs(Config.model_validate({}),
+                                                     f"analysis {mode}").items()
+                     if k.startswith("version_")})
+    ds.attrs["sources"] = ", ".join(str(p) for p in channels)
+    ds.attrs["flowcurve_source"] = str(flowcurve)
+    output = output or Path(f"analysis-{mode}.nc")
+    write_dataset(ds, output)
+    png = output.with_suffix(".png")
+    ax.figure.savefig(png, dpi=110)
+    typer.echo(f"wrote {output} and {png}")
+
+
 @app.command("config")
 def show_config(config: ConfigArg = None, set_: SetOpt = None) -> None:
     """Print the full configuration (default, or CONFIG with overrides) as TOML."""

@@ -1,5 +1,7 @@
-"""Channel-flow plots (paper Figs. 6-9 and 12-16). Each takes a run Dataset (or a list of
-them, for the figures that compare channels) and an optional Axes, and returns the Axes."""
+"""Channel-flow plots (paper Figs. 6-8, 12, 13). Each takes a run Dataset (or a list of them,
+for the figures that compare channels) and an optional Axes, and returns the Axes. The plots
+against the bulk flow curve and the fluidity (Figs. 9-11, 14-16) are in
+:mod:`epmflow.plotting.cooperativity`."""
 
 from __future__ import annotations
 
@@ -11,14 +13,10 @@ import xarray as xr
 from . import new_axes, register_plot
 
 __all__ = [
-    "bulk_velocity_profile",
     "plot_velocity_profile",
     "plot_yield_angles",
     "plot_max_velocity",
     "plot_shear_rate_fluctuation",
-    "plot_plastic_fraction_vs_fluidity",
-    "plot_fluctuation_vs_fluidity",
-    "plot_local_flow_curve",
 ]
 
 
@@ -30,38 +28,14 @@ def _label(ds: xr.Dataset) -> str:
     return f"W={ds.sizes['y']}, $\\sigma_w$={ds.attrs.get('wall_stress', float('nan')):.2f}"
 
 
-def _hb(flowcurve) -> tuple[float, float, float]:
-    if isinstance(flowcurve, xr.Dataset):
-        a = flowcurve.attrs
-        return a["hb_sigma_d"], a["hb_tau_hb"], a["hb_n"]
-    return tuple(flowcurve)  # (sigma_d, tau_hb, n)
-
-
-def bulk_velocity_profile(ds: xr.Dataset, flowcurve) -> np.ndarray:
-    """Velocity profile predicted by the bulk flow curve applied to the local stress.
-
-    ``gamma_dot(y) = sign(sigma) ((|sigma| / sigma_d - 1)^(1/n)) / tau_HB`` where ``|sigma| >
-    sigma_d`` (else 0), with ``sigma(y)`` the measured ``line_stress_xy`` and the
-    Herschel-Bulkley parameters of ``flowcurve`` (a flow-curve Dataset or ``(sigma_d, tau_HB,
-    n)``), integrated from the lower wall like the streamline velocity (paper Fig. 9).
-    """
-    sd, tau, n = _hb(flowcurve)
-    sigma = ds["line_stress_xy"].values
-    excess = np.clip(np.abs(sigma) / sd - 1.0, 0.0, None)
-    rate = np.sign(sigma) * excess ** (1.0 / n) / tau
-    from ..hooks.convection import line_velocity, streamline_coefficients
-
-    geo = streamline_coefficients(sigma.size, ds.attrs.get("walls", "boundary"))
-    v = np.empty_like(rate)
-    line_velocity(np.ascontiguousarray(rate, dtype=float), geo, 0.0, v)
-    return v
-
-
 def plot_velocity_profile(ds, ax=None, flowcurve=None, relative: bool = True):
     """Time-averaged streamline velocity across the channel (Figs. 6 and 9).
 
     ``relative``: plot ``v - v_max`` (the paper's way, independent of wall slip in
-    experiments); ``flowcurve``: also draw the bulk-flow-curve prediction (Fig. 9)."""
+    experiments); ``flowcurve`` (a flow-curve Dataset): also draw the bulk prediction
+    (:func:`epmflow.analysis.cooperativity.bulk_prediction`, Fig. 9)."""
+    from ..analysis.cooperativity import bulk_prediction
+
     ax = new_axes(ax)
     for i, d in enumerate(_many(ds)):
         v = d["velocity_mean"].values
@@ -70,7 +44,7 @@ def plot_velocity_profile(ds, ax=None, flowcurve=None, relative: bool = True):
         ref = speed.max() if relative else 0.0
         ax.plot(y, speed - ref, "o", ms=3, color=f"C{i}", label=_label(d))
         if flowcurve is not None:
-            pred = np.abs(bulk_velocity_profile(d, flowcurve))
+            pred = np.abs(bulk_prediction(d, flowcurve)["velocity_bulk"].values)
             ax.plot(y, pred - (pred.max() if relative else 0.0), "-", color=f"C{i}", lw=1)
     ax.set_xlabel("y [a]")
     ax.set_ylabel(r"$|v| - |v|_{max}$ [a/$\tau$]" if relative else r"$|v|$ [a/$\tau$]")
@@ -124,43 +98,6 @@ def plot_shear_rate_fluctuation(ds, ax=None):
     ax.set_yscale("log")
     ax.set_xlabel("y - centre [a]")
     ax.set_ylabel(r"$\delta\dot\gamma$ [1/$\tau$]")
-    ax.legend(fontsize="small")
-    return ax
-
-
-def _vs_fluidity(ds, variable: str, ylabel: str, ax=None):
-    ax = new_axes(ax)
-    for i, d in enumerate(_many(ds)):
-        ax.plot(d["fluidity"], d[variable], "o", ms=3, color=f"C{i}", label=_label(d))
-    ax.set_xlabel(r"fluidity $f$ [1/($\sigma_y\tau$)]")
-    ax.set_ylabel(ylabel)
-    ax.legend(fontsize="small")
-    return ax
-
-
-def plot_plastic_fraction_vs_fluidity(ds, ax=None):
-    """Time-averaged plastic fraction of each streamline vs its fluidity (Fig. 14)."""
-    return _vs_fluidity(ds, "line_plastic_fraction", "plastic fraction", ax)
-
-
-def plot_fluctuation_vs_fluidity(ds, ax=None):
-    """Shear-rate fluctuation of each streamline vs its fluidity (Fig. 15)."""
-    return _vs_fluidity(ds, "shear_rate_fluctuation", r"$\delta\dot\gamma$ [1/$\tau$]", ax)
-
-
-def plot_local_flow_curve(ds, ax=None, flowcurve=None):
-    """Local shear stress vs local shear rate of the streamlines (Fig. 16), with the bulk
-    flow curve (a flow-curve Dataset) for comparison."""
-    ax = new_axes(ax)
-    for i, d in enumerate(_many(ds)):
-        ax.plot(np.abs(d["shear_rate_mean"]), np.abs(d["line_stress_xy"]), "o", ms=3,
-                color=f"C{i}", label=_label(d))
-    if isinstance(flowcurve, xr.Dataset):
-        ax.errorbar(flowcurve["shear_rate"], flowcurve["stress"], yerr=flowcurve["stress_sem"],
-                    fmt="k-", lw=1, label="bulk flow curve")
-    ax.set_xscale("log")
-    ax.set_xlabel(r"local shear rate $|\dot\gamma|$ [1/$\tau$]")
-    ax.set_ylabel(r"local shear stress $|\sigma_{xy}|$ [$\sigma_y$]")
     ax.legend(fontsize="small")
     return ax
 
