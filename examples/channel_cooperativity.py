@@ -57,7 +57,8 @@ def runs(args, table, cl):
                 todo.append((width, s, path))
     if todo:
         done = run_points(base, [{"lattice": {"ly": w}, "loading": {"wall_stress": s}}
-                                 for w, s, _ in todo], 1, client=cl, desc="channels")
+                                 for w, s, _ in todo], 1, client=cl, desc="channels",
+                          folder=folder / "runs")  # (resumes after a kill)
         for (w, s, path), ds in zip(todo, done, strict=True):
             write_dataset(ds, path)
             out[(w, s)] = ds
@@ -78,7 +79,7 @@ def runs(args, table, cl):
         rates = (list(fc_cfg.flowcurve.rates) + [3.0] if not args.quick
                  else [3e-3, 1e-2, 0.1, 1.0])
         curves[conv] = run_flow_curve(fc_cfg, rates=rates, seeds=seeds, client=cl,
-                                      progress=False)
+                                      progress=False, folder=folder / f"{name}-runs")
         write_dataset(curves[conv], fc_path)
     return out, curves["auto"], curves[True]
 

@@ -48,6 +48,9 @@ def test_cli_examples(tmp_path):
              "channel": ["--set", "lattice.lx=24", "--set", "run.t_end=30", "--set",
                          "channel.transient=10", "--no-progress"],
              "response": ["--lx", "24"]}
+    (tmp_path / "sweep.toml").write_text(  # a tiny sweep for the sweep lines
+        '[base]\nlattice = { lx = 12, ly = 12 }\nrun = { t_end = 20.0 }\n'
+        '[axes]\n"loading.shear_rate" = [0.05, 0.1]\n[sweep]\nseeds = 2\n')
     for line in lines:
         words = line.split(">")[0].split()
         assert words[0] == "epmflow"
@@ -57,6 +60,8 @@ def test_cli_examples(tmp_path):
             args = [a.replace("lattice.lx=64", "lattice.lx=16") for a in args]
         if cmd == "resume":
             args = ["shear.ckpt.nc", "--t-end", "80"]
+        if args[:1] == ["run"] and cmd == "sweep":
+            args = [*args, "--no-progress"]
         full = [sys.executable, "-m", "epmflow.cli", cmd, *args, *small.get(cmd, [])]
         if cmd == "config":
             res = subprocess.run(full, cwd=tmp_path, capture_output=True, text=True,
@@ -67,5 +72,6 @@ def test_cli_examples(tmp_path):
                                  timeout=300)
         assert res.returncode == 0, (line, res.stderr)
     for name in ("shear.toml", "shear.nc", "shear.ckpt.nc", "flowcurve.nc", "flowcurve.png",
-                 "channel.nc", "event.nc", "fluidity.nc", "fluidity.png"):
+                 "channel.nc", "event.nc", "fluidity.nc", "fluidity.png", "sweep/status.json",
+                 "all.nc", "all-mean.nc"):
         assert (tmp_path / name).exists(), name

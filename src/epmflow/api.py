@@ -66,7 +66,8 @@ def run_dataset(sim: Simulation, recorders: list, outcome: RunOutcome | None = N
     return ds
 
 
-def _execute(sim: Simulation, trackers: list, output, checkpoint, t_end=None) -> xr.Dataset:
+def _execute(sim: Simulation, trackers: list, output, checkpoint, t_end=None,
+             checkpoint_at_end: bool = True) -> xr.Dataset:
     recs = [t for t in trackers if hasattr(t, "to_dataset")]
     if checkpoint is not None:
         def collect():
@@ -74,7 +75,9 @@ def _execute(sim: Simulation, trackers: list, output, checkpoint, t_end=None) ->
             return run_dataset(sim, recs), state
 
         trackers = trackers + [Checkpointer(checkpoint, collect,
-                                            sim.config.run.checkpoint_interval)]
+                                            sim.config.run.checkpoint_interval,
+                                            sim.config.run.checkpoint_min_seconds,
+                                            checkpoint_at_end)]
     outcome = run(sim, trackers, t_end=t_end)
     sim.sync_host()
     ds = run_dataset(sim, recs, outcome)
@@ -85,7 +88,7 @@ def _execute(sim: Simulation, trackers: list, output, checkpoint, t_end=None) ->
 
 def simulate(config: Config | None = None, output: str | Path | None = None,
              checkpoint: str | Path | None = None, progress: bool | None = None,
-             ) -> xr.Dataset:
+             checkpoint_at_end: bool = True) -> xr.Dataset:
     """Run one simulation and return its Dataset.
 
     Parameters
@@ -99,16 +102,20 @@ def simulate(config: Config | None = None, output: str | Path | None = None,
         ``resume`` continues from it.
     progress
         Show a progress bar (default: ``run.progress``).
+    checkpoint_at_end
+        ``False``: no checkpoint when the run reaches its end (only periodic ones and one
+        when it is stopped before).
     """
     config = config or default_config()
     sim = Simulation(config)
     trackers = build_trackers(sim, progress)
-    return _execute(sim, trackers, output, checkpoint)
+    return _execute(sim, trackers, output, checkpoint, checkpoint_at_end=checkpoint_at_end)
 
 
 def resume(checkpoint: str | Path, output: str | Path | None = None,
            t_end: float | None = None, progress: bool | None = None,
-           new_checkpoint: str | Path | None = None) -> xr.Dataset:
+           new_checkpoint: str | Path | None = None,
+           checkpoint_at_end: bool = True) -> xr.Dataset:
     """Continue a run from its checkpoint (to ``t_end``, default the configured one).
 
     The returned Dataset holds the whole run: what was recorded before the checkpoint and
@@ -123,4 +130,5 @@ def resume(checkpoint: str | Path, output: str | Path | None = None,
     recs = [t for t in trackers if hasattr(t, "to_dataset")]
     for i, r in enumerate(recs):  # (recorders without state may be newer than the file)
         r.set_state(ck.tracker_state.get(f"recorder_{i}", {}), ck.data)
-    return _execute(sim, trackers, output, new_checkpoint or checkpoint, t_end)
+    return _execute(sim, trackers, output, new_checkpoint or checkpoint, t_end,
+                    checkpoint_at_end)

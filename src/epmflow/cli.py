@@ -171,6 +171,18 @@ def _parse_rates(text: str | None) -> list[float] | None:
     return rates
 
 
+def _flow_curve(cfg, rates, seeds, workers, progress, runs):
+    from .analysis.flowcurve import run_flow_curve
+
+    if workers > 1:
+        from .sweep import local_client
+
+        with local_client(workers) as client:
+            return run_flow_curve(cfg, rates, seeds, client=client, progress=progress,
+                                  folder=runs)
+    return run_flow_curve(cfg, rates, seeds, progress=progress, folder=runs)
+
+
 @app.command()
 def flowcurve(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None,
               rates: Annotated[str | None, typer.Option(
@@ -182,22 +194,24 @@ def flowcurve(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = No
               workers: Annotated[int, typer.Option(
                   help="Dask worker processes (1: run here, one after the other).",
                   min=1)] = 1,
+              runs: Annotated[Path | None, typer.Option(
+                  help="Keep each run's file in this folder (the sweep machinery): a second "
+                       "call reuses finished runs and resumes interrupted ones.",
+                  show_default=False)] = None,
               progress: ProgressOpt = True) -> None:
     """Steady-state flow curve at imposed shear rates, with the Herschel-Bulkley fit."""
-    from .analysis.flowcurve import run_flow_curve
     from .io import write_dataset
+    from .sweep import SweepInterrupted
 
     cfg = _load(config, set_)
     rate_list = _parse_rates(rates)
     output = output or _default_output(config, "-flowcurve.nc")
     t0 = time.perf_counter()
-    if workers > 1:
-        from .sweep import local_client
-
-        with local_client(workers) as client:
-            ds = run_flow_curve(cfg, rate_list, seeds, client=client, progress=progress)
-    else:
-        ds = run_flow_curve(cfg, rate_list, seeds, progress=progress)
+    try:
+        ds = _flow_curve(cfg, rate_list, seeds, workers, progress, runs)
+    except SweepInterrupted as err:
+        typer.echo(f"{err} (--runs {runs})", err=True)
+        raise typer.Exit(128 + int(err.signum)) from None
     write_dataset(ds, output)
     typer.echo(f"{'shear_rate':>12} {'stress':>10} {'sem':>9} {'plastic':>9} steady")
     for i in range(ds.sizes["shear_rate"]):
@@ -368,6 +382,102 @@ def analyze(mode: Annotated[str, typer.Argument(
     png = output.with_suffix(".png")
     ax.figure.savefig(png, dpi=110)
     typer.echo(f"wrote {output} and {png}")
+
+
+sweep_app = typer.Typer(no_args_is_help=True, help="Parameter sweeps that resume: run, "
+                                                    "status, collect (docs/sweeps.md).")
+app.add_typer(sweep_app, name="sweep")
+SweepArg = Annotated[Path, typer.Argument(help="Sweep TOML file: [base], [axes], [sweep].")]
+
+
+def _load_sweep(path: Path):
+    from .config import ConfigError
+    from .sweep import load_sweep
+
+    try:
+        return load_sweep(path)
+    except ConfigError as err:
+        _fail(str(err))
+
+
+@sweep_app.command("run")
+def sweep_run(spec: SweepArg,
+              workers: Annotated[int | None, typer.Option(
+                  help="Local Dask worker processes (default: one per core; 1: run here, "
+                       "one after the other).", min=1, show_default=False)] = None,
+              scheduler: Annotated[str | None, typer.Option(
+                  help="Address of a running Dask scheduler, e.g. tcp://host:8786.",
+                  show_default=False)] = None,
+              overwrite: Annotated[bool, typer.Option(
+                  help="Redo runs whose file exists.")] = False,
+              progress: ProgressOpt = True) -> None:
+    """Run every unfinished run of a sweep (finished ones are kept, interrupted ones resume).
+
+    Exit status: 0 all runs done; 1 some failed (see the folder's *.error.txt); 2 bad input;
+    130 / 143 / 138 stopped by SIGINT / SIGTERM / SIGUSR1 (run it again to continue)."""
+    from .config import ConfigError
+    from .sweep import SweepInterrupted, run_sweep
+
+    sweep = _load_sweep(spec)
+    if workers is not None and scheduler is not None:
+        _fail("--workers and --scheduler: choose one")
+    typer.echo(f"sweep {spec}: {sweep.describe()}; folder {sweep.folder}")
+    t0 = time.perf_counter()
+    try:
+        res = run_sweep(sweep, workers=workers, scheduler=scheduler, progress=progress,
+                        overwrite=overwrite)
+    except ConfigError as err:
+        _fail(str(err))
+    except SweepInterrupted as err:
+        typer.echo(str(err), err=True)
+        raise typer.Exit(128 + int(err.signum)) from None
+    typer.echo(f"{len(res.done)} run(s) done ({len(res.resumed)} resumed from a checkpoint), "
+               f"{len(res.skipped)} already finished, {len(res.failed)} failed, in "
+               f"{time.perf_counter() - t0:.1f} s")
+    if res.failed:
+        for name, err in res.failed.items():
+            typer.echo(f"failed: {name}: {err}", err=True)
+        raise typer.Exit(1)
+
+
+@sweep_app.command("status")
+def sweep_status_cmd(spec: SweepArg) -> None:
+    """Counts of done, running, failed and pending runs (and the failures' errors)."""
+    from .sweep import sweep_status
+
+    sweep = _load_sweep(spec)
+    st = sweep_status(sweep)
+    c = st["counts"]
+    typer.echo(f"{sweep.folder}: {len(sweep.runs)} runs: {c['done']} done, {c['running']} "
+               f"running, {c['failed']} failed, {c['pending']} pending "
+               f"({st['resumable']} with a checkpoint)")
+    for name, state in st["runs"].items():
+        if state == "failed":
+            typer.echo(f"failed: {name}: {st['errors'].get(name)}")
+
+
+@sweep_app.command("collect")
+def sweep_collect(spec: SweepArg, output: OutOpt = None,
+                  mean: Annotated[bool, typer.Option(
+                      "--mean", help="Also write the mean and standard error over seeds "
+                                     "(OUTPUT with -mean.nc).")] = False) -> None:
+    """All finished runs as one netCDF file with the sweep's axes and seed as dimensions."""
+    from .io import write_dataset
+    from .sweep import collect_sweep, seed_mean
+
+    sweep = _load_sweep(spec)
+    output = output or Path(f"{spec.stem}-all.nc")
+    try:
+        ds = collect_sweep(sweep)
+    except ValueError as err:
+        _fail(str(err))
+    write_dataset(ds, output)
+    typer.echo(f"wrote {output}: {ds.attrs['runs_collected']} of {ds.attrs['runs_total']} "
+               f"runs; missing: {ds.attrs['missing_runs']}")
+    if mean:
+        path = output.with_name(output.stem + "-mean.nc")
+        write_dataset(seed_mean(ds), path)
+        typer.echo(f"wrote {path}")
 
 
 @app.command("config")

@@ -124,6 +124,10 @@ class RunConfig(_Table):
     snapshots: bool = Field(True, description="store the fields at every sample time")
     checkpoint_interval: float | None = Field(None, gt=0,
                                               description="simulated time between checkpoints")
+    checkpoint_min_seconds: float = Field(0.0, ge=0, description="skip a periodic checkpoint "
+                                                                "when the last one is more "
+                                                                "recent than this (wall "
+                                                                "seconds; 0: never skip)")
     progress: bool = Field(True, description="show a progress bar")
     fft_backend: Literal["auto", "pyfftw", "scipy"] = Field("auto", description="FFT library")
     fft_threads: int = Field(0, ge=0, le=64, description="FFT threads (0: by lattice size)")

@@ -296,6 +296,21 @@ class RunOutcome:
         return self.stop_reason == "interrupted"
 
 
+STOP = threading.Event()
+"""Set (from any thread: :func:`request_stop`) to stop every run of this process at its next
+chunk boundary, as Ctrl-C does: checkpoint and data written, reason ``"interrupted"``. A
+sweep sets it on its Dask workers when it is stopped, so that their runs checkpoint."""
+
+
+def request_stop() -> None:
+    """Stop every run in this process at its next chunk boundary (see :data:`STOP`)."""
+    STOP.set()
+
+
+def clear_stop() -> None:
+    STOP.clear()
+
+
 class _SigintFlag:
     """Turns SIGINT into ``sim.interrupted = True`` for the duration of a run (main thread)."""
 
@@ -358,7 +373,7 @@ def run(sim: Simulation, trackers=(), t_end: float | None = None,
                         due[id(tr)] = tr.next_step(sim.state.step)
                     elif getattr(tr, "every_chunk", False):
                         tr.handle(sim)
-                if sim.interrupted:
+                if sim.interrupted or STOP.is_set():
                     reason = "interrupted"
                     break
                 if wall_time is not None and _time.perf_counter() - start_wall >= wall_time:

@@ -11,6 +11,7 @@ grid as an uninterrupted one.
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
@@ -203,15 +204,26 @@ class Checkpointer(Tracker):
     collect
         Callable returning ``(data, tracker_state)``: the data recorded so far and the
         recorders' partial state.
+    at_end
+        Also write one when the run reaches its end (``False``: only when it is stopped
+        before, by Ctrl-C or its wall time; a sweep's finished runs need none).
+    min_seconds
+        Skip a periodic checkpoint when the last one (or the start) is more recent than
+        this many wall seconds, so that short runs do not spend their time writing.
     """
 
-    def __init__(self, path: str | Path, collect, interval: float | None = None):
+    def __init__(self, path: str | Path, collect, interval: float | None = None,
+                 min_seconds: float = 0.0, at_end: bool = True):
         self.path = Path(path)
         self.collect = collect
         self.interval = interval
+        self.min_seconds = float(min_seconds)
+        self.at_end = at_end
+        self._last = time.monotonic()
 
     def handle(self, sim) -> None:
-        self.write(sim)
+        if time.monotonic() - self._last >= self.min_seconds:
+            self.write(sim)
 
     def write(self, sim) -> None:
         from .io import save_checkpoint
@@ -219,7 +231,9 @@ class Checkpointer(Tracker):
         sim.sync_host()
         data, state = self.collect()
         save_checkpoint(self.path, sim, data, state)
+        self._last = time.monotonic()
 
     def finalize(self, sim, outcome) -> None:
-        if outcome.stop_reason != "error":
+        unfinished = outcome.stop_reason in ("interrupted", "wall_time")
+        if outcome.stop_reason != "error" and (self.at_end or unfinished):
             self.write(sim)

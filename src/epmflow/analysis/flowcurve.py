@@ -31,6 +31,7 @@ returned with the fit.
 from __future__ import annotations
 
 import math
+import tomllib
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -215,10 +216,13 @@ def flow_curve_configs(config: Config, rates: Sequence[float], seeds: int) -> li
 def _run_point(cfg: Config) -> dict:
     from ..api import simulate
 
-    ds = simulate(cfg, progress=False)
-    out = steady_state_stats(ds, cfg.flowcurve.strain_transient)
-    out["rate"] = cfg.loading.shear_rate
-    out["seed"] = cfg.run.seed
+    return _point_stats(simulate(cfg, progress=False), cfg.flowcurve.strain_transient)
+
+
+def _point_stats(ds: xr.Dataset, strain_transient: float) -> dict:
+    out = steady_state_stats(ds, strain_transient)
+    out["rate"] = float(tomllib.loads(ds.attrs["config_toml"])["loading"]["shear_rate"])
+    out["seed"] = int(ds.attrs["seed"])
     out["wall_seconds"] = float(ds.attrs["wall_seconds"])
     return out
 
@@ -299,7 +303,8 @@ def flow_curve_dataset(config: Config, rates: Sequence[float], seeds: int,
 
 
 def run_flow_curve(config: Config | None = None, rates: Sequence[float] | None = None,
-                   seeds: int | None = None, client=None, progress: bool = True) -> xr.Dataset:
+                   seeds: int | None = None, client=None, progress: bool = True,
+                   folder=None) -> xr.Dataset:
     """Run the flow-curve protocol and return its Dataset (dim ``shear_rate``).
 
     Parameters
@@ -311,13 +316,23 @@ def run_flow_curve(config: Config | None = None, rates: Sequence[float] | None =
     client
         A ``dask.distributed.Client`` to run the points in parallel (see :mod:`epmflow.sweep`);
         ``None`` runs them one after the other in this process.
+    folder
+        Keep each run's file (and checkpoint) there, through the sweep machinery: calling
+        again with the same folder reuses the finished runs and resumes the others.
     """
-    from ..sweep import map_runs
+    import functools
+
+    from ..sweep import run_points
 
     config = config or default_config()
     rates = list(config.flowcurve.rates if rates is None else rates)
     seeds = int(config.flowcurve.seeds if seeds is None else seeds)
-    configs = flow_curve_configs(config, rates, seeds)
-    points = map_runs(_run_point, configs, client=client, progress=progress,
-                      desc="flow curve")
-    return flow_curve_dataset(config, rates, seeds, points)
+    configs = flow_curve_configs(config, rates, 1)
+    fields = {"loading": ("protocol", "shear_rate"), "run": ("t_end", "record_interval")}
+    points = [{t: {f: getattr(getattr(c, t), f) for f in names} for t, names in fields.items()}
+              for c in configs]
+    base = configs[0].replace(run={"seed": config.run.seed})
+    reduce = functools.partial(_point_stats, strain_transient=config.flowcurve.strain_transient)
+    stats = run_points(base, points, seeds, client=client, progress=progress,
+                       desc="flow curve", folder=folder, reduce=reduce)
+    return flow_curve_dataset(config, rates, seeds, stats)
