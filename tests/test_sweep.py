@@ -303,3 +303,34 @@ def test_kept_checkpoints_hold_the_final_state_and_resume_extends_the_run(tmp_pa
                             new_checkpoint=tmp_path / "c2.nc")
     ref = epmflow.simulate(run.config.replace(run={"t_end": 20.0}), progress=False)
     assert np.array_equal(longer.mean_stress_xy.values, ref.mean_stress_xy.values)
+
+
+def test_a_worker_that_dies_costs_its_run_at_most_a_checkpoint_interval(tmp_path):
+    """SIGKILL to the worker process of a running run: Dask reruns the task on a new
+    worker, which resumes from the run's last checkpoint; the result is the uninterrupted
+    run's."""
+    import threading
+
+    from epmflow.sweep import local_client
+
+    sweep = make_sweep(small(1000.0, record_interval=10.0), {"loading.shear_rate": [0.02]},
+                       tmp_path / "runs", checkpoint_interval=100.0, checkpoint_min_seconds=0)
+    run = sweep.runs[0]
+    with local_client(2) as client:
+        box = {}
+        thread = threading.Thread(target=lambda: box.update(
+            res=run_sweep(sweep, client=client, progress=False)))
+        thread.start()
+        deadline = time.time() + 120
+        while not run.checkpoint.exists() and time.time() < deadline:
+            time.sleep(0.02)
+        assert run.checkpoint.exists()
+        pids = client.run(os.getpid)
+        busy = [w for w, tasks in client.processing().items() if tasks]
+        os.kill(pids[busy[0]], signal.SIGKILL)
+        thread.join(timeout=300)
+    res = box["res"]
+    assert res.done == [run.name] and res.resumed[run.name] > 0
+    ds = open_dataset(run.output)
+    one = epmflow.simulate(run.config, progress=False)
+    assert np.array_equal(ds.mean_stress_xy.values, one.mean_stress_xy.values)
