@@ -172,6 +172,46 @@ def test_ctrl_c_writes_data_and_checkpoint_then_resume_equals_straight_run(tmp_p
     assert Path(tmp_path / "resumed.nc").exists()
 
 
+@pytest.mark.parametrize(("signum", "code"), [(signal.SIGTERM, 143), (signal.SIGUSR1, 138)])
+def test_batch_signals_write_data_and_checkpoint_and_exit_128_plus_the_signal(tmp_path, signum,
+                                                                                code):
+    """SIGTERM (a batch time limit) and SIGUSR1 (sent ahead of it) stop a run as Ctrl-C does:
+    the data so far, a checkpoint that resumes, and an exit status that is not a finished
+    run's."""
+    out = tmp_path / "long.nc"
+    args = [*EPMFLOW, "run", "-o", str(out), "--set", "lattice.lx=16", "--set",
+            "lattice.ly=16", "--set", "run.t_end=1e7", "--set", "run.record_interval=5",
+            "--set", "run.snapshots=false", "--set", "run.checkpoint_interval=20",
+            "--no-progress"]
+    proc = subprocess.Popen(args, cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    ckpt = tmp_path / "long.ckpt.nc"
+    deadline = time.time() + 120
+    while not ckpt.exists() and time.time() < deadline:  # started, and stepping
+        time.sleep(0.05)
+    proc.send_signal(signum)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == code, stderr
+    name = signal.Signals(signum).name
+    assert f"interrupted ({name})" in stderr and "epmflow resume" in stderr
+    ds = open_dataset(out)
+    assert ds.attrs["stop_reason"] == "interrupted" and ds.attrs["stop_signal"] == name
+    step = open_dataset(ckpt).attrs["checkpoint_step"]
+    assert step == ds.attrs["steps_total"] > 0
+
+
+def test_a_wall_time_stop_exits_75_and_resumes(tmp_path):
+    out = tmp_path / "w.nc"
+    res = runner.invoke(app, ["run", "-o", str(out), "--set", "lattice.lx=16", "--set",
+                              "lattice.ly=16", "--set", "run.t_end=1e7", "--set",
+                              "run.wall_time=1.0", "--set", "run.snapshots=false",
+                              "--no-progress"])
+    assert res.exit_code == 75, res.output
+    assert "stopped by run.wall_time" in res.output
+    assert open_dataset(out).attrs["stop_reason"] == "wall_time"
+    assert (tmp_path / "w.ckpt.nc").exists()
+
+
 def test_analyze_channel_runs_against_a_flow_curve(tmp_path):
     """epmflow analyze bulk | fluidity | babel read saved runs and a flow curve, write a
     Dataset and its figure; bad input is a one-line error with status 2, nothing written."""

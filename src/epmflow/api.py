@@ -58,6 +58,10 @@ def run_dataset(sim: Simulation, recorders: list, outcome: RunOutcome | None = N
     for hook in sim.hooks:
         extra.update(hook.attrs())
     if outcome is not None:
+        if outcome.signal is not None:
+            import signal
+
+            extra["stop_signal"] = signal.Signals(outcome.signal).name
         extra.update(stop_reason=outcome.stop_reason, wall_seconds=outcome.wall_seconds,
                      steps_this_call=outcome.steps)
     ds.attrs.update(standard_attrs(sim.config, "run", **extra))

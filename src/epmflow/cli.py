@@ -2,17 +2,23 @@
 
 Bad input (an invalid configuration, an unknown option value) prints one line
 ``error: <field>: <what is wrong>`` and exits with status 2 before any file is written.
-Ctrl-C during a run writes the checkpoint and the data recorded so far, then exits with 130.
+Ctrl-C during a run writes the checkpoint and the data recorded so far, then exits with 130;
+SIGTERM (a batch system's time limit) and SIGUSR1 do the same and exit with 143 and 138
+(128 + the signal); a stop at ``run.wall_time`` exits with 75 (EX_TEMPFAIL: run
+``epmflow resume`` to continue). A finished run exits with 0.
 """
 
 from __future__ import annotations
 
+import signal
 import sys
 import time
 from pathlib import Path
 from typing import Annotated
 
 import typer
+
+EXIT_WALL_TIME = 75  # EX_TEMPFAIL: stopped by run.wall_time, resumable
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Elastoplastic lattice model of soft amorphous solids "
@@ -82,9 +88,16 @@ def _run_and_report(fn, output: Path, checkpoint: Path) -> None:
     wall = time.perf_counter() - t0
     typer.echo(_summary(ds, wall))
     typer.echo(f"wrote {output} (checkpoint {checkpoint})")
-    if ds.attrs.get("stop_reason") == "interrupted":
-        typer.echo(f"interrupted: continue with `epmflow resume {checkpoint}`", err=True)
-        raise typer.Exit(130)
+    reason = ds.attrs.get("stop_reason")
+    if reason == "interrupted":
+        name = ds.attrs.get("stop_signal", "SIGINT")
+        typer.echo(f"interrupted ({name}): continue with `epmflow resume {checkpoint}`",
+                   err=True)
+        raise typer.Exit(128 + int(getattr(signal, name, signal.SIGINT)))
+    if reason == "wall_time":
+        typer.echo(f"stopped by run.wall_time: continue with `epmflow resume {checkpoint}`",
+                   err=True)
+        raise typer.Exit(EXIT_WALL_TIME)
 
 
 @app.command()

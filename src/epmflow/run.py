@@ -290,6 +290,7 @@ class RunOutcome:
     stop_reason: str
     steps: int
     wall_seconds: float
+    signal: int | None = None  # the signal that interrupted it (SIGINT, SIGTERM, SIGUSR1)
 
     @property
     def interrupted(self) -> bool:
@@ -311,23 +312,33 @@ def clear_stop() -> None:
     STOP.clear()
 
 
+STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGUSR1")
+                     if hasattr(signal, n))
+"""Signals that stop a run cleanly (checkpoint and data written): Ctrl-C, the batch system's
+SIGTERM at the time limit, and SIGUSR1, which some schedulers send ahead of it."""
+
+
 class _SigintFlag:
-    """Turns SIGINT into ``sim.interrupted = True`` for the duration of a run (main thread)."""
+    """Turns the :data:`STOP_SIGNALS` into ``sim.interrupted = True`` for the duration of a
+    run (main thread only; elsewhere :func:`request_stop` does it)."""
 
     def __init__(self, sim: Simulation):
         self.sim = sim
-        self.previous = None
+        self.previous: dict = {}
+        self.signum: int | None = None
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
             def handler(signum, frame):
                 self.sim.interrupted = True
-            self.previous = signal.signal(signal.SIGINT, handler)
+                self.signum = self.signum or signum
+            for s in STOP_SIGNALS:
+                self.previous[s] = signal.signal(s, handler)
         return self
 
     def __exit__(self, *exc):
-        if self.previous is not None:
-            signal.signal(signal.SIGINT, self.previous)
+        for s, h in self.previous.items():
+            signal.signal(s, h)
         return False
 
 
@@ -337,8 +348,9 @@ def run(sim: Simulation, trackers=(), t_end: float | None = None,
 
     Stop conditions (each optional; defaults from ``sim.config.run``): ``t_end`` (simulated
     time), ``max_steps`` (steps taken *in this call*), ``wall_time`` (seconds in this call).
-    SIGINT (Ctrl-C) stops the loop at the next step boundary with reason ``"interrupted"``;
-    trackers are finalised in every case, so checkpoints and data are written.
+    SIGINT (Ctrl-C), SIGTERM and SIGUSR1 stop the loop at the next step boundary with reason
+    ``"interrupted"`` (``outcome.signal`` says which); trackers are finalised in every case,
+    so checkpoints and data are written.
     """
     cfg = sim.config.run
     t_end = cfg.t_end if t_end is None else t_end
@@ -354,7 +366,7 @@ def run(sim: Simulation, trackers=(), t_end: float | None = None,
     due = {id(tr): tr.next_step(sim.state.step) for tr in trackers}
     reason = "t_end" if max_steps is None or end_step < start_step + max_steps else "max_steps"
     chunk = 64
-    with _SigintFlag(sim):
+    with _SigintFlag(sim) as flag:
         try:
             while sim.state.step < end_step:
                 target = min([end_step] + [d for d in due.values() if d is not None])
@@ -382,7 +394,8 @@ def run(sim: Simulation, trackers=(), t_end: float | None = None,
         finally:
             outcome = RunOutcome(reason if sim.state.step >= end_step or reason != "t_end"
                                  else "error", sim.state.step - start_step,
-                                 _time.perf_counter() - start_wall)
+                                 _time.perf_counter() - start_wall,
+                                 flag.signum if reason == "interrupted" else None)
             for tr in trackers:
                 tr.finalize(sim, outcome)
     return outcome

@@ -94,6 +94,7 @@ def execute_run(run: RunSpec, reduce: Callable | None = None,
                       checkpoint_at_end=keep_checkpoint)
     reason = ds.attrs.get("stop_reason")
     summary = {"name": run.name, "status": reason if reason in _UNFINISHED else "done",
+               "signal": ds.attrs.get("stop_signal"),
                "resumed_from_step": resumed_from, "steps": int(ds.attrs["steps_total"]),
                "wall_seconds": time.perf_counter() - t0, "value": None}
     if summary["status"] != "done":
@@ -397,7 +398,7 @@ def run_sweep(sweep: Sweep, client=None, workers: int | None = None,
                 submit(run)
             status.write()
             try:
-                _drive(sweep, ex, submit, by_key, attempts, status, result, bar)
+                _drive(sweep, ex, submit, by_key, attempts, status, result, bar, seen)
             except KeyboardInterrupt:
                 try:
                     ex.stop()
@@ -420,12 +421,14 @@ def run_sweep(sweep: Sweep, client=None, workers: int | None = None,
     return result
 
 
-def _drive(sweep, ex, submit, by_key, attempts, status, result, bar) -> None:
+def _drive(sweep, ex, submit, by_key, attempts, status, result, bar, seen) -> None:
     """Collect results as they come; resubmit failed runs within their retries."""
     for key, out, err, tb in ex.results():
         run = by_key.pop(key)
         if err is None and out["status"] == "interrupted":
             status.set(run.name, state="pending")
+            if out.get("signal"):
+                seen.append(int(getattr(signal, out["signal"])))
             raise KeyboardInterrupt
         if err is None and out["status"] == "wall_time":  # its budget: resumable, not failed
             status.set(run.name, state="pending", error="stopped by run.wall_time")
