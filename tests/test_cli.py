@@ -212,6 +212,41 @@ def test_a_wall_time_stop_exits_75_and_resumes(tmp_path):
     assert (tmp_path / "w.ckpt.nc").exists()
 
 
+def test_output_paths_are_checked_before_any_compute(tmp_path):
+    """A path that cannot be written is a one-line error with status 2 before the first
+    step (the run would take 1e7 tau), and nothing is written; resuming a checkpoint named
+    like an output does not write over it."""
+    (tmp_path / "afile").write_text("x")
+    (tmp_path / "adir").mkdir()
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[lattice]\nlx = 16\nly = 16\n[run]\nt_end = 1e7\n")
+    cases = [(["-o", str(tmp_path / "afile" / "out.nc")], "is not a directory"),
+             (["-o", str(tmp_path / "adir")], "output " + str(tmp_path / "adir") +
+              ": is a directory"),
+             (["-o", str(cfg)], "would overwrite the input"),
+             (["-o", str(tmp_path / "o.nc"), "--checkpoint", str(tmp_path / "o.nc")],
+              "is also the checkpoint"),
+             (["-o", str(tmp_path / "o.nc"), "--checkpoint",
+               str(tmp_path / "afile" / "c.nc")], "checkpoint")]
+    for args, message in cases:
+        t0 = time.perf_counter()
+        res = runner.invoke(app, ["run", str(cfg), *args, "--no-progress"])
+        assert res.exit_code == 2 and message in res.output, (args, res.output)
+        assert time.perf_counter() - t0 < 30 and res.output.count("\n") == 1
+    assert cfg.read_text().startswith("[lattice]") and not (tmp_path / "o.nc").exists()
+    res = runner.invoke(app, ["flowcurve", "-o", str(tmp_path / "adir")])
+    assert res.exit_code == 2 and "is a directory" in res.output
+    state = tmp_path / "state.nc"
+    res = runner.invoke(app, ["run", "-o", str(tmp_path / "a.nc"), "--checkpoint", str(state),
+                              "--set", "lattice.lx=16", "--set", "lattice.ly=16", "--set",
+                              "run.t_end=20", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["resume", str(state), "--t-end", "40", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert open_dataset(state).attrs["checkpoint"] == 1  # still the checkpoint
+    assert open_dataset(tmp_path / "state-resumed.nc").attrs["time_final"] == 40.0
+
+
 def test_analyze_channel_runs_against_a_flow_curve(tmp_path):
     """epmflow analyze bulk | fluidity | babel read saved runs and a flow curve, write a
     Dataset and its figure; bad input is a one-line error with status 2, nothing written."""

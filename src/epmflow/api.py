@@ -15,7 +15,7 @@ from typing import Any
 import xarray as xr
 
 from .config import Config, default_config
-from .io import load_checkpoint, standard_attrs, write_dataset
+from .io import check_output_paths, load_checkpoint, standard_attrs, write_dataset
 from .run import RunOutcome, Simulation, run
 from .trackers import Checkpointer, ProgressBar, Recorder
 
@@ -72,6 +72,7 @@ def run_dataset(sim: Simulation, recorders: list, outcome: RunOutcome | None = N
 
 def _execute(sim: Simulation, trackers: list, output, checkpoint, t_end=None,
              checkpoint_at_end: bool = True) -> xr.Dataset:
+    check_output_paths(output, checkpoint)  # before the first step
     recs = [t for t in trackers if hasattr(t, "to_dataset")]
     if checkpoint is not None:
         def collect():

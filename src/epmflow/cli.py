@@ -82,7 +82,13 @@ def _summary(ds, wall: float) -> str:
     return "\n".join(lines)
 
 
-def _run_and_report(fn, output: Path, checkpoint: Path) -> None:
+def _run_and_report(fn, output: Path, checkpoint: Path, inputs=()) -> None:
+    from .io import OutputPathError, check_output_paths
+
+    try:
+        check_output_paths(output, checkpoint, inputs)
+    except OutputPathError as err:
+        _fail(str(err))
     t0 = time.perf_counter()
     ds = fn(output)
     wall = time.perf_counter() - t0
@@ -114,7 +120,7 @@ def run(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None,
     output = output or _default_output(config, ".nc")
     checkpoint = checkpoint or output.with_suffix(".ckpt.nc")
     _run_and_report(lambda output: simulate(cfg, output=output, checkpoint=checkpoint,
-                                            progress=progress), output, checkpoint)
+                                            progress=progress), output, checkpoint, [config])
 
 
 @app.command()
@@ -146,7 +152,7 @@ def channel(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None
     output = output or _default_output(config, "-channel.nc")
     checkpoint = checkpoint or output.with_suffix(".ckpt.nc")
     _run_and_report(lambda output: simulate(cfg, output=output, checkpoint=checkpoint,
-                                            progress=progress), output, checkpoint)
+                                            progress=progress), output, checkpoint, [config])
 
 
 @app.command()
@@ -165,9 +171,12 @@ def resume(checkpoint: Annotated[Path, typer.Argument(help="Checkpoint written b
         _fail(f"--t-end: must be > 0 (got {t_end})")
     name = checkpoint.name.removesuffix(".ckpt.nc").removesuffix(".nc")
     output = output or checkpoint.with_name(f"{name}.nc")
+    if output.resolve() == checkpoint.resolve():  # (a checkpoint named like an output)
+        output = checkpoint.with_name(f"{name}-resumed.nc")
     try:
         _run_and_report(lambda output: resume_run(checkpoint, output=output, t_end=t_end,
-                                                  progress=progress), output, checkpoint)
+                                                  progress=progress), output, checkpoint,
+                        [checkpoint])
     except (ValueError, KeyError) as err:
         _fail(f"{checkpoint}: {err}")
 
@@ -219,6 +228,12 @@ def flowcurve(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = No
     cfg = _load(config, set_)
     rate_list = _parse_rates(rates)
     output = output or _default_output(config, "-flowcurve.nc")
+    from .io import OutputPathError, check_output_paths
+
+    try:
+        check_output_paths(output, None, [config])
+    except OutputPathError as err:
+        _fail(str(err))
     t0 = time.perf_counter()
     try:
         ds = _flow_curve(cfg, rate_list, seeds, workers, progress, runs)

@@ -83,6 +83,38 @@ def _check_metadata(ds: xr.Dataset) -> None:
             raise ValueError(f"variable {name!r} lacks {', '.join(missing)}")
 
 
+class OutputPathError(ValueError):
+    """An output path that cannot be written; the message is one line naming it."""
+
+
+def check_output_paths(output=None, checkpoint=None, inputs=()) -> None:
+    """Check, before any compute, that the output and checkpoint paths can be written: not a
+    directory, the nearest existing parent a writable directory, output and checkpoint not
+    the same file and neither one an input file (a configuration, the checkpoint resumed
+    from as the output). Raises :class:`OutputPathError`."""
+    paths = [(role, Path(p)) for role, p in (("output", output), ("checkpoint", checkpoint))
+             if p is not None]
+    for role, path in paths:
+        if path.is_dir():
+            raise OutputPathError(f"{role} {path}: is a directory")
+        parent = path.parent
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent
+        if not parent.is_dir():
+            raise OutputPathError(f"{role} {path}: {parent} is not a directory")
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise OutputPathError(f"{role} {path}: cannot write in {parent} (permission "
+                                  "denied or read-only file system)")
+        if path.exists() and not os.access(path, os.W_OK):
+            raise OutputPathError(f"{role} {path}: the file is not writable")
+    resolved = {role: path.resolve() for role, path in paths}
+    if len(resolved) == 2 and resolved["output"] == resolved["checkpoint"]:
+        raise OutputPathError(f"output {output}: is also the checkpoint; choose another -o")
+    for p in inputs:
+        if p is not None and resolved.get("output") == Path(p).resolve():
+            raise OutputPathError(f"output {output}: would overwrite the input {p}")
+
+
 def write_dataset(ds: xr.Dataset, path: str | Path) -> Path:
     """Write ``ds`` to netCDF (h5netcdf) atomically: temporary file, then rename."""
     _check_metadata(ds)
