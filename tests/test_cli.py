@@ -247,6 +247,34 @@ def test_output_paths_are_checked_before_any_compute(tmp_path):
     assert open_dataset(tmp_path / "state-resumed.nc").attrs["time_final"] == 40.0
 
 
+def test_runs_that_would_record_nothing_are_refused(tmp_path):
+    """t_end below dt (0 steps), below the sample interval (0 samples kept), or a resume to
+    a time before the checkpoint: a one-line error, exit 2, nothing written, the checkpoint
+    unchanged; a resume to the checkpoint's own time (a finished run) is allowed."""
+    small = ["--set", "lattice.lx=16", "--set", "lattice.ly=16", "--no-progress"]
+    for t_end, message in (("0.005", "nothing to run (below dt = 0.01)"),
+                           ("5", "no sample would be recorded (the sample interval is 10")):
+        out = tmp_path / f"e{t_end}.nc"
+        res = runner.invoke(app, ["run", "-o", str(out), "--set", f"run.t_end={t_end}",
+                                  *small])
+        assert res.exit_code == 2 and message in res.output, res.output
+        assert not out.exists() and not out.with_suffix(".ckpt.nc").exists()
+    out = tmp_path / "r.nc"
+    res = runner.invoke(app, ["run", "-o", str(out), "--set", "run.t_end=30", *small])
+    assert res.exit_code == 0, res.output
+    ck = tmp_path / "r.ckpt.nc"
+    before = ck.read_bytes()
+    res = runner.invoke(app, ["resume", str(ck), "--t-end", "20", "-o",
+                              str(tmp_path / "r2.nc"), "--no-progress"])
+    assert res.exit_code == 2 and "before the checkpoint's time 30" in res.output
+    assert ck.read_bytes() == before and not (tmp_path / "r2.nc").exists()
+    res = runner.invoke(app, ["resume", str(ck), "-o", str(tmp_path / "r3.nc"),
+                              "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert np.array_equal(open_dataset(tmp_path / "r3.nc").mean_stress_xy.values,
+                          open_dataset(out).mean_stress_xy.values)
+
+
 def test_analyze_channel_runs_against_a_flow_curve(tmp_path):
     """epmflow analyze bulk | fluidity | babel read saved runs and a flow curve, write a
     Dataset and its figure; bad input is a one-line error with status 2, nothing written."""

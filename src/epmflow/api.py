@@ -70,9 +70,34 @@ def run_dataset(sim: Simulation, recorders: list, outcome: RunOutcome | None = N
     return ds
 
 
+class EmptyRunError(ValueError):
+    """A run that would take no step or keep no sample; the message is one line."""
+
+
+def check_run_length(sim: Simulation, t_end: float) -> None:
+    """Refuse, before any compute, a run that would take no step (``t_end`` below one time
+    step), keep no sample (``t_end`` below one sample interval) or go back in time
+    (``resume --t-end`` before the checkpoint; a checkpoint already at ``t_end`` is allowed:
+    resuming it writes the finished run's output)."""
+    t_end = float(t_end)
+    if sim.state.step:
+        if t_end < sim.time - 0.5 * sim.dt:
+            raise EmptyRunError(f"run.t_end = {t_end:g}: before the checkpoint's time "
+                                f"{sim.time:g}; nothing to run")
+        return
+    if t_end < sim.dt * (1 - 1e-9):
+        raise EmptyRunError(f"run.t_end = {t_end:g}: nothing to run (below dt = {sim.dt:g})")
+    interval = sim.protocol.sample_interval()
+    if t_end < interval * (1 - 1e-9):
+        raise EmptyRunError(f"run.t_end = {t_end:g}: no sample would be recorded (the sample "
+                            f"interval is {interval:g}; lower run.record_interval or raise "
+                            "run.t_end)")
+
+
 def _execute(sim: Simulation, trackers: list, output, checkpoint, t_end=None,
              checkpoint_at_end: bool = True) -> xr.Dataset:
     check_output_paths(output, checkpoint)  # before the first step
+    check_run_length(sim, sim.config.run.t_end if t_end is None else t_end)
     recs = [t for t in trackers if hasattr(t, "to_dataset")]
     if checkpoint is not None:
         def collect():

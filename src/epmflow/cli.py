@@ -89,8 +89,13 @@ def _run_and_report(fn, output: Path, checkpoint: Path, inputs=()) -> None:
         check_output_paths(output, checkpoint, inputs)
     except OutputPathError as err:
         _fail(str(err))
+    from .api import EmptyRunError
+
     t0 = time.perf_counter()
-    ds = fn(output)
+    try:
+        ds = fn(output)
+    except EmptyRunError as err:  # (raised before the first step)
+        _fail(str(err))
     wall = time.perf_counter() - t0
     typer.echo(_summary(ds, wall))
     typer.echo(f"wrote {output} (checkpoint {checkpoint})")
