@@ -137,6 +137,22 @@ def write_dataset(ds: xr.Dataset, path: str | Path) -> Path:
     return path
 
 
+def dataset_config(attrs) -> Config:
+    """The configuration an epmflow file was made with, from its attributes (a Dataset's
+    ``attrs`` or the mapping of a file opened with h5netcdf)."""
+    import tomllib
+
+    return Config.model_validate(tomllib.loads(attrs["config_toml"]))
+
+
+def file_attrs(path: str | Path) -> dict[str, Any]:
+    """The global attributes of a netCDF file, without reading its variables."""
+    import h5netcdf
+
+    with h5netcdf.File(path, "r") as f:
+        return dict(f.attrs)
+
+
 def open_dataset(path: str | Path) -> xr.Dataset:
     """Open an epmflow netCDF file fully into memory (the file is closed afterwards)."""
     with xr.open_dataset(path, engine="h5netcdf") as ds:
@@ -227,7 +243,6 @@ def save_checkpoint(path: str | Path, sim, data: xr.Dataset,
 
 def load_checkpoint(path: str | Path) -> Checkpoint:
     """Read a checkpoint (also one written by epmflow 0.1)."""
-    import tomllib
 
     from .propagators.fft import import_wisdom
     from .run import Snapshot
@@ -235,7 +250,7 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     ds = open_dataset(path)
     if not ds.attrs.get("checkpoint"):
         raise ValueError(f"{path} is not an epmflow checkpoint")
-    config = Config.model_validate(tomllib.loads(ds.attrs["config_toml"]))
+    config = dataset_config(ds.attrs)
     import_wisdom(base64.b64decode(ds.attrs.get("fftw_wisdom", "")))
     state = State(
         stress=np.ascontiguousarray(ds["state_stress"].values),

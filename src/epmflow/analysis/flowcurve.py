@@ -31,7 +31,6 @@ returned with the fit.
 from __future__ import annotations
 
 import math
-import tomllib
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -220,8 +219,10 @@ def _run_point(cfg: Config) -> dict:
 
 
 def _point_stats(ds: xr.Dataset, strain_transient: float) -> dict:
+    from ..io import dataset_config
+
     out = steady_state_stats(ds, strain_transient)
-    out["rate"] = float(tomllib.loads(ds.attrs["config_toml"])["loading"]["shear_rate"])
+    out["rate"] = dataset_config(ds.attrs).loading.shear_rate
     out["seed"] = int(ds.attrs["seed"])
     out["wall_seconds"] = float(ds.attrs["wall_seconds"])
     return out

@@ -70,7 +70,16 @@ class Stepper:
     def __init__(self, sim: Simulation):
         self.sim = sim
         self.steps = 0
-        self.preempt: list[Stepper] = []
+        self.preempt = []
+
+    @property
+    def preempt(self) -> list[Stepper]:
+        return self._preempt
+
+    @preempt.setter
+    def preempt(self, steppers) -> None:
+        self._preempt = list(steppers)
+        self._wants = tuple(s.wants for s in self._preempt)  # bound once: asked every step
 
     # -- what the simulation asks ------------------------------------------------------
     @classmethod
@@ -90,8 +99,8 @@ class Stepper:
 
     def preempted(self, drive: Drive) -> bool:
         """Whether a stepper of higher priority wants the state."""
-        for other in self.preempt:
-            if other.wants(drive):
+        for wants in self._wants:
+            if wants(drive):
                 return True
         return False
 

@@ -66,17 +66,11 @@ class DenseStepper(Stepper):
         sim = self.sim
         convolve = sim.propagator.convolve
         update = self._update
-        others = [s.wants for s in self.preempt]  # bound once: they are asked every step
+        preempted = self.preempted
         done = 0
         while done < max_steps and not sim.interrupted:
-            if done:
-                stop = False
-                for wants in others:
-                    if wants(drive):
-                        stop = True
-                        break
-                if stop:
-                    break
+            if done and preempted(drive):
+                break
             if sim.n_plastic:
                 convolve()
             take_step(sim, drive, update)

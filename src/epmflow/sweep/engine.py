@@ -62,15 +62,9 @@ class SweepResult:
 # ----------------------------------------------------------------------------- one run
 def _stored_config(path: Path):
     """The configuration a run file (output or checkpoint) was made with."""
-    import tomllib
+    from ..io import dataset_config, file_attrs
 
-    import h5netcdf
-
-    from ..config import Config
-
-    with h5netcdf.File(path, "r") as f:
-        text = f.attrs["config_toml"]
-    return Config.model_validate(tomllib.loads(text))
+    return dataset_config(file_attrs(path))
 
 
 def execute_run(run: RunSpec, reduce: Callable | None = None,
@@ -78,16 +72,14 @@ def execute_run(run: RunSpec, reduce: Callable | None = None,
     """Do one run of a sweep (on a worker or here): resume it from its checkpoint if there is
     one, else start it; write its output when it finishes. Returns a small summary."""
     from ..api import resume, simulate
-    from ..io import write_dataset
+    from ..io import dataset_config, file_attrs, write_dataset
 
     t0 = time.perf_counter()
     resumed_from = 0
     ck = run.checkpoint
-    if ck is not None and ck.exists() and _stored_config(ck) == run.config:
-        import h5netcdf
-
-        with h5netcdf.File(ck, "r") as f:
-            resumed_from = int(f.attrs["checkpoint_step"])
+    attrs = file_attrs(ck) if ck is not None and ck.exists() else None
+    if attrs is not None and dataset_config(attrs) == run.config:
+        resumed_from = int(attrs["checkpoint_step"])
         ds = resume(ck, progress=False, checkpoint_at_end=keep_checkpoint)
     else:
         ds = simulate(run.config, checkpoint=ck, progress=False,
@@ -255,10 +247,7 @@ class _Status:
         self.write()
 
     def counts(self) -> dict[str, int]:
-        out = dict.fromkeys(("done", "running", "failed", "pending"), 0)
-        for r in self.runs.values():
-            out[r["state"]] += 1
-        return out
+        return _counts(r["state"] for r in self.runs.values())
 
     def write(self, finished: bool = False):
         if self.path is None:
@@ -269,6 +258,13 @@ class _Status:
         tmp = self.path.with_name(f".{STATUS_FILE}.{os.getpid()}.tmp")
         tmp.write_text(json.dumps(doc, indent=1))
         os.replace(tmp, self.path)
+
+
+def _counts(states) -> dict[str, int]:
+    out = dict.fromkeys(("done", "running", "failed", "pending"), 0)
+    for state in states:
+        out[state] += 1
+    return out
 
 
 def _read_status(folder: Path) -> dict:
@@ -309,9 +305,7 @@ def sweep_status(sweep: Sweep) -> dict[str, Any]:
             states[r.name] = "failed"
         else:
             states[r.name] = "pending"
-    counts = dict.fromkeys(("done", "running", "failed", "pending"), 0)
-    for s in states.values():
-        counts[s] += 1
+    counts = _counts(states.values())
     resumable = sum(1 for r in sweep.runs if states[r.name] == "pending"
                     and r.checkpoint.exists())
     return {"counts": counts, "resumable": resumable, "runs": states,
