@@ -15,11 +15,19 @@ from typing import Any
 import xarray as xr
 
 from .config import Config, default_config
-from .io import check_output_paths, load_checkpoint, standard_attrs, write_dataset
+from .io import (
+    check_free_space,
+    check_output_paths,
+    check_replace,
+    load_checkpoint,
+    standard_attrs,
+    write_dataset,
+)
 from .run import RunOutcome, Simulation, run
-from .trackers import Checkpointer, ProgressBar, Recorder
+from .trackers import Checkpointer, DivergenceGuard, ProgressBar, Recorder
 
-__all__ = ["simulate", "resume", "build_trackers", "run_dataset"]
+__all__ = ["simulate", "resume", "build_trackers", "run_dataset", "DivergenceError",
+           "EmptyRunError"]
 
 
 def build_trackers(sim: Simulation, progress: bool | None = None) -> list:
@@ -94,31 +102,62 @@ def check_run_length(sim: Simulation, t_end: float) -> None:
                             "run.t_end)")
 
 
-def _execute(sim: Simulation, trackers: list, output, checkpoint, t_end=None,
-             checkpoint_at_end: bool = True) -> xr.Dataset:
-    check_output_paths(output, checkpoint)  # before the first step
-    check_run_length(sim, sim.config.run.t_end if t_end is None else t_end)
-    recs = [t for t in trackers if hasattr(t, "to_dataset")]
-    if checkpoint is not None:
-        def collect():
-            state = {f"recorder_{i}": r.get_state() for i, r in enumerate(recs)}
-            return run_dataset(sim, recs), state
+class DivergenceError(RuntimeError):
+    """A run stopped by the divergence guard (:class:`~epmflow.trackers.DivergenceGuard`);
+    the message is one line (step, likely cause, fix, where the last good state is).
+    ``dataset``: what the run recorded (its output, written if one was asked for)."""
 
-        trackers = trackers + [Checkpointer(checkpoint, collect,
-                                            sim.config.run.checkpoint_interval,
-                                            sim.config.run.checkpoint_min_seconds,
-                                            checkpoint_at_end)]
+    def __init__(self, message: str, dataset: xr.Dataset | None = None):
+        super().__init__(message)
+        self.dataset = dataset
+
+
+def expected_sizes(sim: Simulation, t_end: float) -> tuple[int, int]:
+    """Rough bytes of a run's output and of its checkpoint with its data segments (for the
+    free-space check before the first step): samples x (series + snapshots + profiles),
+    the state and the steppers' arrays."""
+    n = sim.state.plastic.size
+    ly = sim.state.plastic.shape[0]
+    interval = sim.protocol.sample_interval()
+    samples = int(t_end / interval) + 1
+    per_sample = 8 * 8 + 8 * ly + (17 * n if sim.config.run.snapshots else 0)
+    output = samples * per_sample + 200 * n + 100_000
+    return output, output + 120 * n + 100_000
+
+
+def _execute(sim: Simulation, trackers: list, output, checkpoint, t_end=None,
+             checkpoint_at_end: bool = True, journal=None, overwrite: bool = True,
+             resuming: bool = False) -> xr.Dataset:
+    t_end = sim.config.run.t_end if t_end is None else t_end
+    check_output_paths(output, checkpoint)  # before the first step
+    if not overwrite:
+        check_replace(output, checkpoint, sim.config, t_end, resuming)
+    check_run_length(sim, t_end)
+    out_bytes, ck_bytes = expected_sizes(sim, t_end)
+    check_free_space({output: 2 * out_bytes, checkpoint: ck_bytes})
+    recs = [t for t in trackers if hasattr(t, "to_dataset")]
+    ckp = None
+    if checkpoint is not None:
+        rc = sim.config.run
+        ckp = Checkpointer(checkpoint, recs, rc.checkpoint_interval, rc.checkpoint_min_seconds,
+                           checkpoint_at_end, rc.checkpoint_wall_interval, journal)
+        trackers = trackers + [ckp]
+    trackers = trackers + [DivergenceGuard(sim.protocol.sample_interval(), ckp)]
     outcome = run(sim, trackers, t_end=t_end)
     sim.sync_host()
     ds = run_dataset(sim, recs, outcome)
+    if ckp is not None and ckp.failures:
+        ds.attrs["checkpoint_failures"] = len(ckp.failures)
     if output is not None:
         write_dataset(ds, output)
+    if outcome.stop_reason == "diverged":
+        raise DivergenceError(sim.diverged, ds)
     return ds
 
 
 def simulate(config: Config | None = None, output: str | Path | None = None,
              checkpoint: str | Path | None = None, progress: bool | None = None,
-             checkpoint_at_end: bool = True) -> xr.Dataset:
+             checkpoint_at_end: bool = True, overwrite: bool = True) -> xr.Dataset:
     """Run one simulation and return its Dataset.
 
     Parameters
@@ -128,28 +167,44 @@ def simulate(config: Config | None = None, output: str | Path | None = None,
     output
         Optional netCDF path, written atomically at the end (also after Ctrl-C).
     checkpoint
-        Optional checkpoint path: written every ``run.checkpoint_interval`` and at the end;
-        ``resume`` continues from it.
+        Optional checkpoint path (and its data folder, :mod:`epmflow.checkpoints`): written
+        every ``run.checkpoint_interval`` of simulated time, every
+        ``run.checkpoint_wall_interval`` wall seconds (default 300), when the run is stopped
+        (Ctrl-C, SIGTERM, SIGUSR1, ``run.wall_time``) and at the end; ``resume`` continues
+        from it.
     progress
         Show a progress bar (default: ``run.progress``).
     checkpoint_at_end
         ``False``: no checkpoint when the run reaches its end (only periodic ones and one
         when it is stopped before).
+    overwrite
+        ``False``: refuse (:class:`~epmflow.io.OutputPathError`, before any compute) to
+        replace an existing output or checkpoint (the command line's default).
+
+    Raises
+    ------
+    DivergenceError
+        The stress became NaN or runaway (after writing the output and, with a checkpoint,
+        the last good state).
     """
     config = config or default_config()
     sim = Simulation(config)
     trackers = build_trackers(sim, progress)
-    return _execute(sim, trackers, output, checkpoint, checkpoint_at_end=checkpoint_at_end)
+    return _execute(sim, trackers, output, checkpoint, checkpoint_at_end=checkpoint_at_end,
+                    overwrite=overwrite)
 
 
 def resume(checkpoint: str | Path, output: str | Path | None = None,
            t_end: float | None = None, progress: bool | None = None,
            new_checkpoint: str | Path | None = None,
-           checkpoint_at_end: bool = True) -> xr.Dataset:
+           checkpoint_at_end: bool = True, overwrite: bool = True) -> xr.Dataset:
     """Continue a run from its checkpoint (to ``t_end``, default the configured one).
 
     The returned Dataset holds the whole run: what was recorded before the checkpoint and
-    after. The checkpoint is updated in place unless ``new_checkpoint`` is given.
+    after. The checkpoint is updated in place unless ``new_checkpoint`` is given. A
+    checkpoint that cannot be resumed raises :class:`~epmflow.checkpoints.CheckpointError`
+    (one line). ``overwrite=False``: refuse to replace an output unless it is this run's,
+    no longer than this resume goes.
     """
     ck = load_checkpoint(checkpoint)
     config = ck.config
@@ -159,6 +214,8 @@ def resume(checkpoint: str | Path, output: str | Path | None = None,
     trackers = build_trackers(sim, progress)
     recs = [t for t in trackers if hasattr(t, "to_dataset")]
     for i, r in enumerate(recs):  # (recorders without state may be newer than the file)
-        r.set_state(ck.tracker_state.get(f"recorder_{i}", {}), ck.data)
-    return _execute(sim, trackers, output, new_checkpoint or checkpoint, t_end,
-                    checkpoint_at_end)
+        r.set_state(ck.tracker_state.get(f"recorder_{i}", {}), ck.recorder_data(i))
+    target = Path(new_checkpoint or checkpoint)
+    same = target.resolve() == Path(checkpoint).resolve()
+    return _execute(sim, trackers, output, target, t_end, checkpoint_at_end,
+                    ck.journal if same else None, overwrite, resuming=True)

@@ -6,6 +6,13 @@ Ctrl-C during a run writes the checkpoint and the data recorded so far, then exi
 SIGTERM (a batch system's time limit) and SIGUSR1 do the same and exit with 143 and 138
 (128 + the signal); a stop at ``run.wall_time`` exits with 75 (EX_TEMPFAIL: run
 ``epmflow resume`` to continue). A finished run exits with 0.
+
+Exit statuses of ``run``, ``channel`` and ``resume`` (docs/reliability.md): 0 finished; 2
+bad input or a path, checkpoint or existing result refused before any compute (``--overwrite``
+replaces an existing output or checkpoint); 3 the run diverged (NaN or runaway stress; the
+data so far is written, the last good state is the checkpoint); 74 the output could not be
+written (full disk; the checkpoint is kept); 75 stopped by ``run.wall_time``; 128 + N
+stopped by signal N (130 SIGINT, 143 SIGTERM, 138 SIGUSR1).
 """
 
 from __future__ import annotations
@@ -19,6 +26,8 @@ from typing import Annotated
 import typer
 
 EXIT_WALL_TIME = 75  # EX_TEMPFAIL: stopped by run.wall_time, resumable
+EXIT_DIVERGED = 3  # the divergence guard stopped the run (NaN or runaway stress)
+EXIT_WRITE_FAILED = 74  # EX_IOERR: the output could not be written (full disk, quota)
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Elastoplastic lattice model of soft amorphous solids "
@@ -83,22 +92,30 @@ def _summary(ds, wall: float) -> str:
 
 
 def _run_and_report(fn, output: Path, checkpoint: Path, inputs=()) -> None:
-    from .io import OutputPathError, check_output_paths
+    from .api import DivergenceError, EmptyRunError
+    from .checkpoints import CheckpointError
+    from .io import OutputPathError, OutputWriteError, check_output_paths
 
     try:
         check_output_paths(output, checkpoint, inputs)
     except OutputPathError as err:
         _fail(str(err))
-    from .api import EmptyRunError
-
     t0 = time.perf_counter()
     try:
         ds = fn(output)
-    except EmptyRunError as err:  # (raised before the first step)
+    except (EmptyRunError, OutputPathError, CheckpointError) as err:  # (before any step)
         _fail(str(err))
+    except DivergenceError as err:
+        _fail(f"{err} (data so far in {output})", EXIT_DIVERGED)
+    except OutputWriteError as err:
+        _fail(f"{err}; the checkpoint {checkpoint} is resumable once there is space",
+              EXIT_WRITE_FAILED)
     wall = time.perf_counter() - t0
     typer.echo(_summary(ds, wall))
     typer.echo(f"wrote {output} (checkpoint {checkpoint})")
+    if ds.attrs.get("checkpoint_failures"):
+        typer.echo(f"warning: {ds.attrs['checkpoint_failures']} checkpoint(s) could not be "
+                   "written (see above)", err=True)
     reason = ds.attrs.get("stop_reason")
     if reason == "interrupted":
         name = ds.attrs.get("stop_signal", "SIGINT")
@@ -111,13 +128,19 @@ def _run_and_report(fn, output: Path, checkpoint: Path, inputs=()) -> None:
         raise typer.Exit(EXIT_WALL_TIME)
 
 
+OverwriteOpt = Annotated[bool, typer.Option(
+    "--overwrite", help="Replace an existing output or checkpoint (without it, a run that "
+                        "would replace one is refused before it starts).")]
+
+
 @app.command()
 def run(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None,
         checkpoint: Annotated[Path | None, typer.Option(
-            help="Checkpoint file (default: OUTPUT with .ckpt.nc); written every "
-                 "run.checkpoint_interval, at the end and on Ctrl-C.",
+            help="Checkpoint file (default: OUTPUT with .ckpt.nc; its data in the folder "
+                 "OUTPUT.ckpt.data beside it); written every run.checkpoint_wall_interval "
+                 "seconds, at the end and when stopped.",
             show_default=False)] = None,
-        progress: ProgressOpt = True) -> None:
+        progress: ProgressOpt = True, overwrite: OverwriteOpt = False) -> None:
     """Run one simulation (no CONFIG: the embedded default job) and print a summary."""
     from .api import simulate
 
@@ -125,7 +148,8 @@ def run(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None,
     output = output or _default_output(config, ".nc")
     checkpoint = checkpoint or output.with_suffix(".ckpt.nc")
     _run_and_report(lambda output: simulate(cfg, output=output, checkpoint=checkpoint,
-                                            progress=progress), output, checkpoint, [config])
+                                            progress=progress, overwrite=overwrite),
+                    output, checkpoint, [config])
 
 
 @app.command()
@@ -139,7 +163,7 @@ def channel(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None
             checkpoint: Annotated[Path | None, typer.Option(
                 help="Checkpoint file (default: OUTPUT with .ckpt.nc).",
                 show_default=False)] = None,
-            progress: ProgressOpt = True) -> None:
+            progress: ProgressOpt = True, overwrite: OverwriteOpt = False) -> None:
     """Pressure-driven flow between no-slip walls (no CONFIG: the embedded channel job)."""
     from .api import simulate
     from .config import ConfigError, default_config, load_config
@@ -157,7 +181,8 @@ def channel(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None
     output = output or _default_output(config, "-channel.nc")
     checkpoint = checkpoint or output.with_suffix(".ckpt.nc")
     _run_and_report(lambda output: simulate(cfg, output=output, checkpoint=checkpoint,
-                                            progress=progress), output, checkpoint, [config])
+                                            progress=progress, overwrite=overwrite),
+                    output, checkpoint, [config])
 
 
 @app.command()
@@ -166,8 +191,9 @@ def resume(checkpoint: Annotated[Path, typer.Argument(help="Checkpoint written b
            t_end: Annotated[float | None, typer.Option(
                "--t-end", help="New end time (default: the run's t_end).",
                show_default=False)] = None,
-           progress: ProgressOpt = True) -> None:
-    """Continue a run from its checkpoint; the output holds the whole run."""
+           progress: ProgressOpt = True, overwrite: OverwriteOpt = False) -> None:
+    """Continue a run from its checkpoint; the output holds the whole run (it may replace
+    the output of the same run, when it goes at least as far)."""
     from .api import resume as resume_run
 
     if not checkpoint.exists():
@@ -180,8 +206,8 @@ def resume(checkpoint: Annotated[Path, typer.Argument(help="Checkpoint written b
         output = checkpoint.with_name(f"{name}-resumed.nc")
     try:
         _run_and_report(lambda output: resume_run(checkpoint, output=output, t_end=t_end,
-                                                  progress=progress), output, checkpoint,
-                        [checkpoint])
+                                                  progress=progress, overwrite=overwrite),
+                        output, checkpoint, [checkpoint])
     except (ValueError, KeyError) as err:
         _fail(f"{checkpoint}: {err}")
 

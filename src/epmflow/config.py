@@ -124,6 +124,12 @@ class RunConfig(_Table):
     snapshots: bool = Field(True, description="store the fields at every sample time")
     checkpoint_interval: float | None = Field(None, gt=0,
                                               description="simulated time between checkpoints")
+    checkpoint_wall_interval: float = Field(300.0, ge=0, description="wall seconds between "
+                                                                     "checkpoints (0: none "
+                                                                     "by wall time; 300 s "
+                                                                     "costs well under 1 % "
+                                                                     "of a run, "
+                                                                     "docs/reliability.md)")
     checkpoint_min_seconds: float = Field(0.0, ge=0, description="skip a periodic checkpoint "
                                                                 "when the last one is more "
                                                                 "recent than this (wall "
@@ -325,6 +331,15 @@ class Config(_Table):
             raise ValueError(f"loading.angular_frequency: the period 2 pi / omega must span at "
                              f"least 8 time steps (omega <= {math.pi / (4 * self.run.dt):g})")
         return self
+
+    def revalidated(self) -> Config:
+        """This configuration validated again as a whole (:class:`ConfigError` if it is
+        invalid): fields assigned from Python (``cfg.run.dt = 5.0``) are checked alone, not
+        against each other; a :class:`~epmflow.run.Simulation` calls this before it starts."""
+        try:
+            return Config.model_validate(self.model_dump())
+        except ValidationError as err:
+            raise ConfigError(format_validation_error(err)) from None
 
     # -- conversions ------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:

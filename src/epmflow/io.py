@@ -10,12 +10,11 @@ Model units: stresses in ``sigma_y``, times in ``tau``, lengths in block sizes `
 
 from __future__ import annotations
 
-import base64
-import json
+import contextlib
 import os
 import platform
+import socket
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +22,6 @@ import numpy as np
 import xarray as xr
 
 from .config import Config
-from .dynamics import TOTALS, State
 
 __all__ = [
     "package_versions",
@@ -32,9 +30,15 @@ __all__ = [
     "open_dataset",
     "save_checkpoint",
     "load_checkpoint",
-    "Checkpoint",
     "lattice_coords",
+    "atomic_path",
+    "OutputWriteError",
+    "OutputPathError",
+    "check_output_paths",
+    "check_free_space",
+    "check_replace",
 ]
+
 
 def package_versions() -> dict[str, str]:
     """Versions of the packages that shape the numbers."""
@@ -97,9 +101,7 @@ def check_output_paths(output=None, checkpoint=None, inputs=()) -> None:
     for role, path in paths:
         if path.is_dir():
             raise OutputPathError(f"{role} {path}: is a directory")
-        parent = path.parent
-        while not parent.exists() and parent != parent.parent:
-            parent = parent.parent
+        parent = _existing_parent(path)
         if not parent.is_dir():
             raise OutputPathError(f"{role} {path}: {parent} is not a directory")
         if not os.access(parent, os.W_OK | os.X_OK):
@@ -115,15 +117,126 @@ def check_output_paths(output=None, checkpoint=None, inputs=()) -> None:
             raise OutputPathError(f"output {output}: would overwrite the input {p}")
 
 
-def write_dataset(ds: xr.Dataset, path: str | Path) -> Path:
-    """Write ``ds`` to netCDF (h5netcdf) atomically: temporary file, then rename."""
-    _check_metadata(ds)
+_RUN_LENGTH = ("t_end", "max_steps", "wall_time", "progress", "checkpoint_interval",
+               "checkpoint_min_seconds", "checkpoint_wall_interval")
+
+
+def same_run(a: Config, b: Config) -> bool:
+    """Whether two configurations describe the same run, up to how long it goes and how it
+    is checkpointed (``run.t_end``, ``max_steps``, ``wall_time``, the checkpoint options)."""
+    da, db = a.model_dump(), b.model_dump()
+    for d in (da, db):
+        for k in _RUN_LENGTH:
+            d["run"].pop(k, None)
+    return da == db
+
+
+def check_replace(output, checkpoint, config: Config, t_end: float | None = None,
+                  resuming: bool = False) -> None:
+    """Refuse (:class:`OutputPathError`), before any compute, to replace results: an
+    existing output by a new run (a resume may replace the output of the same run when it
+    goes at least as far), an existing checkpoint by a new run (resume it instead)."""
+    if output is not None and Path(output).exists():
+        try:
+            attrs = file_attrs(output)
+            old = dataset_config(attrs)
+        except Exception:  # noqa: BLE001 - whatever it is, it is not ours to replace
+            raise OutputPathError(f"output {output}: exists and is not an epmflow output; "
+                                  "use --overwrite or another -o") from None
+        done = "a finished" if attrs.get("stop_reason") in ("t_end", "max_steps") else \
+            "an unfinished"
+        told = float(attrs.get("time_final", 0.0))
+        if not resuming:
+            raise OutputPathError(f"output {output}: exists ({done} run to t = {told:g}); "
+                                  "use --overwrite or another -o")
+        if not same_run(old, config):
+            raise OutputPathError(f"output {output}: exists with a different configuration; "
+                                  "use --overwrite or another -o")
+        if t_end is not None and told > float(t_end) * (1 + 1e-12):
+            raise OutputPathError(f"output {output}: holds a longer run (to t = {told:g}) "
+                                  f"than this one (to t = {float(t_end):g}); use --overwrite "
+                                  "or another -o")
+    if not resuming and checkpoint is not None and Path(checkpoint).exists():
+        try:
+            step = file_attrs(checkpoint).get("checkpoint_step", "?")
+        except Exception:  # noqa: BLE001
+            step = "?"
+        raise OutputPathError(f"checkpoint {checkpoint}: exists (step {step} of an earlier "
+                              f"run); continue it with `epmflow resume {checkpoint}` or use "
+                              "--overwrite")
+
+
+def _existing_parent(path: Path) -> Path:
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    return parent
+
+
+def check_free_space(needs: dict) -> None:
+    """Refuse (:class:`OutputPathError`), before any compute, paths whose file system has
+    less free space than the bytes they are expected to need (``{path: bytes}``; paths on
+    one file system add up; ``None`` paths are skipped)."""
+    import shutil
+
+    by_dev: dict[int, list] = {}
+    for path, size in needs.items():
+        if path is None:
+            continue
+        parent = _existing_parent(Path(path))
+        entry = by_dev.setdefault(parent.stat().st_dev, [parent, 0, []])
+        entry[1] += int(size)
+        entry[2].append(str(path))
+    for parent, size, paths in by_dev.values():
+        free = shutil.disk_usage(parent).free
+        if size > free:
+            raise OutputPathError(f"{' and '.join(paths)}: the run needs about "
+                                  f"{_mb(size)} on {parent}, {_mb(free)} free")
+
+
+def _mb(n: int) -> str:
+    return f"{n / 2**20:.3g} MiB"
+
+
+_TMP_SUFFIX = ".tmp"
+
+
+def _tmp_prefix(path: Path) -> str:
+    return f".{path.name}.{socket.gethostname()}-{os.getpid()}."
+
+
+def remove_stale_temporaries(folder: str | Path, name: str | None = None) -> None:
+    """Remove the temporary files of writes killed before their rename (SIGKILL, a power
+    cut): ``.NAME.HOST-PID.*.tmp`` of this host whose process is gone."""
+    host = socket.gethostname()
+    folder = Path(folder)
+    for p in folder.glob(f".{name or '*'}.{host}-*{_TMP_SUFFIX}"):
+        try:
+            pid = int(p.name.rsplit(f"{host}-", 1)[1].split(".", 1)[0])
+        except (IndexError, ValueError):
+            continue
+        if pid == os.getpid():
+            continue
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            p.unlink(missing_ok=True)
+        except PermissionError:  # alive, another user's
+            pass
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path):
+    """A temporary path beside ``path`` that becomes ``path`` (rename) if the block
+    succeeds; on failure it is removed and ``path`` is left as it was. Temporaries of
+    earlier writes of ``path`` killed before their rename are removed first."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    remove_stale_temporaries(path.parent, path.name)
+    fd, tmp = tempfile.mkstemp(prefix=_tmp_prefix(path), suffix=_TMP_SUFFIX, dir=path.parent)
     os.close(fd)
     try:
-        ds.to_netcdf(tmp, engine="h5netcdf")
+        yield tmp
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual mode
@@ -134,6 +247,25 @@ def write_dataset(ds: xr.Dataset, path: str | Path) -> Path:
         except OSError:
             pass
         raise
+
+
+class OutputWriteError(OSError):
+    """A file that could not be written (full disk, quota, I/O error); the previous file
+    of that name is unchanged. The message is one line naming the file and the cause."""
+
+
+def write_dataset(ds: xr.Dataset, path: str | Path, encoding: dict | None = None) -> Path:
+    """Write ``ds`` to netCDF (h5netcdf) atomically: temporary file, then rename. A failed
+    write (:class:`OutputWriteError`) leaves any previous file of that name unchanged."""
+    _check_metadata(ds)
+    path = Path(path)
+    try:
+        with atomic_path(path) as tmp:
+            ds.to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
+    except OSError as err:
+        cause = err.strerror or (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise OutputWriteError(err.errno, f"could not write {path}: {cause} (any previous "
+                                          "file of that name is unchanged)") from err
     return path
 
 
@@ -159,166 +291,17 @@ def open_dataset(path: str | Path) -> xr.Dataset:
         return ds.load()
 
 
-# -- checkpoints --------------------------------------------------------------------------
+# -- checkpoints (epmflow.checkpoints) ----------------------------------------------------
 
-@dataclass
-class Checkpoint:
-    """What a checkpoint file holds: the configuration, the :class:`~epmflow.run.Snapshot` to
-    continue from, the data recorded so far and the recorders' partial state."""
+def save_checkpoint(path, sim, tracker_state, journal=None, snapshot=None):
+    """See :func:`epmflow.checkpoints.save_checkpoint`."""
+    from .checkpoints import save_checkpoint as save
 
-    config: Config
-    snapshot: Any  # epmflow.run.Snapshot
-    data: xr.Dataset
-    tracker_state: dict[str, Any]
+    return save(path, sim, tracker_state, journal, snapshot)
 
 
-_RESUME_ATTRS = ("checkpoint", "checkpoint_step", "checkpoint_strain", "rng_state",
-                 "fftw_wisdom", "tracker_state", "checkpoint_convection_offset",
-                 "checkpoint_format")
-CHECKPOINT_FORMAT = 2  # 1: epmflow 0.1 (observer_* / segment_* variables); 2: part_*
+def load_checkpoint(path):
+    """See :func:`epmflow.checkpoints.load_checkpoint`."""
+    from .checkpoints import load_checkpoint as load
 
-
-def _part_var(key: str, name: str) -> str:
-    return f"part_{key.replace('.', '_', 1)}__{name}"
-
-
-def save_checkpoint(path: str | Path, sim, data: xr.Dataset,
-                    tracker_state: dict[str, Any]) -> Path:
-    """Write a checkpoint: the data recorded so far plus the run's :class:`Snapshot`.
-
-    The file is itself a valid output (the data so far), with the state variables
-    ``state_*``, one variable ``part_<kind>_<name>__<field>`` per array of a stepper's or a
-    hook's own state, and the resume information in attrs.
-    """
-    from .propagators.fft import export_wisdom
-
-    snap = sim.snapshot()
-    st: State = snap.state
-    ly, lx = st.plastic.shape
-    ds = data.copy()
-    comp = xr.DataArray(["xx", "xy"], dims="component",
-                        attrs={"units": "1", "long_name": "deviatoric stress component"})
-    ds = ds.assign_coords(component=comp)
-    if "y" not in ds.coords:
-        ds = ds.assign_coords(lattice_coords(ly, lx))
-    ds["state_stress"] = xr.DataArray(st.stress, dims=("component", "y", "x"),
-                                      attrs={"units": "sigma_y", "long_name": "block stress"})
-    ds["state_plastic"] = xr.DataArray(st.plastic, dims=("y", "x"),
-                                       attrs={"units": "1", "long_name": "plastic state n"})
-    ds["state_clock"] = xr.DataArray(st.clock, dims=("y", "x"),
-                                     attrs={"units": "1", "long_name": "switching clock: Exp(1) "
-                                            "threshold minus the rate integrated since the "
-                                            "last switch"})
-    ds["state_line_displacement"] = xr.DataArray(
-        st.line_displacement, dims=("y",),
-        attrs={"units": "a", "long_name": "streamline displacement since t = 0"})
-    ds["state_row_shift"] = xr.DataArray(
-        st.row_shift, dims=("y",),
-        attrs={"units": "a", "long_name": "whole blocks each row has been shifted by"})
-    ds["state_pool"] = xr.DataArray(snap.pool, dims=("pool",),
-                                    attrs={"units": "1", "long_name": "unused Exp(1) "
-                                           "thresholds drawn from the generator"})
-    ds["state_totals"] = xr.DataArray(snap.totals, dims=("total",), attrs={
-        "units": "1", "long_name": "running sums over the steps: " + ", ".join(TOTALS)})
-    ds["state_yields"] = xr.DataArray(snap.yields, dims=("yield_sum", "y"), attrs={
-        "units": "1", "long_name": "per-row yield-angle sums: count, cos 4 theta, sin 4 theta"})
-    for key, arrays in snap.parts.items():
-        for name, arr in arrays.items():
-            arr = np.atleast_1d(np.asarray(arr))
-            var = _part_var(key, name)
-            ds[var] = xr.DataArray(arr, dims=tuple(f"{var}_{i}" for i in range(arr.ndim)),
-                                   attrs={"units": "1", "long_name": f"{key}: {name}"})
-    ds.attrs.update({
-        "checkpoint": 1,
-        "checkpoint_format": CHECKPOINT_FORMAT,
-        "checkpoint_step": int(st.step),
-        "checkpoint_strain": float(st.strain),
-        "checkpoint_convection_offset": float(st.convection_offset),
-        "rng_state": json.dumps(snap.rng_state),
-        "fftw_wisdom": base64.b64encode(export_wisdom()).decode("ascii"),
-        "tracker_state": json.dumps(tracker_state),
-    })
-    return write_dataset(ds, path)
-
-
-def load_checkpoint(path: str | Path) -> Checkpoint:
-    """Read a checkpoint (also one written by epmflow 0.1)."""
-
-    from .propagators.fft import import_wisdom
-    from .run import Snapshot
-
-    ds = open_dataset(path)
-    if not ds.attrs.get("checkpoint"):
-        raise ValueError(f"{path} is not an epmflow checkpoint")
-    config = dataset_config(ds.attrs)
-    import_wisdom(base64.b64decode(ds.attrs.get("fftw_wisdom", "")))
-    state = State(
-        stress=np.ascontiguousarray(ds["state_stress"].values),
-        plastic=np.ascontiguousarray(ds["state_plastic"].values.astype(np.uint8)),
-        clock=np.ascontiguousarray(ds["state_clock"].values),
-        step=int(ds.attrs["checkpoint_step"]),
-        strain=float(ds.attrs["checkpoint_strain"]),
-        line_displacement=ds["state_line_displacement"].values.copy(),
-        row_shift=ds["state_row_shift"].values.astype(np.int64),
-        convection_offset=float(ds.attrs["checkpoint_convection_offset"]),
-    )
-    ly = state.plastic.shape[0]
-    if int(ds.attrs.get("checkpoint_format", 1)) >= 2:
-        totals = ds["state_totals"].values.copy()
-        yields = ds["state_yields"].values.copy()
-        parts: dict[str, dict[str, np.ndarray]] = {}
-        for var in ds.data_vars:
-            if var.startswith("part_"):
-                head, name = var[len("part_"):].split("__", 1)
-                kind, part = head.split("_", 1)
-                parts.setdefault(f"{kind}.{part}", {})[name] = ds[var].values.copy()
-        internal = ("state_", "part_")
-    else:
-        totals, yields, parts = _format1_parts(ds, ly)
-        internal = ("state_", "observer_", "segment_")
-    snapshot = Snapshot(state, json.loads(ds.attrs["rng_state"]), ds["state_pool"].values.copy(),
-                        totals, yields, parts)
-    tracker_state = json.loads(ds.attrs["tracker_state"])
-    data = ds.drop_vars([v for v in ds.data_vars if v.startswith(internal)])
-    data = data.drop_vars([c for c in ("component", "total", "yield_sum") if c in data.coords])
-    for key in _RESUME_ATTRS:
-        data.attrs.pop(key, None)
-    return Checkpoint(config, snapshot, data, tracker_state)
-
-
-_SEGMENT_INTS = ("open", "step", "horizon", "count", "violations", "opens", "firings",
-                 "incremental", "retired")
-_SEGMENT_FLTS = ("mean_xx", "mean_xy", "ref_xx", "ref_xy", "next_fire")
-_CHANNEL_SCALARS = ("interval_steps", "interval_max_correction", "total_correction", "windows",
-                    "window_fill")
-_CHANNEL_PROFILES = ("profile_stress_xy", "profile_stress_xx", "profile_plastic",
-                     "profile_velocity", "profile_plastic_rate", "profile_steps")
-
-
-def _format1_parts(ds: xr.Dataset, ly: int):
-    """The running sums and parts of a checkpoint of epmflow 0.1 (index-coded arrays)."""
-    totals = ds["state_stats"].values.copy()
-    yields = np.zeros((3, ly))
-    parts: dict[str, dict[str, np.ndarray]] = {}
-    seg = {v[len("segment_"):]: ds[v].values for v in ds.data_vars if v.startswith("segment_")}
-    if seg:
-        new = {k: seg[k].copy() for k in ("base", "sclock", "ref", "fire", "bound", "sbar",
-                                           "idx", "pst", "acc", "budget")}
-        new.update({k: seg["ints"][i:i + 1].copy() for i, k in enumerate(_SEGMENT_INTS)})
-        new.update({k: seg["flts"][i:i + 1].copy() for i, k in enumerate(_SEGMENT_FLTS)})
-        parts["stepper.thinned"] = new
-    obs = {v[len("observer_"):]: ds[v].values for v in ds.data_vars if v.startswith("observer_")}
-    if obs:
-        new = {k: obs[k].copy() for k in ("rate_acc", "rate_sum", "rate_sum_sq",
-                                           "interval_velocity", "shift_counts")}
-        new.update({k: obs["scalars"][i:i + 1].copy() for i, k in enumerate(_CHANNEL_SCALARS)})
-        new.update({k: obs["profile_sums"][i].copy() for i, k in enumerate(_CHANNEL_PROFILES)})
-        # 0.1 kept linear sums of the folded angle, which cannot give the circular ones:
-        # NaN until the statistics restart (the channel's at the end of its transient)
-        ys = obs["yield_stats"]
-        nan = np.full_like(ys[1], np.nan)
-        new.update(yield_count=ys[0].copy(), yield_cos=nan, yield_sin=nan.copy())
-        yields[0] = ys[0]
-        yields[1:] = np.nan
-        parts["hook.channel"] = new
-    return totals, yields, parts
+    return load(path)

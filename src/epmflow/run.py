@@ -4,13 +4,15 @@ A :class:`Simulation` owns the configuration, the protocol, the propagator, the
 :class:`~epmflow.dynamics.State` and the random generator, the step hooks of its protocol
 (:mod:`epmflow.hooks`) and the stepping paths that apply to it (:mod:`epmflow.steppers`),
 which it asks in priority order before every stretch of steps. :func:`run` advances it until
-a stop condition holds (``t_end``: simulated time; ``max_steps``; ``wall_time``: seconds; or
-``interrupted``: Ctrl-C / SIGINT), calling the trackers (progress bar, recorders, checkpoints)
-at their intervals, so the loop has no special cases. Everything a run needs to continue
-exactly is one :class:`Snapshot` (the state, the generator, the unused pool, the running
-sums, and the steppers' and hooks' own state); a checkpoint stores it with the data recorded
-so far and the FFT plans' wisdom, so a run of N + M steps equals N steps, a checkpoint, a
-resume and M steps, bit for bit.
+a stop condition holds (``t_end``: simulated time; ``max_steps``; ``wall_time``: seconds;
+``interrupted``: Ctrl-C, SIGTERM, SIGUSR1; ``diverged``: the divergence guard,
+:class:`~epmflow.trackers.DivergenceGuard`), calling the trackers (progress bar, recorders,
+checkpoints) at their intervals, so the loop has no special cases. Everything a run needs to
+continue exactly is one :class:`Snapshot` (the state, the generator, the unused pool, the
+running sums, and the steppers' and hooks' own state); a checkpoint
+(:mod:`epmflow.checkpoints`) stores it with the FFT plans' wisdom, and the data recorded so
+far beside it, so a run of N + M steps equals N steps, a checkpoint, a resume and M steps,
+bit for bit.
 """
 
 from __future__ import annotations
@@ -97,6 +99,7 @@ class Simulation:
 
     def __init__(self, config: Config, state: State | None = None,
                  snapshot: Snapshot | None = None):
+        config = config.revalidated()  # (fields assigned from Python skip the cross checks)
         self.config = config
         m = config.material
         self.material = Material(m.mu, m.tau, m.sigma_y, m.sigma_uy, m.x_loc, m.x_res)
@@ -140,6 +143,7 @@ class Simulation:
                          np.zeros(ly), np.zeros(ly), np.zeros(ly), np.zeros(ly))
         self.state = state
         self.interrupted = False
+        self.diverged: str | None = None  # what the divergence guard found
         self._shared: dict = {}
         self.hooks = self.protocol.step_hooks(self)
         from .steppers import build_steppers
@@ -385,6 +389,9 @@ def run(sim: Simulation, trackers=(), t_end: float | None = None,
                         due[id(tr)] = tr.next_step(sim.state.step)
                     elif getattr(tr, "every_chunk", False):
                         tr.handle(sim)
+                if sim.diverged is not None:
+                    reason = "diverged"
+                    break
                 if sim.interrupted or STOP.is_set():
                     reason = "interrupted"
                     break

@@ -20,7 +20,7 @@ import xarray as xr
 
 from .dynamics import TOTALS
 
-__all__ = ["Tracker", "ProgressBar", "Recorder", "Checkpointer"]
+__all__ = ["Tracker", "ProgressBar", "Recorder", "Checkpointer", "DivergenceGuard"]
 
 
 class Tracker:
@@ -176,6 +176,19 @@ class Recorder(Tracker):
         ds.attrs["sample_steps"] = max(1, int(round(self.interval / sim.dt)))
         return ds
 
+    @property
+    def n_samples(self) -> int:
+        return len(self.times)
+
+    def samples(self, start: int, stop: int | None = None) -> xr.Dataset:
+        """The samples ``start:stop`` as a Dataset (what a checkpoint appends to its data)."""
+        return sample_block(self.times, start, stop,
+                            {name: (("time",), self.series[name], float)
+                             for name in _SERIES_META},
+                            {name: (("time", "y", "x"), self.fields[name],
+                                    np.uint8 if name == "plastic" else float)
+                             for name in self.fields} if self.snapshots else {})
+
     def get_state(self) -> dict[str, Any]:
         return {"last_step": int(self._last_step), "last_stats": self._last_stats.tolist(),
                 "last_strain": float(self._last_strain)}
@@ -194,46 +207,175 @@ class Recorder(Tracker):
                     self.fields[name] = list(data[name].values)
 
 
+class DivergenceGuard(Tracker):
+    """Stops a run whose stress has become NaN, infinite or runaway, at every sample.
+
+    Every ``interval`` (the run's sample interval) the block stresses are checked: a NaN or
+    an infinity, or a stress beyond ``limit`` (default :attr:`RUNAWAY` sigma_y, far above
+    anything the model reaches: the stresses stay of order sigma_y), sets ``sim.diverged``
+    to a one-line message and the run stops with reason ``"diverged"``. With a
+    ``checkpointer``, the last state that passed the check (kept at most once a second of
+    wall time) is written as the checkpoint instead of the diverged one.
+    """
+
+    RUNAWAY = 1e3
+
+    def __init__(self, interval: float, checkpointer: Checkpointer | None = None,
+                 limit: float | None = None):
+        self.interval = float(interval)
+        self.checkpointer = checkpointer
+        self.limit = limit
+        self.kept = None
+        self._kept_at = -np.inf
+
+    def start(self, sim, end_step: int) -> None:
+        super().start(sim, end_step)
+        if self.limit is None:
+            self.limit = self.RUNAWAY * sim.config.material.sigma_y
+
+    def handle(self, sim) -> None:
+        sim.sync_host()
+        s = sim.state.stress
+        peak = float(np.abs(s).max())
+        if np.isfinite(peak) and peak <= self.limit:
+            ck = self.checkpointer
+            if ck is not None and time.monotonic() - self._kept_at >= 1.0:
+                self.kept = (sim.snapshot(), ck.tracker_state(),
+                             [getattr(r, "n_samples", 0) for r in ck.recorders])
+                self._kept_at = time.monotonic()
+            return
+        what = "NaN" if np.isnan(s).any() else f"reached {peak:.3g} sigma_y"
+        m = sim.config.material
+        sim.diverged = (f"the run diverged by step {sim.state.step} (t = {sim.time:g}): the "
+                        f"stress is {what}; likely cause: run.dt = {sim.dt:g} too large for "
+                        f"the model's fastest rates (plastic relaxation mu/tau = "
+                        f"{m.mu / m.tau:g}/tau, elastic loading mu x shear rate); fix: lower "
+                        "run.dt (the paper uses dt <= 0.01 tau)")
+
+    def finalize(self, sim, outcome) -> None:
+        if outcome.stop_reason != "diverged" or self.checkpointer is None:
+            return
+        if self.kept is None:
+            sim.diverged += "; no state passed the check, no checkpoint written"
+            return
+        snap, state, counts = self.kept
+        if self.checkpointer.write(sim, snap, state, counts):
+            sim.diverged += (f"; the last good state (step {snap.state.step}) is in "
+                             f"{self.checkpointer.path}")
+
+
+def sample_block(times: list[float], start: int, stop: int | None, *groups) -> xr.Dataset:
+    """Samples ``start:stop`` of a recorder's lists: ``groups`` map names to ``(dims, list,
+    dtype)`` (the first dim ``time``); no metadata (a checkpoint's data, not an output)."""
+    sl = slice(start, stop)
+    t = np.asarray(times[sl], dtype=float)
+    if not t.size:
+        return xr.Dataset()
+    data = {}
+    for group in groups:
+        for name, (dims, values, dtype) in group.items():
+            data[name] = (dims, np.asarray(values[sl], dtype=dtype))
+    return xr.Dataset(data, coords={"time": ("time", t)})
+
+
 class Checkpointer(Tracker):
-    """Writes a checkpoint every ``interval`` (if given) and when the run ends.
+    """Writes a checkpoint (:mod:`epmflow.checkpoints`) every ``interval`` of simulated time
+    and every ``wall_interval`` wall seconds (each if given), and when the run is stopped or
+    reaches its end.
 
     Parameters
     ----------
     path
-        Checkpoint file.
-    collect
-        Callable returning ``(data, tracker_state)``: the data recorded so far and the
-        recorders' partial state.
+        Checkpoint file; its data segments go to the folder beside it
+        (:func:`~epmflow.checkpoints.data_dir`).
+    recorders
+        The run's recorders: their partial state goes into the checkpoint, the samples they
+        recorded since the last checkpoint into a new data segment.
+    interval
+        Simulated time between checkpoints (None: none by simulated time).
+    min_seconds
+        Skip a checkpoint due by ``interval`` when the last one (or the start) is more
+        recent than this many wall seconds, so that short runs do not spend their time
+        writing.
     at_end
         Also write one when the run reaches its end (``False``: only when it is stopped
-        before, by Ctrl-C or its wall time; a sweep's finished runs need none).
-    min_seconds
-        Skip a periodic checkpoint when the last one (or the start) is more recent than
-        this many wall seconds, so that short runs do not spend their time writing.
+        before, by a signal or its wall time; a sweep's finished runs need none).
+    wall_interval
+        Wall seconds between checkpoints (None or 0: none by wall time).
+    journal
+        The data segments already written (resuming into the same checkpoint).
+
+    A checkpoint that cannot be written (full disk, quota) is reported on stderr and the
+    run goes on; the previous checkpoint and its segments are kept (:attr:`failures`).
     """
 
-    def __init__(self, path: str | Path, collect, interval: float | None = None,
-                 min_seconds: float = 0.0, at_end: bool = True):
+    every_chunk = True
+
+    def __init__(self, path: str | Path, recorders: list, interval: float | None = None,
+                 min_seconds: float = 0.0, at_end: bool = True,
+                 wall_interval: float | None = None, journal=None):
+        from .checkpoints import Journal, data_dir
+
         self.path = Path(path)
-        self.collect = collect
+        self.recorders = list(recorders)
         self.interval = interval
         self.min_seconds = float(min_seconds)
         self.at_end = at_end
+        self.wall_interval = float(wall_interval or 0.0)
+        self.journal = journal if journal is not None else Journal(data_dir(self.path))
+        self.failures: list[str] = []
+        self.written = 0
         self._last = time.monotonic()
+        self._due: int | None = None
+
+    def start(self, sim, end_step: int) -> None:
+        super().start(sim, end_step)
+        self._due = self.next_step(sim.state.step)
 
     def handle(self, sim) -> None:
-        if time.monotonic() - self._last >= self.min_seconds:
+        now = time.monotonic()
+        due = self._due is not None and sim.state.step >= self._due
+        if due:
+            self._due = self.next_step(sim.state.step)
+        if (due and now - self._last >= self.min_seconds) or \
+                (self.wall_interval and now - self._last >= self.wall_interval):
             self.write(sim)
 
-    def write(self, sim) -> None:
-        from .io import save_checkpoint
+    def tracker_state(self) -> dict[str, Any]:
+        return {f"recorder_{i}": r.get_state() for i, r in enumerate(self.recorders)}
+
+    def write(self, sim, snapshot=None, tracker_state=None, counts=None) -> bool:
+        """Write a checkpoint of ``sim`` now (or of a kept ``snapshot`` with the recorders'
+        ``tracker_state`` and sample ``counts`` at that time); False if it failed."""
+        import sys
+
+        from .checkpoints import save_checkpoint
 
         sim.sync_host()
-        data, state = self.collect()
-        save_checkpoint(self.path, sim, data, state)
+        journal = self.journal
+        old = list(journal.segments)
+        try:
+            blocks = []
+            for i, r in enumerate(self.recorders):
+                stop = None if counts is None else counts[i]
+                blocks.append(r.samples(journal.count(i), stop) if hasattr(r, "samples")
+                              else xr.Dataset())
+            journal.append(blocks)
+            save_checkpoint(self.path, sim, tracker_state or self.tracker_state(), journal,
+                            snapshot)
+        except OSError as err:
+            journal.segments = old  # as the checkpoint on disk lists them
+            msg = str(err).strip().splitlines()[0] if str(err).strip() else repr(err)
+            self.failures.append(msg)
+            print(f"warning: checkpoint at step {sim.state.step} not written: {msg}; the "
+                  "previous checkpoint is kept", file=sys.stderr)
+            return False
+        journal.prune()
+        self.written += 1
         self._last = time.monotonic()
+        return True
 
     def finalize(self, sim, outcome) -> None:
         unfinished = outcome.stop_reason in ("interrupted", "wall_time")
-        if outcome.stop_reason != "error" and (self.at_end or unfinished):
+        if outcome.stop_reason not in ("error", "diverged") and (self.at_end or unfinished):
             self.write(sim)

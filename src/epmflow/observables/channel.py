@@ -78,6 +78,18 @@ class ChannelRecorder(Tracker):
         })
         return ds
 
+    @property
+    def n_samples(self) -> int:
+        return len(self.times)
+
+    def samples(self, start: int, stop: int | None = None) -> xr.Dataset:
+        """The samples ``start:stop`` (what a checkpoint appends to its data)."""
+        from ..trackers import sample_block
+
+        return sample_block(self.times, start, stop,
+                            {"velocity": (("time", "y"), self.velocity, float),
+                             "homogeneity_correction": (("time",), self.correction, float)})
+
     def get_state(self) -> dict:
         return {}
 

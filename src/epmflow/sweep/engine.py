@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..checkpoints import remove_checkpoint
 from ..config import ConfigError
 from .spec import RunSpec, Sweep
 
@@ -98,7 +99,7 @@ def execute_run(run: RunSpec, reduce: Callable | None = None,
     if run.output is not None:
         write_dataset(ds, run.output)
         if ck is not None and not keep_checkpoint:
-            ck.unlink(missing_ok=True)
+            remove_checkpoint(ck)
     return summary
 
 
@@ -337,7 +338,7 @@ def _prepare_folder(sweep: Sweep, overwrite: bool) -> tuple[list[RunSpec], list[
                 continue
         if run.checkpoint.exists() and (overwrite or _stored_config(run.checkpoint)
                                         != run.config):
-            run.checkpoint.unlink()
+            remove_checkpoint(run.checkpoint)
         todo.append(run)
     (folder / "sweep.toml").write_text(sweep.to_toml())
     return todo, done
