@@ -149,31 +149,31 @@ class Journal:
             self.segments.append(self._write(merged, a["first"], b["last"], a["level"] + 1))
 
     def _write(self, blocks, first, last, level) -> dict[str, Any]:
-        from .io import atomic_path
+        from .io import write_bytes
 
         name = f"seg-{first:06d}-{last:06d}.nc"
         self.folder.mkdir(parents=True, exist_ok=True)
-        with atomic_path(self.folder / name) as tmp:
-            mode = "w"
-            for i, ds in enumerate(blocks):
-                if ds.sizes.get("time", 0):  # (a recorder without samples: no group)
-                    enc = {v: {"_FillValue": None} for v in ds.variables}
-                    ds.to_netcdf(tmp, mode=mode, group=f"r{i}", engine="h5netcdf",
-                                 encoding=enc)
-                    mode = "a"
+        flat = xr.Dataset()  # one file, recorder i's variables and dims prefixed "rI__"
+        for i, ds in enumerate(blocks):
+            if ds.sizes.get("time", 0):  # (a recorder without samples: nothing)
+                flat = flat.merge(ds.rename({k: f"r{i}__{k}" for k in
+                                             [*ds.variables, *ds.dims]}))
+        enc = {v: {"_FillValue": None} for v in flat.variables}
+        write_bytes(flat.to_netcdf(engine="h5netcdf", encoding=enc), self.folder / name)
         return {"file": name, "first": first, "last": last, "level": level,
                 "counts": [int(ds.sizes.get("time", 0)) for ds in blocks],
                 "sha256": _hash_blocks(blocks)}
 
     def read(self, seg: dict[str, Any]) -> list[xr.Dataset]:
-        path = self.folder / seg["file"]
+        with xr.open_dataset(self.folder / seg["file"], engine="h5netcdf") as flat:
+            flat = flat.load()
         out = []
-        for i, n in enumerate(seg["counts"]):
-            if not n:
-                out.append(xr.Dataset())
-                continue
-            with xr.open_dataset(path, group=f"r{i}", engine="h5netcdf") as ds:
-                out.append(ds.load())
+        for i in range(len(seg["counts"])):
+            head = f"r{i}__"
+            names = [k for k in flat.variables if k.startswith(head)]
+            ds = flat[names] if names else xr.Dataset()
+            ds = ds.drop_vars([k for k in ds.variables if not k.startswith(head)])
+            out.append(ds.rename({k: k[len(head):] for k in [*ds.variables, *ds.dims]}))
         return out
 
     def load(self) -> list[xr.Dataset]:
@@ -346,7 +346,9 @@ def _read_raw(path: Path) -> tuple[dict[str, np.ndarray], dict[str, dict], dict[
 def load_checkpoint(path: str | Path) -> Checkpoint:
     """Read and check a checkpoint (formats 1 to 3); :class:`CheckpointError` if it cannot
     be resumed."""
-    from .config import ConfigError
+    from pydantic import ValidationError
+
+    from .config import ConfigError, format_validation_error
     from .io import dataset_config
     from .propagators.fft import import_wisdom
     from .run import Snapshot
@@ -365,6 +367,9 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
                                   "corrupted after it was written")
     try:
         config = dataset_config(attrs)
+    except ValidationError as err:
+        raise CheckpointError(f"{path}: its stored configuration is invalid "
+                              f"({format_validation_error(err)})") from None
     except (ConfigError, ValueError, KeyError) as err:
         raise CheckpointError(f"{path}: its stored configuration is invalid "
                               f"({_first_line(err)})") from None
@@ -399,7 +404,10 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     if fmt >= 3:
         info = json.loads(attrs["journal"])
         journal = Journal(path.parent / info["folder"], info["segments"])
-        samples = journal.load()
+        try:
+            samples = journal.load()
+        except CheckpointError as err:
+            raise CheckpointError(f"{path}: {err}") from None
         data = xr.Dataset()
         times = [s["time"].values for s in samples if "time" in s.variables]
     else:

@@ -32,6 +32,7 @@ __all__ = [
     "load_checkpoint",
     "lattice_coords",
     "atomic_path",
+    "write_bytes",
     "OutputWriteError",
     "OutputPathError",
     "check_output_paths",
@@ -251,22 +252,43 @@ def atomic_path(path: str | Path):
 
 class OutputWriteError(OSError):
     """A file that could not be written (full disk, quota, I/O error); the previous file
-    of that name is unchanged. The message is one line naming the file and the cause."""
+    of that name is unchanged. The message is one line naming the file and the cause
+    (``errno`` is the cause's)."""
+
+    def __init__(self, errno: int | None, message: str):
+        super().__init__(message)
+        self.errno = errno
+
+    def __str__(self) -> str:
+        return self.args[0]
 
 
-def write_dataset(ds: xr.Dataset, path: str | Path, encoding: dict | None = None) -> Path:
-    """Write ``ds`` to netCDF (h5netcdf) atomically: temporary file, then rename. A failed
-    write (:class:`OutputWriteError`) leaves any previous file of that name unchanged."""
-    _check_metadata(ds)
+def write_bytes(data, path: str | Path) -> Path:
+    """Write ``data`` to ``path`` atomically (temporary file, fsync, rename); a failure
+    (:class:`OutputWriteError`) leaves any previous file of that name unchanged."""
     path = Path(path)
     try:
         with atomic_path(path) as tmp:
-            ds.to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
+            with open(tmp, "wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())
     except OSError as err:
         cause = err.strerror or (str(err).strip().splitlines() or [type(err).__name__])[0]
         raise OutputWriteError(err.errno, f"could not write {path}: {cause} (any previous "
                                           "file of that name is unchanged)") from err
     return path
+
+
+def write_dataset(ds: xr.Dataset, path: str | Path, encoding: dict | None = None) -> Path:
+    """Write ``ds`` to netCDF (h5netcdf) atomically: the file is made in memory, then
+    written to a temporary file with plain writes and renamed. A failed write (a full disk,
+    a quota: :class:`OutputWriteError`) is an ordinary error that leaves any previous file
+    of that name unchanged (HDF5 never writes to the failing disk: when it did, a full disk
+    crashed the process); the price is the file's size in memory once more while it is
+    written."""
+    _check_metadata(ds)
+    return write_bytes(ds.to_netcdf(engine="h5netcdf", encoding=encoding), path)
 
 
 def dataset_config(attrs) -> Config:

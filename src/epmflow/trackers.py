@@ -211,14 +211,16 @@ class DivergenceGuard(Tracker):
     """Stops a run whose stress has become NaN, infinite or runaway, at every sample.
 
     Every ``interval`` (the run's sample interval) the block stresses are checked: a NaN or
-    an infinity, or a stress beyond ``limit`` (default :attr:`RUNAWAY` sigma_y, far above
-    anything the model reaches: the stresses stay of order sigma_y), sets ``sim.diverged``
+    an infinity, or a stress beyond ``limit`` (default :attr:`RUNAWAY` times the stress
+    scale of the loading, ``sigma_y + mu tau shear_rate + shear_stress + wall_stress``: far
+    above anything a stable run reaches; a diverging Euler update grows geometrically and
+    passes it within a few steps), sets ``sim.diverged``
     to a one-line message and the run stops with reason ``"diverged"``. With a
     ``checkpointer``, the last state that passed the check (kept at most once a second of
     wall time) is written as the checkpoint instead of the diverged one.
     """
 
-    RUNAWAY = 1e3
+    RUNAWAY = 1e6
 
     def __init__(self, interval: float, checkpointer: Checkpointer | None = None,
                  limit: float | None = None):
@@ -231,7 +233,10 @@ class DivergenceGuard(Tracker):
     def start(self, sim, end_step: int) -> None:
         super().start(sim, end_step)
         if self.limit is None:
-            self.limit = self.RUNAWAY * sim.config.material.sigma_y
+            m, load = sim.config.material, sim.config.loading
+            scale = m.sigma_y + m.mu * m.tau * load.shear_rate + load.shear_stress + \
+                load.wall_stress + abs(load.grad_p or 0.0) * sim.shape[0]
+            self.limit = self.RUNAWAY * scale
 
     def handle(self, sim) -> None:
         sim.sync_host()
@@ -244,10 +249,10 @@ class DivergenceGuard(Tracker):
                              [getattr(r, "n_samples", 0) for r in ck.recorders])
                 self._kept_at = time.monotonic()
             return
-        what = "NaN" if np.isnan(s).any() else f"reached {peak:.3g} sigma_y"
+        what = "is NaN" if np.isnan(s).any() else f"reached {peak:.3g} sigma_y"
         m = sim.config.material
         sim.diverged = (f"the run diverged by step {sim.state.step} (t = {sim.time:g}): the "
-                        f"stress is {what}; likely cause: run.dt = {sim.dt:g} too large for "
+                        f"stress {what}; likely cause: run.dt = {sim.dt:g} too large for "
                         f"the model's fastest rates (plastic relaxation mu/tau = "
                         f"{m.mu / m.tau:g}/tau, elastic loading mu x shear rate); fix: lower "
                         "run.dt (the paper uses dt <= 0.01 tau)")
