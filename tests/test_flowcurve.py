@@ -101,13 +101,49 @@ def test_flow_curve_dataset_and_monotonic_stress():
     assert ds.attrs["kind"] == "flowcurve"
 
 
+# docs/flowcurve.md: the paper's parameters, 32 x 32, refine 2, dt 0.01, 4 seeds (seeds 0-3 of
+# ``epmflow flowcurve --set lattice.lx=32 --set lattice.ly=32 --seeds 4``): rate -> (steady
+# stress, standard error), and the Herschel-Bulkley fit over all nine rates with its errors.
+TABLE_32 = {1e-4: (0.13394, 0.00006), 3e-4: (0.13635, 0.00007), 1e-3: (0.14367, 0.00007),
+            3e-3: (0.16886, 0.00021), 1e-2: (0.25296, 0.00045), 3e-2: (0.37655, 0.00066),
+            0.1: (0.54452, 0.00058), 0.3: (0.74482, 0.00045), 1.0: (1.18718, 0.00025)}
+HB_32 = {"sigma_d": (0.1040, 0.0126), "n": (0.449, 0.039)}
+
+
+def assert_on_the_table(ds):
+    """Every rate's stress within 4 combined standard errors of the table's."""
+    for rate, s, e in zip(ds.shear_rate.values, ds.stress.values, ds.stress_sem.values,
+                          strict=True):
+        ref, ref_err = TABLE_32[float(rate)]
+        assert abs(s - ref) < 4 * np.hypot(e, ref_err), (rate, s, e, ref, ref_err)
+
+
+def test_paper_flow_curve_points_32():
+    """The paper's parameters at the table's resolution (32 x 32), one seed, five rates over
+    four decades: each steady stress agrees with docs/flowcurve.md's 4-seed table within 4
+    combined standard errors (about 0.1 % at 1e-4, 0.5 % at 1e-2). This is what a wrong law
+    in a kernel changes and the Herschel-Bulkley exponent does not see: with ``x_loc`` in
+    place of ``x_res`` in the dense step's recovery rate the stress at 1 falls to 1.019 (and
+    at 0.1 to 0.461) while the fitted n stays 0.435; in the thinned steps' recovery (the low
+    rates) the stress at 1e-4 rises to 0.1378 (60 standard errors), n 0.450."""
+    cfg = epmflow.default_config().replace(lattice={"lx": 32, "ly": 32})
+    ds = run_flow_curve(cfg, rates=[1e-4, 1e-3, 1e-2, 0.1, 1.0], seeds=1, progress=False)
+    assert ds.stress_sem.values.max() < 0.002  # the errors are small enough to mean something
+    assert_on_the_table(ds)
+
+
 @pytest.mark.slow
 def test_paper_flow_curve_32():
-    """The paper's parameters on 32 x 32: the low-rate plateau and the Herschel-Bulkley
-    exponent over 1e-4 ... 1 (docs/flowcurve.md has the full curve)."""
+    """docs/flowcurve.md's table, recomputed by its own protocol (32 x 32, nine rates 1e-4 ...
+    1, four seeds; ~40 s): every point within 4 combined standard errors, the low-rate
+    plateau, and the Herschel-Bulkley fit over all rates within the table's errors (sigma_d =
+    0.104 +- 0.013, n = 0.449 +- 0.039), not only "n about 0.5"."""
     cfg = epmflow.default_config().replace(lattice={"lx": 32, "ly": 32})
-    ds = run_flow_curve(cfg, rates=[1e-4, 1e-3, 1e-2, 0.1, 1.0], progress=False)
-    s = ds.stress.values
-    print(ds.stress.values, ds.stress_sem.values, ds.attrs["hb_n"], ds.attrs["hb_n_err"])
-    assert 0.12 < s[0] < 0.15  # dynamic yield stress plateau
-    assert 0.35 < ds.attrs["hb_n"] < 0.6
+    ds = run_flow_curve(cfg, seeds=4, progress=False)
+    print(ds.stress.values, ds.stress_sem.values, ds.attrs["hb_sigma_d"], ds.attrs["hb_n"])
+    np.testing.assert_allclose(ds.shear_rate.values, sorted(TABLE_32))
+    assert_on_the_table(ds)
+    assert 0.13 < ds.stress.values[0] < 0.14  # dynamic yield stress plateau
+    assert (ds.attrs["hb_rate_min"], ds.attrs["hb_rate_max"]) == (1e-4, 1.0)
+    for key, (ref, err) in HB_32.items():
+        assert abs(ds.attrs[f"hb_{key}"] - ref) < err, (key, ds.attrs[f"hb_{key}"])
