@@ -25,16 +25,98 @@ def flowing():
     return epmflow.simulate(channel())
 
 
-def test_streamline_stress_is_linear_with_slope_grad_p(flowing):
-    ds = flowing
-    y = ds.y.values
-    slope, icpt = np.polyfit(y, ds.line_stress_xy.values, 1)
+def linear_residual(y, profile):
+    """Slope of the least-squares line through ``profile(y)`` and the largest deviation."""
+    slope, icpt = np.polyfit(y, profile, 1)
+    return slope, np.abs(profile - (slope * y + icpt)).max()
+
+
+@pytest.mark.parametrize("walls", ["boundary", "centre"])
+def test_streamline_stress_stays_linear_without_the_homogeneity_correction(walls):
+    """With ``restore_homogeneity = false`` nothing forces the profile: the recorded
+    ``line_stress_xy`` is the measured row means of a flowing channel (sigma_w = 0.6, 100 tau,
+    plastic fraction ~0.05-0.09), and mechanical equilibrium alone keeps it linear with slope
+    ``grad_p`` to round-off (measured: slope to 4e-16, deviation 1e-15), and the deviation
+    measured every step (``homogeneity_correction``, recorded though not applied) stays below
+    1e-13 (measured 6e-16 boundary, 1e-15 centre). Fails with a streamwise-mean (p = 0) xy
+    response of the propagator that is not uniform across rows (a local relaxation of 1e-3
+    gives deviations of 1e-3), with the initial stress of the wrong sign or slope (a slope of
+    -grad_p), or with centre walls whose width is not ``ly - 1`` in ``grad_p``. (With the
+    correction on, the profile is linear by construction: the correction's size is what is
+    tested then, below and in the next test.)"""
+    ds = epmflow.simulate(channel(t_end=100.0, transient=20.0, walls=walls,
+                                  restore_homogeneity=False))
+    width = 10.0 if walls == "boundary" else 9.0
+    assert ds.attrs["channel_width"] == width
+    assert ds.attrs["grad_p"] == pytest.approx(2 * 0.6 / width, rel=1e-15)
+    assert ds.line_plastic_fraction.values.mean() > 0.02  # flowing: the sources are real
+    slope, resid = linear_residual(ds.y.values, ds.line_stress_xy.values)
     assert slope == pytest.approx(ds.attrs["grad_p"], rel=1e-9)
-    assert ds.attrs["grad_p"] == pytest.approx(2 * 0.6 / 10)
-    resid = ds.line_stress_xy.values - (slope * y + icpt)
-    assert np.abs(resid).max() < 1e-12
-    # the propagator's streamwise mean is exact: the correction is round-off
+    assert resid < 1e-12
     assert ds.homogeneity_correction.max() < 1e-13
+    assert ds.attrs["homogeneity_correction_mean"] < 1e-13
+
+
+def test_homogeneity_correction_is_round_off_in_a_flowing_channel(flowing):
+    """The correction applied each step is the deviation the step created: round-off,
+    because the propagator's streamwise mean is exact (measured 2e-16; pinned < 1e-13 at every
+    sample and on average). Fails with a streamwise-mean xy response that is not uniform across
+    rows, a wrong sign of the initial stress (the first step's correction would be 1.2), or a
+    correction of the wrong sign (it doubles the round-off every step)."""
+    ds = flowing
+    assert ds.attrs["grad_p"] == pytest.approx(2 * 0.6 / 10)
+    assert ds.homogeneity_correction.max() < 1e-13
+    assert ds.attrs["homogeneity_correction_mean"] < 1e-13
+
+
+@pytest.mark.parametrize("restore", [True, False])
+def test_homogeneity_correction_removes_an_injected_violation(restore):
+    """A flowing channel whose row means are pushed off the linear profile by ``delta(y)``
+    (amplitude 1e-3, with a uniform part). With the correction on, the first step records a
+    correction of ``max |delta - <delta>|`` and leaves the row means linear with slope
+    ``grad_p`` (to 1e-13). With it off, the violation neither relaxes nor grows (the
+    propagator's x-averaged response is uniform, so every row mean moves alike): after 200
+    steps the row means still deviate by exactly ``delta - <delta>``, and so does the recorded
+    time-averaged ``line_stress_xy`` (the real profile, not the target). Fails with a
+    correction that is not applied, of the wrong sign or on the wrong rows, recorded after it
+    was applied (0), a non-uniform streamwise-mean response, or a recorded profile that is
+    the target instead of the measured row means."""
+    from epmflow.run import Simulation
+
+    cfg = channel(width=10, wall_stress=0.6, lx=32, t_end=20.0, transient=0.0,
+                  restore_homogeneity=restore)
+    sim = Simulation(cfg)
+    sim.advance(1000)  # flowing
+    assert sim.n_plastic > 0
+    snap = sim.snapshot()
+    snap.parts = {}  # the hook's sums start afresh
+    y = np.arange(10) + 0.5
+    delta = 1e-3 * (np.cos(np.pi * y / 10) + 0.5 * np.sin(2 * np.pi * y / 10) + 0.3)
+    snap.state.stress[1] += delta[:, None]
+    sim = Simulation(cfg, snapshot=snap)
+    hook = sim.hook("channel")
+    grad_p = sim.protocol.grad_p
+    expected = delta - delta.mean()
+
+    def deviation():
+        rows = sim.state.stress[1].mean(axis=1) - grad_p * (y - 5.0)
+        return rows - rows.mean()
+
+    np.testing.assert_allclose(deviation(), expected, atol=1e-14)
+    sim.advance(1)
+    _, correction = hook.take_interval()
+    if restore:
+        assert correction == pytest.approx(np.abs(expected).max(), rel=1e-9)
+        assert np.abs(deviation()).max() < 1e-13
+        sim.advance(200)
+        assert hook.take_interval()[1] < 1e-13  # nothing left to correct
+    else:
+        assert correction == pytest.approx(np.abs(expected).max(), rel=1e-9)  # measured only
+        sim.advance(200)
+        np.testing.assert_allclose(deviation(), expected, atol=1e-13)
+        line = hook.profiles()["line_stress_xy"].values
+        np.testing.assert_allclose(line - grad_p * (y - 5.0) - (line - grad_p * (y - 5.0)).mean(),
+                                   expected, atol=1e-13)
 
 
 def test_velocity_vanishes_on_walls_and_integrates_the_local_shear_rate(flowing):
@@ -131,13 +213,15 @@ def test_channel_restart_bit_for_bit(tmp_path):
 
 
 def test_centre_walls_inert_rows_never_yield():
+    """Walls on the centre lines of rows 0 and ly - 1: those rows are inert (no yield, no
+    plastic fraction) while the next rows flow. (The slope of the stress profile is tested
+    without the homogeneity correction above, where it is not forced.)"""
     ds = epmflow.simulate(channel(width=10, t_end=150.0, transient=50.0, walls="centre"))
     assert ds.attrs["channel_width"] == 9.0
     pf = ds.line_plastic_fraction.values
     assert pf[0] == 0 and pf[-1] == 0 and pf[1] > 0
     assert ds.yield_count.values[0] == 0
-    slope = np.polyfit(ds.y.values, ds.line_stress_xy.values, 1)[0]
-    assert slope == pytest.approx(2 * 0.6 / 9, rel=1e-9)
+    assert ds.homogeneity_correction.max() < 1e-13  # the walls' streamwise mean is exact
 
 
 def test_convection_unpins_slow_lines():
