@@ -33,7 +33,7 @@ def test_quickstart_five_lines(tmp_path, monkeypatch):
                               "False}"), "README", "exec"), ns)
     ds = ns["ds"]
     tail = float(ds.mean_stress_xy.sel(time=slice(100, None)).mean())
-    assert 0.2 < tail < 0.3  # steady flow stress at rate 0.01 (docs/flowcurve.md: 0.252)
+    assert 0.2 < tail < 0.3  # steady flow stress at rate 0.01 (docs/flowcurve.md: 0.253)
 
 
 def test_cli_examples(tmp_path):
