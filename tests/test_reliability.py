@@ -355,3 +355,18 @@ def test_free_space_is_checked_before_the_first_step(tmp_path, monkeypatch):
     assert res.exit_code == 2
     assert "the run needs about" in one_error_line(res)
     assert not list(tmp_path.iterdir())
+
+
+def test_a_short_channel_run_warns_of_nothing():
+    """A channel run that ends before its transient (no time-averaged profiles: NaN) and one
+    just after it raise no RuntimeWarning (before: invalid value in divide)."""
+    import warnings
+
+    cfg = epmflow.default_config("channel").replace(
+        lattice={"lx": 16, "ly": 8}, run={"t_end": 5.0, "progress": False})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        ds = epmflow.simulate(cfg)
+        assert np.isnan(ds.velocity_mean.values).all()
+        ds = epmflow.simulate(cfg.replace(run={"t_end": 12.0}, channel={"transient": 10.0}))
+        assert np.isfinite(ds.velocity_mean.values).all()

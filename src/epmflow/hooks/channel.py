@@ -296,16 +296,20 @@ class ChannelHook(StepHook):
             theta, theta_std, resultant = axial_statistics(count, acc.yield_cos, acc.yield_sin)
             min_stress = self.sim.config.channel.fluidity_min_stress
             fluidity = np.where(np.abs(stress_xy) >= min_stress, rate_mean / stress_xy, np.nan)
+            stress_xx, plastic, velocity, plastic_rate = (
+                mean(s.profile_stress_xx), mean(s.profile_plastic) / lx,
+                mean(s.profile_velocity), mean(s.profile_plastic_rate))
+        # (before the transient ends there are no steps: the profiles are NaN, silently)
         meta = {
             "line_stress_xy": (stress_xy, "sigma_y", "time and x average of sigma_xy "
                                                      "(streamline shear stress)"),
-            "line_stress_xx": (mean(s.profile_stress_xx), "sigma_y",
+            "line_stress_xx": (stress_xx, "sigma_y",
                                "time and x average of sigma_xx"),
-            "line_plastic_fraction": (mean(s.profile_plastic) / lx, "1",
+            "line_plastic_fraction": (plastic, "1",
                                       "time-averaged fraction of plastic blocks on the row"),
-            "velocity_mean": (mean(s.profile_velocity), "a/tau",
+            "velocity_mean": (velocity, "a/tau",
                               "time-averaged streamline velocity"),
-            "line_plastic_shear_rate": (mean(s.profile_plastic_rate), "1/tau",
+            "line_plastic_shear_rate": (plastic_rate, "1/tau",
                                         "time-averaged plastic shear rate 2 eps_pl_dot_xy on "
                                         "the row"),
             "shear_rate_mean": (rate_mean, "1/tau", "time mean of the local shear rate "
