@@ -10,13 +10,18 @@ SIGTERM (a batch system's time limit) and SIGUSR1 do the same and exit with 143 
 
 from __future__ import annotations
 
-import signal
 import sys
-import time
-from pathlib import Path
-from typing import Annotated
 
-import typer
+try:
+    import signal
+    import time
+    from pathlib import Path
+    from typing import Annotated
+
+    import typer
+except KeyboardInterrupt:  # Ctrl-C while the command starts: one line, no traceback
+    sys.stderr.write("interrupted (SIGINT) during start-up: nothing was run\n")
+    raise SystemExit(130) from None
 
 EXIT_WALL_TIME = 75  # EX_TEMPFAIL: stopped by run.wall_time, resumable
 
@@ -32,8 +37,9 @@ SetOpt = Annotated[list[str] | None, typer.Option(
                         "TOML syntax).", show_default=False)]
 OutOpt = Annotated[Path | None, typer.Option("--output", "-o", help="Output netCDF file.",
                                              show_default=False)]
-ProgressOpt = Annotated[bool, typer.Option("--progress/--no-progress",
-                                           help="Show a progress bar.")]
+ProgressOpt = Annotated[bool | None, typer.Option(
+    "--progress/--no-progress", help="Show a progress bar (default: run.progress).",
+    show_default=False)]
 
 
 def _fail(message: str, code: int = 2):
@@ -90,11 +96,12 @@ def _run_and_report(fn, output: Path, checkpoint: Path, inputs=()) -> None:
     except OutputPathError as err:
         _fail(str(err))
     from .api import EmptyRunError
+    from .config import ConfigError
 
     t0 = time.perf_counter()
     try:
         ds = fn(output)
-    except EmptyRunError as err:  # (raised before the first step)
+    except (EmptyRunError, ConfigError) as err:  # (before the first step: a backend missing)
         _fail(str(err))
     wall = time.perf_counter() - t0
     typer.echo(_summary(ds, wall))
@@ -117,7 +124,7 @@ def run(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None,
             help="Checkpoint file (default: OUTPUT with .ckpt.nc); written every "
                  "run.checkpoint_interval, at the end and on Ctrl-C.",
             show_default=False)] = None,
-        progress: ProgressOpt = True) -> None:
+        progress: ProgressOpt = None) -> None:
     """Run one simulation (no CONFIG: the embedded default job) and print a summary."""
     from .api import simulate
 
@@ -139,7 +146,7 @@ def channel(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None
             checkpoint: Annotated[Path | None, typer.Option(
                 help="Checkpoint file (default: OUTPUT with .ckpt.nc).",
                 show_default=False)] = None,
-            progress: ProgressOpt = True) -> None:
+            progress: ProgressOpt = None) -> None:
     """Pressure-driven flow between no-slip walls (no CONFIG: the embedded channel job)."""
     from .api import simulate
     from .config import ConfigError, default_config, load_config
@@ -154,6 +161,15 @@ def channel(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None
                           base=default_config("channel") if config is None else None)
     except ConfigError as err:
         _fail(str(err))
+    from .protocols import PROTOCOLS
+
+    walled = [name for name, cls in PROTOCOLS.items() if cls.geometry == "channel"]
+    if cfg.loading.protocol not in walled:
+        _fail(f"loading.protocol: the channel command runs protocol {' or '.join(walled)} "
+              f"(got {cfg.loading.protocol!r}; use epmflow run)")
+    if wall_stress is not None and cfg.loading.grad_p is not None:
+        _fail("--wall-stress: not used when loading.grad_p is set (grad_p gives the wall "
+              "stress); set one of them")
     output = output or _default_output(config, "-channel.nc")
     checkpoint = checkpoint or output.with_suffix(".ckpt.nc")
     _run_and_report(lambda output: simulate(cfg, output=output, checkpoint=checkpoint,
@@ -166,14 +182,14 @@ def resume(checkpoint: Annotated[Path, typer.Argument(help="Checkpoint written b
            t_end: Annotated[float | None, typer.Option(
                "--t-end", help="New end time (default: the run's t_end).",
                show_default=False)] = None,
-           progress: ProgressOpt = True) -> None:
+           progress: ProgressOpt = None) -> None:
     """Continue a run from its checkpoint; the output holds the whole run."""
     from .api import resume as resume_run
 
     if not checkpoint.exists():
         _fail(f"{checkpoint}: no such file")
-    if t_end is not None and not t_end > 0:
-        _fail(f"--t-end: must be > 0 (got {t_end})")
+    if t_end is not None and not 0 < t_end < float("inf"):
+        _fail(f"--t-end: must be a finite number > 0 (got {t_end})")
     name = checkpoint.name.removesuffix(".ckpt.nc").removesuffix(".nc")
     output = output or checkpoint.with_name(f"{name}.nc")
     if output.resolve() == checkpoint.resolve():  # (a checkpoint named like an output)
@@ -225,12 +241,13 @@ def flowcurve(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = No
                   help="Keep each run's file in this folder (the sweep machinery): a second "
                        "call reuses finished runs and resumes interrupted ones.",
                   show_default=False)] = None,
-              progress: ProgressOpt = True) -> None:
+              progress: ProgressOpt = None) -> None:
     """Steady-state flow curve at imposed shear rates, with the Herschel-Bulkley fit."""
     from .io import write_dataset
     from .sweep import SweepInterrupted
 
     cfg = _load(config, set_)
+    progress = cfg.run.progress if progress is None else progress
     rate_list = _parse_rates(rates)
     output = output or _default_output(config, "-flowcurve.nc")
     from .io import OutputPathError, check_output_paths
@@ -265,23 +282,35 @@ def flowcurve(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = No
 @app.command()
 def plot(file: Annotated[Path, typer.Argument(help="netCDF file written by epmflow.")],
          output: Annotated[Path | None, typer.Option(
-             "--output", "-o", help="PNG file (default: FILE with .png).",
-             show_default=False)] = None) -> None:
-    """Write the standard plot of an output file as a PNG."""
+             "--output", "-o", help="Image file, its format from its extension (png, pdf, "
+                                    "svg, ...; default: FILE with .png); missing folders are "
+                                    "created.", show_default=False)] = None) -> None:
+    """Write the standard plot of an output file as an image (PNG by default)."""
     import matplotlib
 
     matplotlib.use("Agg")
+    from matplotlib.backend_bases import FigureCanvasBase
+
     from .io import open_dataset
     from .plotting import plot_dataset
 
     if not file.exists():
         _fail(f"{file}: no such file")
+    output = output or file.with_suffix(".png")
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if output.suffix[1:].lower() not in formats:
+        _fail(f"--output: {output.name}: unknown image format {output.suffix or '(none)'}; "
+              f"supported: {', '.join(sorted(formats))}")
+    if output.is_dir():
+        _fail(f"--output: {output}: is a folder")
+    if any(p.exists() and not p.is_dir() for p in output.parents):
+        _fail(f"--output: {output}: a parent is a file, not a folder")
     try:
         ds = open_dataset(file)
         ax = plot_dataset(ds)
     except (OSError, ValueError, KeyError) as err:
         _fail(f"{file}: {err}")
-    output = output or file.with_suffix(".png")
+    output.parent.mkdir(parents=True, exist_ok=True)  # (as write_dataset does)
     ax.figure.savefig(output, dpi=120)
     typer.echo(f"wrote {output}")
 
@@ -520,11 +549,24 @@ def show_config(config: ConfigArg = None, set_: SetOpt = None) -> None:
     typer.echo(cfg.to_toml(), nl=False)
 
 
-def main() -> None:  # pragma: no cover - entry point
+def main() -> None:  # pragma: no cover - entry point (tests: tests/test_bad_input.py)
+    """The ``epmflow`` command. Ctrl-C outside a run's steps (start-up: imports, compiled
+    kernels, FFT plans; or while a result is written) prints one line and exits with 130."""
     try:
         app()
-    except KeyboardInterrupt:
-        sys.exit(130)
+    except KeyboardInterrupt:  # (outside the typer app)
+        _interrupted()
+    except SystemExit as exc:
+        # typer turns a KeyboardInterrupt inside a command into a silent exit 130
+        if isinstance(getattr(exc.__context__, "__cause__", None), KeyboardInterrupt):
+            _interrupted()
+        raise
+
+
+def _interrupted() -> None:
+    sys.stderr.write("interrupted (SIGINT) before the run started or while its output was "
+                     "written: no output written\n")
+    sys.exit(130)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -53,6 +53,7 @@ __all__ = [
     "RelaxationConfig",
     "ConfigError",
     "PROTOCOLS",
+    "check_protocol_fields",
 ]
 
 PROTOCOLS = tuple(_PROTOCOL_REGISTRY)  # the registry's names (epmflow.protocols)
@@ -326,6 +327,22 @@ class Config(_Table):
                              f"least 8 time steps (omega <= {math.pi / (4 * self.run.dt):g})")
         return self
 
+    @model_validator(mode="after")
+    def _walls(self):
+        """Centre walls (propagators.channel.wall_grid): the walls run through the wall rows'
+        centres, which must lie on subblock boundaries, and two wall rows need a medium."""
+        geometry = _PROTOCOL_REGISTRY[self.loading.protocol].geometry
+        if geometry != "channel" or self.channel.walls != "centre":
+            return self
+        if self.lattice.refine % 2:
+            raise ValueError(f'lattice.refine: channel.walls = "centre" needs an even refine '
+                             f"(got {self.lattice.refine}): the walls run through the wall "
+                             "rows' centres, which must lie on subblock boundaries")
+        if self.lattice.ly < 3:
+            raise ValueError(f'lattice.ly: channel.walls = "centre" needs ly >= 3 (two wall '
+                             f"rows and the medium; got {self.lattice.ly})")
+        return self
+
     # -- conversions ------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (None fields dropped, as TOML has no null)."""
@@ -364,11 +381,18 @@ def format_validation_error(err: ValidationError) -> str:
         parent = loc.rsplit(".", 1)[0] if "." in loc else ""
         allowed = _allowed_keys(parent)
         msg = f"unknown key; allowed: {', '.join(allowed)}"
-    elif "input" in e and typ not in ("missing",) and loc:  # (a whole-config check: no)
-        msg = f"{msg} (got {e['input']!r})"
+    elif typ in ("model_type", "model_attributes_type", "dict_type"):
+        msg = f"must be a table (got {_short(e.get('input'))})"
+    elif "input" in e and typ not in ("missing",) and loc and not isinstance(e["input"], dict):
+        msg = f"{msg} (got {_short(e['input'])})"  # (a table's own check: not the table)
     if not loc or msg.startswith(loc):
         return msg
     return f"{loc}: {msg}"
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def _allowed_keys(table: str) -> list[str]:
@@ -423,15 +447,19 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     Missing tables and fields take their defaults; a file's fields override ``base`` (the
     embedded default when ``path`` is None, the package defaults otherwise).
     """
+    file_data = None
     if path is None:
         data = (base or default_config()).model_dump(exclude_none=True)
         data = {k: dict(v) for k, v in data.items()}
     else:
         try:
             with open(path, "rb") as fh:
-                data = tomllib.load(fh)
+                data = file_data = tomllib.load(fh)
         except OSError as err:
             raise ConfigError(f"{path}: cannot read ({err.strerror})") from None
+        except UnicodeDecodeError as err:
+            raise ConfigError(f"{path}: not UTF-8 text ({err.reason} at byte {err.start}); "
+                              "TOML files are UTF-8") from None
         except tomllib.TOMLDecodeError as err:
             raise ConfigError(f"{path}: not valid TOML ({err})") from None
         if base is not None:
@@ -442,4 +470,45 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
                 else:
                     merged[k] = v
             data = merged
-    return _validate(apply_overrides(data, overrides))
+    given = apply_overrides({}, overrides)  # what the user set: the file, then --set
+    for table, fields in (file_data or {}).items():
+        given.setdefault(table, {}).update(fields if isinstance(fields, dict) else {})
+    config = _validate(apply_overrides(data, overrides))
+    check_protocol_fields(config, given)
+    return config
+
+
+def check_protocol_fields(config: Config, given: dict[str, Any]) -> None:
+    """Refuse fields that ``config``'s protocol would ignore.
+
+    ``given`` holds the tables and fields the user wrote (a file's, ``--set``'s); one that
+    some protocols own (:attr:`epmflow.protocols.base.Protocol.own_fields`) with a value other
+    than its default in a run of another protocol raises a one-line :class:`ConfigError`, as
+    does ``loading.wall_stress`` next to ``loading.grad_p`` (which overrides it). Defaults
+    never do, so a full dump (``Config.to_toml``, ``epmflow config``) reads back for any
+    protocol.
+    """
+    protocol = config.loading.protocol
+    owners: dict[str, list[str]] = {}
+    for name, cls in _PROTOCOL_REGISTRY.items():
+        for key in cls.own_fields:
+            owners.setdefault(key, []).append(name)
+    changed = []
+    for table, fields in given.items():
+        model = getattr(config, table, None)
+        if not isinstance(model, BaseModel) or not isinstance(fields, dict):
+            continue
+        for name in fields:
+            info = type(model).model_fields.get(name)
+            if info is None or (table == "channel" and name in _MOVED_TO_CONVECTION):
+                continue
+            if getattr(model, name) != info.get_default(call_default_factory=True):
+                changed.append((table, name))
+    for table, name in changed:
+        users = owners.get(f"{table}.{name}") or owners.get(table)
+        if users and protocol not in users:
+            raise ConfigError(f"{table}.{name}: only used by protocol {' or '.join(users)} "
+                              f"(this run: {protocol})")
+    if ("loading", "wall_stress") in changed and config.loading.grad_p is not None:
+        raise ConfigError("loading.wall_stress: not used when loading.grad_p is set (grad_p "
+                          "gives the wall stress |grad_p| * width / 2); set one of them")

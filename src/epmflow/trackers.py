@@ -172,8 +172,10 @@ class Recorder(Tracker):
                 data[name] = xr.DataArray(arr, dims=("time", "y", "x"),
                                           attrs={"units": units, "long_name": long_name})
         ds = xr.Dataset(data, coords=coords)
-        ds.attrs["sample_interval"] = self.interval
-        ds.attrs["sample_steps"] = max(1, int(round(self.interval / sim.dt)))
+        steps = max(1, int(round(self.interval / sim.dt)))  # (Tracker.start's sampling)
+        ds.attrs["sample_interval"] = steps * sim.dt  # the real one: whole steps
+        ds.attrs["sample_interval_requested"] = self.interval
+        ds.attrs["sample_steps"] = steps
         return ds
 
     def get_state(self) -> dict[str, Any]:

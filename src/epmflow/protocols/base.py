@@ -46,6 +46,11 @@ class Protocol:
     mean_mode: ClassVar[str] = "strain"
     strain_controlled: ClassVar[bool] = False
     summary: ClassVar[str] = ""  # one line for the config's description of the choices
+    own_fields: ClassVar[tuple[str, ...]] = ()
+    """Configuration fields (``"table.field"``, or a whole ``"table"``) that only the
+    protocols naming them read: :func:`epmflow.config.load_config` refuses a file or a
+    ``--set`` that gives one of them a value other than its default in a run of another
+    protocol, instead of ignoring it."""
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)

@@ -40,6 +40,7 @@ class WallBounded(Protocol):
     grad_p = 0.0
     affine_rate = 0.0  # V / W of a moving upper wall (plane Couette flow)
     convects_by_default = True
+    own_fields = ("channel",)
 
     def __init__(self, config):
         super().__init__(config)
@@ -82,6 +83,7 @@ class WallBounded(Protocol):
 class Channel(WallBounded):
     name = "channel"
     summary = "pressure-driven flow between no-slip walls"
+    own_fields = ("channel", "loading.wall_stress", "loading.grad_p")
 
     def __init__(self, config):
         super().__init__(config)

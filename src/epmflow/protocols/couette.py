@@ -30,6 +30,7 @@ class Couette(WallBounded):
     name = "couette"
     summary = "plane Couette flow, upper wall at wall_velocity"
     strain_controlled = True
+    own_fields = ("channel", "loading.wall_velocity")
 
     def __init__(self, config):
         super().__init__(config)

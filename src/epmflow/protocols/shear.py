@@ -67,6 +67,7 @@ class ShearRate(SimpleShear):
 class ShearStress(SimpleShear):
     name = "shear_stress"
     summary = "creep: simple shear at imposed stress"
+    own_fields = ("loading.shear_stress",)
     mean_mode = "stress"
 
     def initial_stress(self) -> np.ndarray:

@@ -78,18 +78,24 @@ from typing import Any
 
 import numpy as np
 
+from ..config import ConfigError
 from ..dynamics import TOTALS, Drive
 from .base import Stepper
 
-__all__ = ["XP_ENV", "array_module", "ArrayEngine", "GpuEngine"]
+__all__ = ["XP_ENV", "array_module", "ArrayEngine", "GpuEngine", "BackendUnavailable"]
 
 N_TOTALS = len(TOTALS)
 
 XP_ENV = "EPMFLOW_GPU_XP"
 """Environment variable naming the array module of :class:`GpuEngine` (``cupy``/``numpy``)."""
 
-_INSTALL_HINT = ('run.backend = "gpu" needs CuPy and a CUDA device: pip install -e ".[gpu]" '
+_INSTALL_HINT = ('run.backend: "gpu" needs CuPy and a CUDA device: pip install -e ".[gpu]" '
                  f"(or set {XP_ENV}=numpy to run the same step with NumPy on the CPU)")
+
+
+class BackendUnavailable(ConfigError, RuntimeError):
+    """``run.backend = "gpu"`` where CuPy or a CUDA device is missing (one line, raised when
+    the simulation is built, before the first step; the CLI exits with status 2)."""
 
 
 def array_module(name: str | None = None) -> ModuleType:
@@ -105,8 +111,9 @@ def array_module(name: str | None = None) -> ModuleType:
     ------
     ValueError
         For another name.
-    RuntimeError
-        When CuPy does not import or sees no CUDA device.
+    BackendUnavailable
+        (a RuntimeError and a :class:`~epmflow.config.ConfigError`) When CuPy does not
+        import or sees no CUDA device.
     """
     name = (name or os.environ.get(XP_ENV) or "cupy").strip().lower()
     if name == "numpy":
@@ -116,13 +123,14 @@ def array_module(name: str | None = None) -> ModuleType:
     try:
         import cupy
     except ImportError as exc:
-        raise RuntimeError(_INSTALL_HINT) from exc
+        raise BackendUnavailable(_INSTALL_HINT) from exc
     try:
         count = cupy.cuda.runtime.getDeviceCount()
     except Exception as exc:  # CUDARuntimeError without a driver
-        raise RuntimeError(f"{_INSTALL_HINT}; CUDA reports: {exc}") from exc
+        raise BackendUnavailable(f"{_INSTALL_HINT}; CUDA reports: "
+                                 f"{str(exc).splitlines()[0] if str(exc) else exc!r}") from exc
     if count < 1:
-        raise RuntimeError(f"{_INSTALL_HINT}; no CUDA device is visible")
+        raise BackendUnavailable(f"{_INSTALL_HINT}; no CUDA device is visible")
     return cupy
 
 
@@ -132,11 +140,11 @@ def _check_supported(sim) -> None:
                            f"{N_TOTALS}: update the engine")
     prot = sim.protocol
     if getattr(prot, "geometry", None) != "periodic" or prot.has_step_hooks():
-        raise ValueError(f'run.backend = "gpu" supports the periodic geometry without step '
-                         f"hooks (simple shear without convection); protocol {prot.name!r} "
-                         f"(geometry {getattr(prot, 'geometry', None)!r}"
-                         f"{', convection' if prot.has_step_hooks() else ''}) needs "
-                         f'backend = "cpu" (or convection.enabled = false)')
+        raise ConfigError(f'run.backend: "gpu" supports the periodic geometry without step '
+                          f"hooks (simple shear without convection); protocol {prot.name!r} "
+                          f"(geometry {getattr(prot, 'geometry', None)!r}"
+                          f"{', convection' if prot.has_step_hooks() else ''}) needs "
+                          f'backend = "cpu" (or convection.enabled = false)')
     if getattr(sim.propagator, "full_multipliers", None) is None:
         raise ValueError('run.backend = "gpu" needs a periodic propagator with '
                          "full_multipliers")

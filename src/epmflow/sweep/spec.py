@@ -92,6 +92,13 @@ class _SweepFile(BaseModel):
     axes: dict[str, list[Any]] = Field(default_factory=dict)
     sweep: SweepTable = Field(default_factory=SweepTable)
 
+    @field_validator("base", mode="before")
+    @classmethod
+    def _base(cls, value: Any) -> Any:
+        if not isinstance(value, str | dict):  # (not the union's report of each member)
+            raise ValueError("must be a configuration file's name or a [base] table")
+        return value
+
     @field_validator("axes")
     @classmethod
     def _axes(cls, axes: dict[str, list[Any]]) -> dict[str, list[Any]]:
