@@ -436,7 +436,10 @@ def apply_overrides(data: dict[str, Any], overrides: list[str] | None) -> dict[s
         if table not in Config.model_fields:
             raise ConfigError(f"--set {key}: unknown table; allowed: "
                               f"{', '.join(Config.model_fields)}")
-        data.setdefault(table, {})[name] = _parse_value(value.strip())
+        section = data.setdefault(table, {})
+        if not isinstance(section, dict):  # (a file's `lattice = 3`)
+            raise ConfigError(f"{table}: must be a table (got {_short(section)})")
+        section[name] = _parse_value(value.strip())
     return data
 
 
