@@ -1,11 +1,23 @@
 """Command line: a thin layer over the Python API (``epmflow --help``).
 
 Bad input (an invalid configuration, an unknown option value) prints one line
-``error: <field>: <what is wrong>`` and exits with status 2 before any file is written.
+``error: <field>: <what is wrong>`` and exits with status 2 before any file is written:
+a TOML file that is not UTF-8 or not TOML, a field out of range, a table of the wrong type,
+an option the run's protocol would ignore (``loading.grad_p`` or a ``[channel]`` table in
+simple shear, ``--wall-stress`` next to ``loading.grad_p``; see ``epmflow.config``), a
+protocol ``epmflow channel`` does not run (it runs ``channel`` and ``couette``), centre walls
+with an odd refine, ``run.backend = "gpu"`` without CuPy and a CUDA device or for a protocol
+the GPU path does not support, ``epmflow plot -o`` with an extension matplotlib cannot write
+(the error lists the ones it can; missing folders of ``-o`` are created, as for netCDF
+outputs). tests/test_bad_input.py holds them as a table. ``--progress/--no-progress``
+default to ``run.progress``.
 Ctrl-C during a run writes the checkpoint and the data recorded so far, then exits with 130;
 SIGTERM (a batch system's time limit) and SIGUSR1 do the same and exit with 143 and 138
 (128 + the signal); a stop at ``run.wall_time`` exits with 75 (EX_TEMPFAIL: run
-``epmflow resume`` to continue). A finished run exits with 0.
+``epmflow resume`` to continue). Ctrl-C before a run's first step (imports, compiling,
+planning; or while its output is written) prints one line ``interrupted (SIGINT) ...`` and
+exits with 130 (in the first few tens of milliseconds, before Python has imported this
+module, it is Python's own traceback). A finished run exits with 0.
 """
 
 from __future__ import annotations

@@ -11,7 +11,14 @@ one: ``[channel]`` (channel and Couette), ``[oscillatory]``, ``[startup]``, ``[r
 ``[flowcurve]`` (the flow-curve protocol).
 Every field has a default, from the paper where it gives one. Unknown keys, wrong types, NaN
 and infinities are rejected; :func:`format_validation_error` turns the first problem into a
-single line that names the field and what is allowed.
+single line that names the field and what is allowed (a table of the wrong type: ``lattice:
+must be a table``; never the whole table or configuration). Centre walls need an even
+``lattice.refine`` and ``ly >= 3``. :func:`load_config` reads files as UTF-8 (``FILE: not
+UTF-8 text``) and refuses fields that the run's protocol would ignore
+(:func:`check_protocol_fields`: ``loading.shear_stress``, ``loading.grad_p``,
+``loading.wall_stress``, ``loading.wall_velocity`` and ``[channel]`` in a run of another
+protocol, ``wall_stress`` next to ``grad_p``), when the user gave them a value other than
+the default; ``Config`` itself accepts them, so full dumps (``to_toml``) always read back.
 """
 
 from __future__ import annotations
