@@ -149,7 +149,7 @@ class Journal:
             self.segments.append(self._write(merged, a["first"], b["last"], a["level"] + 1))
 
     def _write(self, blocks, first, last, level) -> dict[str, Any]:
-        from .io import write_bytes
+        from .io import netcdf_bytes, write_bytes
 
         name = f"seg-{first:06d}-{last:06d}.nc"
         self.folder.mkdir(parents=True, exist_ok=True)
@@ -159,7 +159,7 @@ class Journal:
                 flat = flat.merge(ds.rename({k: f"r{i}__{k}" for k in
                                              [*ds.variables, *ds.dims]}))
         enc = {v: {"_FillValue": None} for v in flat.variables}
-        write_bytes(flat.to_netcdf(engine="h5netcdf", encoding=enc), self.folder / name)
+        write_bytes(netcdf_bytes(flat, enc), self.folder / name)
         return {"file": name, "first": first, "last": last, "level": level,
                 "counts": [int(ds.sizes.get("time", 0)) for ds in blocks],
                 "sha256": _hash_blocks(blocks)}

@@ -11,7 +11,14 @@ one: ``[channel]`` (channel and Couette), ``[oscillatory]``, ``[startup]``, ``[r
 ``[flowcurve]`` (the flow-curve protocol).
 Every field has a default, from the paper where it gives one. Unknown keys, wrong types, NaN
 and infinities are rejected; :func:`format_validation_error` turns the first problem into a
-single line that names the field and what is allowed.
+single line that names the field and what is allowed (a table of the wrong type: ``lattice:
+must be a table``; never the whole table or configuration). Centre walls need an even
+``lattice.refine`` and ``ly >= 3``. :func:`load_config` reads files as UTF-8 (``FILE: not
+UTF-8 text``) and refuses fields that the run's protocol would ignore
+(:func:`check_protocol_fields`: ``loading.shear_stress``, ``loading.grad_p``,
+``loading.wall_stress``, ``loading.wall_velocity`` and ``[channel]`` in a run of another
+protocol, ``wall_stress`` next to ``grad_p``), when the user gave them a value other than
+the default; ``Config`` itself accepts them, so full dumps (``to_toml``) always read back.
 """
 
 from __future__ import annotations
@@ -53,6 +60,7 @@ __all__ = [
     "RelaxationConfig",
     "ConfigError",
     "PROTOCOLS",
+    "check_protocol_fields",
 ]
 
 PROTOCOLS = tuple(_PROTOCOL_REGISTRY)  # the registry's names (epmflow.protocols)
@@ -332,6 +340,22 @@ class Config(_Table):
                              f"least 8 time steps (omega <= {math.pi / (4 * self.run.dt):g})")
         return self
 
+    @model_validator(mode="after")
+    def _walls(self):
+        """Centre walls (propagators.channel.wall_grid): the walls run through the wall rows'
+        centres, which must lie on subblock boundaries, and two wall rows need a medium."""
+        geometry = _PROTOCOL_REGISTRY[self.loading.protocol].geometry
+        if geometry != "channel" or self.channel.walls != "centre":
+            return self
+        if self.lattice.refine % 2:
+            raise ValueError(f'lattice.refine: channel.walls = "centre" needs an even refine '
+                             f"(got {self.lattice.refine}): the walls run through the wall "
+                             "rows' centres, which must lie on subblock boundaries")
+        if self.lattice.ly < 3:
+            raise ValueError(f'lattice.ly: channel.walls = "centre" needs ly >= 3 (two wall '
+                             f"rows and the medium; got {self.lattice.ly})")
+        return self
+
     def revalidated(self) -> Config:
         """This configuration validated again as a whole (:class:`ConfigError` if it is
         invalid): fields assigned from Python (``cfg.run.dt = 5.0``) are checked alone, not
@@ -379,11 +403,18 @@ def format_validation_error(err: ValidationError) -> str:
         parent = loc.rsplit(".", 1)[0] if "." in loc else ""
         allowed = _allowed_keys(parent)
         msg = f"unknown key; allowed: {', '.join(allowed)}"
-    elif "input" in e and typ not in ("missing",) and loc:  # (a whole-config check: no)
-        msg = f"{msg} (got {e['input']!r})"
+    elif typ in ("model_type", "model_attributes_type", "dict_type"):
+        msg = f"must be a table (got {_short(e.get('input'))})"
+    elif "input" in e and typ not in ("missing",) and loc and not isinstance(e["input"], dict):
+        msg = f"{msg} (got {_short(e['input'])})"  # (a table's own check: not the table)
     if not loc or msg.startswith(loc):
         return msg
     return f"{loc}: {msg}"
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def _allowed_keys(table: str) -> list[str]:
@@ -427,7 +458,10 @@ def apply_overrides(data: dict[str, Any], overrides: list[str] | None) -> dict[s
         if table not in Config.model_fields:
             raise ConfigError(f"--set {key}: unknown table; allowed: "
                               f"{', '.join(Config.model_fields)}")
-        data.setdefault(table, {})[name] = _parse_value(value.strip())
+        section = data.setdefault(table, {})
+        if not isinstance(section, dict):  # (a file's `lattice = 3`)
+            raise ConfigError(f"{table}: must be a table (got {_short(section)})")
+        section[name] = _parse_value(value.strip())
     return data
 
 
@@ -438,15 +472,19 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     Missing tables and fields take their defaults; a file's fields override ``base`` (the
     embedded default when ``path`` is None, the package defaults otherwise).
     """
+    file_data = None
     if path is None:
         data = (base or default_config()).model_dump(exclude_none=True)
         data = {k: dict(v) for k, v in data.items()}
     else:
         try:
             with open(path, "rb") as fh:
-                data = tomllib.load(fh)
+                data = file_data = tomllib.load(fh)
         except OSError as err:
             raise ConfigError(f"{path}: cannot read ({err.strerror})") from None
+        except UnicodeDecodeError as err:
+            raise ConfigError(f"{path}: not UTF-8 text ({err.reason} at byte {err.start}); "
+                              "TOML files are UTF-8") from None
         except tomllib.TOMLDecodeError as err:
             raise ConfigError(f"{path}: not valid TOML ({err})") from None
         if base is not None:
@@ -457,4 +495,45 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
                 else:
                     merged[k] = v
             data = merged
-    return _validate(apply_overrides(data, overrides))
+    given = apply_overrides({}, overrides)  # what the user set: the file, then --set
+    for table, fields in (file_data or {}).items():
+        given.setdefault(table, {}).update(fields if isinstance(fields, dict) else {})
+    config = _validate(apply_overrides(data, overrides))
+    check_protocol_fields(config, given)
+    return config
+
+
+def check_protocol_fields(config: Config, given: dict[str, Any]) -> None:
+    """Refuse fields that ``config``'s protocol would ignore.
+
+    ``given`` holds the tables and fields the user wrote (a file's, ``--set``'s); one that
+    some protocols own (:attr:`epmflow.protocols.base.Protocol.own_fields`) with a value other
+    than its default in a run of another protocol raises a one-line :class:`ConfigError`, as
+    does ``loading.wall_stress`` next to ``loading.grad_p`` (which overrides it). Defaults
+    never do, so a full dump (``Config.to_toml``, ``epmflow config``) reads back for any
+    protocol.
+    """
+    protocol = config.loading.protocol
+    owners: dict[str, list[str]] = {}
+    for name, cls in _PROTOCOL_REGISTRY.items():
+        for key in cls.own_fields:
+            owners.setdefault(key, []).append(name)
+    changed = []
+    for table, fields in given.items():
+        model = getattr(config, table, None)
+        if not isinstance(model, BaseModel) or not isinstance(fields, dict):
+            continue
+        for name in fields:
+            info = type(model).model_fields.get(name)
+            if info is None or (table == "channel" and name in _MOVED_TO_CONVECTION):
+                continue
+            if getattr(model, name) != info.get_default(call_default_factory=True):
+                changed.append((table, name))
+    for table, name in changed:
+        users = owners.get(f"{table}.{name}") or owners.get(table)
+        if users and protocol not in users:
+            raise ConfigError(f"{table}.{name}: only used by protocol {' or '.join(users)} "
+                              f"(this run: {protocol})")
+    if ("loading", "wall_stress") in changed and config.loading.grad_p is not None:
+        raise ConfigError("loading.wall_stress: not used when loading.grad_p is set (grad_p "
+                          "gives the wall stress |grad_p| * width / 2); set one of them")

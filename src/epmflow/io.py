@@ -288,7 +288,21 @@ def write_dataset(ds: xr.Dataset, path: str | Path, encoding: dict | None = None
     crashed the process); the price is the file's size in memory once more while it is
     written."""
     _check_metadata(ds)
-    return write_bytes(ds.to_netcdf(engine="h5netcdf", encoding=encoding), path)
+    return write_bytes(netcdf_bytes(ds, encoding), path)
+
+
+def netcdf_bytes(ds: xr.Dataset, encoding: dict | None = None):
+    """``ds`` as a netCDF file (h5netcdf) in memory."""
+    import sys
+
+    if "dask" not in sys.modules:
+        return ds.to_netcdf(engine="h5netcdf", encoding=encoding)
+    import dask
+
+    # on a Dask worker xarray would take a distributed lock named after the target, which
+    # for a file in memory does not exist: the data are in memory, no scheduler is needed
+    with dask.config.set(scheduler="synchronous"):
+        return ds.to_netcdf(engine="h5netcdf", encoding=encoding)
 
 
 def dataset_config(attrs) -> Config:
