@@ -25,6 +25,7 @@ from epmflow.trackers import Checkpointer
 
 CASES = [  # lx = ly, t_end, record_interval, checkpoint interval
     (64, 1000.0, 1.0, 50.0),
+    (64, 4000.0, 1.0, 200.0),
     (256, 100.0, 1.0, 10.0),
 ]
 QUICK = [(64, 200.0, 1.0, 20.0)]

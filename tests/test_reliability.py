@@ -47,8 +47,9 @@ def one_error_line(result) -> str:
 
 def test_a_checkpoint_does_not_grow_with_the_run_and_its_segments_stay_few(tmp_path):
     """The checkpoint file holds the state (its size is the lattice's); the data goes to
-    segments merged as a binary counter: K checkpoints leave at most log2 K + 1 of them.
-    (Before, every checkpoint rewrote all the data: its file grew with the run.)"""
+    segments merged four at a time: K checkpoints leave as many as the digits of K in base 4
+    add up to (32 = 200 in base 4: two). (Before, every checkpoint rewrote all the data:
+    its file grew with the run.)"""
     sizes, segs = [], []
     for t_end in (16.0, 128.0):
         ck = tmp_path / f"r{t_end:g}.ckpt.nc"
@@ -58,8 +59,10 @@ def test_a_checkpoint_does_not_grow_with_the_run_and_its_segments_stay_few(tmp_p
     # 8 times the samples (112 more snapshots: 490 kB when they were inside): the same
     # size, up to the thinned stepper's open segment (10 kB) being there or not
     assert sizes[1] < 1.1 * sizes[0], sizes
-    k = 128 // 4 + 1  # periodic checkpoints + the one at the end
-    assert 1 <= len(segs[1]) <= math.floor(math.log2(k)) + 1, segs[1]
+    k = 128 // 4  # checkpoints with new samples (the one at the end has none)
+    digits = sum(int(d) for d in np.base_repr(k, 4))
+    assert len(segs[1]) == digits == 2, segs[1]
+    assert len(segs[1]) <= 3 * (math.floor(math.log(k, 4)) + 1)
     # every sample is in exactly one segment: the counts add up to the run's samples
     ck = load_checkpoint(tmp_path / "r128.ckpt.nc")
     assert ck.samples[0].sizes["time"] == 128

@@ -142,7 +142,10 @@ def _execute(sim: Simulation, trackers: list, output, checkpoint, t_end=None,
         ckp = Checkpointer(checkpoint, recs, rc.checkpoint_interval, rc.checkpoint_min_seconds,
                            checkpoint_at_end, rc.checkpoint_wall_interval, journal)
         trackers = trackers + [ckp]
-    trackers = trackers + [DivergenceGuard(sim.protocol.sample_interval(), ckp)]
+    guard = DivergenceGuard(sim.protocol.sample_interval(), ckp)
+    if ckp is not None:
+        ckp.guard = guard
+    trackers = trackers + [guard]
     outcome = run(sim, trackers, t_end=t_end)
     sim.sync_host()
     ds = run_dataset(sim, recs, outcome)

@@ -10,11 +10,11 @@ A checkpoint is two things beside each other:
 * ``NAME.ckpt.data/``: the samples recorded so far, in immutable segment files
   ``seg-A-B.nc`` (one netCDF group ``rI`` per recorder, the samples of checkpoints A to B),
   each written atomically and listed in the checkpoint with its sample counts and checksum.
-  A checkpoint writes only the samples recorded since the last one; two segments of the same
-  level are merged into one of the next level (a binary counter), so a run of K checkpoints
-  keeps at most log2 K + 1 segments and writes each sample about log2 K times: the cost of
-  checkpointing no longer grows with the run's length (it did when every checkpoint
-  rewrote all the data).
+  A checkpoint writes only the samples recorded since the last one; four segments of the
+  same level are merged into one of the next level (from the recorders' memory, not read
+  back), so a run of K checkpoints keeps at most 3 log4 K + 1 segments and writes each sample
+  about log4 K times: the cost of checkpointing no longer grows with the run's length (it
+  did when every checkpoint rewrote all the data).
 
 The order of a checkpoint (new segments, then the checkpoint's rename, then the removal of
 segments it no longer lists) means that a process killed at any moment leaves the previous
@@ -131,22 +131,35 @@ class Journal:
         c = self.counts
         return c[i] if i < len(c) else 0
 
-    def append(self, blocks: list[xr.Dataset]) -> None:
+    MERGE = 4
+    """Segments of one level merged into one of the next: at most ``(MERGE - 1)`` per level,
+    each sample written about ``log_MERGE K`` times over K checkpoints."""
+
+    def append(self, blocks: list[xr.Dataset], fetch=None) -> None:
         """Write the samples recorded since the last checkpoint as a new segment (if any),
-        then merge segments of equal level. Files no longer listed stay until
-        :meth:`prune`, after the checkpoint that drops them is written."""
+        then merge the last :attr:`MERGE` segments while they have the same level, taking
+        their samples from ``fetch(i, start, stop)`` (recorder ``i``'s samples, in memory)
+        or else from their files. Files no longer listed stay until :meth:`prune`, after the
+        checkpoint that drops them is written."""
         counts = [int(ds.sizes.get("time", 0)) for ds in blocks]
         if not any(counts):
             return
         k = self.segments[-1]["last"] + 1 if self.segments else 0
         self.segments.append(self._write(blocks, k, k, 0))
-        while len(self.segments) >= 2 and \
-                self.segments[-1]["level"] == self.segments[-2]["level"]:
-            b = self.segments.pop()
-            a = self.segments.pop()
-            merged = [_concat([x, y]) for x, y in zip(self.read(a), self.read(b),
-                                                          strict=True)]
-            self.segments.append(self._write(merged, a["first"], b["last"], a["level"] + 1))
+        m = self.MERGE
+        while len(self.segments) >= m and \
+                len({s["level"] for s in self.segments[-m:]}) == 1:
+            group = self.segments[-m:]
+            del self.segments[-m:]
+            if fetch is not None:
+                starts = [self.count(i) for i in range(len(counts))]
+                merged = [fetch(i, start, start + sum(g["counts"][i] for g in group))
+                          for i, start in enumerate(starts)]
+            else:
+                merged = [_concat(list(parts))
+                          for parts in zip(*(self.read(g) for g in group), strict=True)]
+            self.segments.append(self._write(merged, group[0]["first"], group[-1]["last"],
+                                             group[0]["level"] + 1))
 
     def _write(self, blocks, first, last, level) -> dict[str, Any]:
         from .io import netcdf_bytes, write_bytes

@@ -218,8 +218,10 @@ class DivergenceGuard(Tracker):
     above anything a stable run reaches; a diverging Euler update grows geometrically and
     passes it within a few steps), sets ``sim.diverged``
     to a one-line message and the run stops with reason ``"diverged"``. With a
-    ``checkpointer``, the last state that passed the check (kept at most once a second of
-    wall time) is written as the checkpoint instead of the diverged one.
+    ``checkpointer`` (whose ``guard`` this is: it checks the state before every write, so no
+    checkpoint is ever of a diverged state), the checkpoint is the last state that passed:
+    the last checkpoint written, or the state kept at the last good sample (at most once a
+    wall second) if that is more recent.
     """
 
     RUNAWAY = 1e6
@@ -240,17 +242,13 @@ class DivergenceGuard(Tracker):
                 load.wall_stress + abs(load.grad_p or 0.0) * sim.shape[0]
             self.limit = self.RUNAWAY * scale
 
-    def handle(self, sim) -> None:
+    def ok(self, sim) -> bool:
+        """Check the stresses now; on failure set ``sim.diverged`` and return False."""
         sim.sync_host()
         s = sim.state.stress
         peak = float(np.abs(s).max())
         if np.isfinite(peak) and peak <= self.limit:
-            ck = self.checkpointer
-            if ck is not None and time.monotonic() - self._kept_at >= 1.0:
-                self.kept = (sim.snapshot(), ck.tracker_state(),
-                             [getattr(r, "n_samples", 0) for r in ck.recorders])
-                self._kept_at = time.monotonic()
-            return
+            return True
         what = "is NaN" if np.isnan(s).any() else f"reached {peak:.3g} sigma_y"
         m = sim.config.material
         sim.diverged = (f"the run diverged by step {sim.state.step} (t = {sim.time:g}): the "
@@ -258,17 +256,30 @@ class DivergenceGuard(Tracker):
                         f"the model's fastest rates (plastic relaxation mu/tau = "
                         f"{m.mu / m.tau:g}/tau, elastic loading mu x shear rate); fix: lower "
                         "run.dt (the paper uses dt <= 0.01 tau)")
+        return False
+
+    def handle(self, sim) -> None:
+        if not self.ok(sim):
+            return
+        ck = self.checkpointer
+        if ck is not None and time.monotonic() - self._kept_at >= 1.0:
+            self.kept = (sim.snapshot(), ck.tracker_state(),
+                         [getattr(r, "n_samples", 0) for r in ck.recorders])
+            self._kept_at = time.monotonic()
 
     def finalize(self, sim, outcome) -> None:
-        if outcome.stop_reason != "diverged" or self.checkpointer is None:
+        ck = self.checkpointer
+        if outcome.stop_reason != "diverged" or ck is None:
             return
-        if self.kept is None:
+        kept = self.kept
+        if ck.last_step is not None and (kept is None or ck.last_step >= kept[0].state.step):
+            # (every checkpoint passed the check before it was written)
+            sim.diverged += f"; the last good state (step {ck.last_step}) is in {ck.path}"
+        elif kept is None:
             sim.diverged += "; no state passed the check, no checkpoint written"
-            return
-        snap, state, counts = self.kept
-        if self.checkpointer.write(sim, snap, state, counts):
-            sim.diverged += (f"; the last good state (step {snap.state.step}) is in "
-                             f"{self.checkpointer.path}")
+        elif ck.write(sim, *kept):
+            sim.diverged += (f"; the last good state (step {kept[0].state.step}) is in "
+                             f"{ck.path}")
 
 
 def sample_block(times: list[float], start: int, stop: int | None, *groups) -> xr.Dataset:
@@ -332,6 +343,8 @@ class Checkpointer(Tracker):
         self.journal = journal if journal is not None else Journal(data_dir(self.path))
         self.failures: list[str] = []
         self.written = 0
+        self.last_step: int | None = None  # of the last checkpoint written
+        self.guard: DivergenceGuard | None = None  # checks the state before each write
         self._last = time.monotonic()
         self._due: int | None = None
 
@@ -348,6 +361,10 @@ class Checkpointer(Tracker):
                 (self.wall_interval and now - self._last >= self.wall_interval):
             self.write(sim)
 
+    def _fetch(self, i: int, start: int, stop: int) -> xr.Dataset:
+        r = self.recorders[i]
+        return r.samples(start, stop) if hasattr(r, "samples") else xr.Dataset()
+
     def tracker_state(self) -> dict[str, Any]:
         return {f"recorder_{i}": r.get_state() for i, r in enumerate(self.recorders)}
 
@@ -358,6 +375,8 @@ class Checkpointer(Tracker):
 
         from .checkpoints import save_checkpoint
 
+        if snapshot is None and self.guard is not None and not self.guard.ok(sim):
+            return False  # (never a checkpoint of a diverged state: the run stops)
         sim.sync_host()
         journal = self.journal
         old = list(journal.segments)
@@ -367,7 +386,7 @@ class Checkpointer(Tracker):
                 stop = None if counts is None else counts[i]
                 blocks.append(r.samples(journal.count(i), stop) if hasattr(r, "samples")
                               else xr.Dataset())
-            journal.append(blocks)
+            journal.append(blocks, self._fetch)
             save_checkpoint(self.path, sim, tracker_state or self.tracker_state(), journal,
                             snapshot)
         except OSError as err:
@@ -379,6 +398,7 @@ class Checkpointer(Tracker):
             return False
         journal.prune()
         self.written += 1
+        self.last_step = int((snapshot or sim).state.step)
         self._last = time.monotonic()
         return True
 
