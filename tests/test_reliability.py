@@ -373,3 +373,17 @@ def test_a_short_channel_run_warns_of_nothing():
         assert np.isnan(ds.velocity_mean.values).all()
         ds = epmflow.simulate(cfg.replace(run={"t_end": 12.0}, channel={"transient": 10.0}))
         assert np.isfinite(ds.velocity_mean.values).all()
+
+
+def test_a_sweep_removes_its_runs_checkpoints_and_their_data(tmp_path):
+    """A finished sweep run leaves its output only: the checkpoint and its data folder (the
+    periodic checkpoints wrote both) are removed."""
+    from epmflow.sweep import make_sweep, run_sweep
+
+    sweep = make_sweep(small(t_end=20.0), {"loading.shear_rate": [0.05]}, tmp_path / "s",
+                       checkpoint_interval=5.0, checkpoint_min_seconds=0.0)
+    res = run_sweep(sweep, workers=1, progress=False)
+    assert len(res.done) == 1
+    names = sorted(p.name for p in (tmp_path / "s").iterdir())
+    assert not [n for n in names if ".ckpt" in n], names
+    assert any(n.endswith(".nc") for n in names)
