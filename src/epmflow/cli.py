@@ -486,6 +486,156 @@ def analyze(mode: Annotated[str, typer.Argument(
     typer.echo(f"wrote {output} and {png}")
 
 
+FITS = ("scales", "full")
+
+
+@app.command()
+def calibrate(data: Annotated[Path, typer.Argument(
+                  help="CSV of a measured flow curve: shear rate (1/s), stress (Pa), "
+                       "optionally a sample column.")],
+              output: OutOpt = None,
+              sample: Annotated[str | None, typer.Option(
+                  help="Sample id (needed when the file holds several).",
+                  show_default=False)] = None,
+              rate_min: Annotated[float | None, typer.Option(
+                  "--rate-min", help="Lowest measured rate fitted (1/s).",
+                  show_default=False)] = None,
+              rate_max: Annotated[float | None, typer.Option(
+                  "--rate-max", help="Highest measured rate fitted (1/s).",
+                  show_default=False)] = None,
+              fit: Annotated[str, typer.Option(
+                  help="scales: stress and time scales onto a model flow curve; full: "
+                       "also sigma_uy, x_loc, x_res.")] = "scales",
+              flowcurve: Annotated[Path | None, typer.Option(
+                  help="scales: the model's flow curve (epmflow flowcurve; default: the "
+                       "paper's parameters on a 16 x 16 lattice, simulated here).",
+                  show_default=False)] = None,
+              rate_column: Annotated[str, typer.Option(
+                  help="Shear-rate column: a name or a 0-based position.")
+              ] = "shear_rate_1/s",
+              stress_column: Annotated[str, typer.Option(
+                  help="Stress column: a name or a position.")] = "stress_Pa",
+              sample_column: Annotated[str, typer.Option(
+                  help="Sample column: a name or a position (ignored if absent).")
+              ] = "sample_id",
+              lattice: Annotated[int, typer.Option(
+                  help="full: side of the design's lattices.", min=8, max=256)] = 16,
+              points: Annotated[int, typer.Option(
+                  help="full: design points per round.", min=12, max=400)] = 24,
+              rounds: Annotated[int, typer.Option(
+                  help="full: design rounds.", min=1, max=5)] = 2,
+              runs: Annotated[Path | None, typer.Option(
+                  help="full: keep the design's runs in this folder (a second call reuses "
+                       "them).", show_default=False)] = None,
+              workers: Annotated[int, typer.Option(
+                  help="Dask worker processes for the design (1: here).", min=1)] = 1,
+              progress: ProgressOpt = None) -> None:
+    """Fit the model to a measured flow curve: stress and time scales (--fit scales) or also
+    sigma_uy, x_loc, x_res (--fit full); writes a Dataset and its figure (OUTPUT .png)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    if fit not in FITS:
+        _fail(f"--fit: must be one of {', '.join(FITS)} (got {fit!r})")
+    for name, value in (("--rate-min", rate_min), ("--rate-max", rate_max)):
+        if value is not None and not 0 < value < float("inf"):
+            _fail(f"{name}: must be a positive finite number (got {value})")
+    if rate_min is not None and rate_max is not None and rate_min >= rate_max:
+        _fail(f"--rate-min: must be below --rate-max (got {rate_min} >= {rate_max})")
+    if fit == "full" and flowcurve is not None:
+        _fail("--flowcurve: only with --fit scales (--fit full simulates its own curves)")
+    for path in [data] + ([flowcurve] if flowcurve is not None else []):
+        if not path.exists():
+            _fail(f"{path}: no such file")
+    from .analysis import calibration as cal
+    from .io import OutputPathError, check_output_paths, open_dataset, write_dataset
+
+    output = output or Path(f"{data.stem}{'-' + sample if sample else ''}-calibration.nc")
+    try:
+        check_output_paths(output, None, [data])
+    except OutputPathError as err:
+        _fail(str(err))
+    try:
+        curves = cal.load_flow_curve_csv(data, sample, rate_column, stress_column,
+                                         sample_column)
+        if len(curves) > 1:
+            _fail(f"--sample: {data} holds {len(curves)} samples; choose one of "
+                  f"{', '.join(curves)}")
+        measured = next(iter(curves.values()))
+        measured.window(rate_min, rate_max)
+        if flowcurve is not None:
+            fc = open_dataset(flowcurve)
+            if fc.attrs.get("kind") != "flowcurve":
+                _fail(f"{flowcurve}: not a flow-curve file (kind {fc.attrs.get('kind')!r})")
+    except ValueError as err:
+        _fail(str(err))
+    from .config import default_config
+
+    t0 = time.perf_counter()
+    config = default_config().replace(lattice={"lx": lattice, "ly": lattice})
+    show = bool(progress)
+    try:
+        if fit == "full":
+            client_cm = _client(workers)
+            with client_cm as client:
+                result = cal.calibrate(measured, config, rate_min, rate_max, lattice, points,
+                                       rounds, client=client, folder=runs, progress=show)
+            scales, model_rates, model_stress = (result.scales, result.rates,
+                                                 result.fitted_curve)
+            config = config.replace(material=result.values)
+        else:
+            result = None
+            if flowcurve is None:
+                from .analysis.flowcurve import run_flow_curve
+
+                fc = run_flow_curve(config, cal.CAL_RATES, 1, progress=show)
+            else:
+                config = _dataset_config_or_default(fc)
+            scales = cal.fit_scales(fc, measured, rate_min, rate_max)
+            model_rates, model_stress = fc.shear_rate.values, fc.stress.values
+    except ValueError as err:
+        _fail(f"calibrate: {err}")
+    ds = cal.calibration_dataset(measured, scales, model_rates, model_stress, result, config)
+    ds.attrs["data_file"] = str(data)
+    write_dataset(ds, output)
+    from .plotting.calibration import plot_calibration
+
+    axes = plot_calibration(ds)
+    png = output.with_suffix(".png")
+    axes[0].figure.savefig(png, dpi=110)
+    a = ds.attrs
+    typer.echo(f"sample {a['sample'] or '-'}: {a['n_points']} points, {a['rate_min']:.3g} to "
+               f"{a['rate_max']:.3g} 1/s, data scatter {a['data_scatter']:.3f}")
+    typer.echo(f"stress_scale = {a['stress_scale']:.4g} +- {a['stress_scale_err']:.2g} Pa per "
+               f"sigma_y, time_scale = {a['time_scale']:.4g} +- {a['time_scale_err']:.2g} s "
+               f"per tau, rms relative residual {a['rms_relative_residual']:.3f}")
+    if result is not None:
+        typer.echo(", ".join(f"{k} = {a[k]:.4g} +- {a[k + '_err']:.2g}" for k in cal.NAMES)
+                   + f" ({a['calibration_design_points']} design points, chi2/dof "
+                     f"{a['chi2_reduced']:.2f})")
+    typer.echo(f"wrote {output} and {png} in {time.perf_counter() - t0:.1f} s")
+
+
+def _dataset_config_or_default(ds):
+    from .config import default_config
+    from .io import dataset_config
+
+    try:
+        return dataset_config(ds.attrs)
+    except (KeyError, ValueError):
+        return default_config()
+
+
+def _client(workers: int):
+    import contextlib
+
+    if workers > 1:
+        from .sweep import local_client
+
+        return local_client(workers)
+    return contextlib.nullcontext(None)
+
+
 sweep_app = typer.Typer(no_args_is_help=True, help="Parameter sweeps that resume: run, "
                                                     "status, collect (docs/sweeps.md).")
 app.add_typer(sweep_app, name="sweep")
