@@ -46,7 +46,7 @@ def main() -> None:
     args = p.parse_args()
     folder = Path(args.dir)
     quick = args.quick
-    lattice, points, rounds = (8, 12, 1) if quick else (16, 24, 2)
+    lattice, points, rounds = (8, 12, 1) if quick else (16, 24, 3)
     curves = cal.load_flow_curve_csv(mason_csv())
     samples = ("phi_0.63",) if quick else JAMMED
     client_cm = contextlib.nullcontext(None)
@@ -90,7 +90,8 @@ def main() -> None:
                   f"{v['sigma_uy']:6.3f} +- {e['sigma_uy']:<5.2g} {v['x_loc']:6.3f} +- "
                   f"{e['x_loc']:<5.2g} {v['x_res']:5.2f} +- {e['x_res']:<4.2g} "
                   f"{sc.rms_relative_residual:6.3f} {res.chi2_reduced:8.2f} "
-                  f"{time.perf_counter() - t0:5.0f}")
+                  f"{time.perf_counter() - t0:5.0f}"
+                  + (f"  at a bound: {', '.join(res.at_bound)}" if res.at_bound else ""))
         # 3. the synthetic check: the model's own curve, noise like the data's
         cfg = base.replace(lattice={"lx": lattice, "ly": lattice}, material=TRUTH,
                            run={"seed": 101})

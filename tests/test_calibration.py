@@ -147,9 +147,9 @@ def test_calibration_recovers_parameters_on_an_exact_model(monkeypatch):
 def test_calibration_recovers_the_models_own_parameters():
     """A synthetic flow curve made by the model itself (16 x 16, another seed than the
     design's, 13 rates over 4 decades, 3 % noise like the digitised data), stretched by S =
-    25 Pa and T = 0.0178 s: the calibration (2 rounds of 25 design points, about 2 minutes
-    on one core) finds sigma_uy, x_loc, x_res and the scales within 2 of their reported
-    errors."""
+    25 Pa and T = 0.0178 s: the calibration (its default 3 rounds of 25 design points, about
+    2.5 minutes on one core) finds sigma_uy, x_loc, x_res and the scales within 2 of their
+    reported errors (docs/calibration.md: 0.4 or fewer)."""
     truth = {"sigma_uy": 0.21, "x_loc": 0.30, "x_res": 1.3}
     cfg = epmflow.default_config().replace(lattice={"lx": 16, "ly": 16}, material=truth,
                                            run={"seed": 101})
@@ -159,7 +159,7 @@ def test_calibration_recovers_the_models_own_parameters():
     ds = run_flow_curve(cfg, list(mrates * 0.0178), 1, progress=False)
     rng = np.random.default_rng(3)
     noisy = 25.0 * ds.stress.values * np.exp(0.03 * rng.standard_normal(13))
-    res = cal.calibrate(cal.measured_flow_curve(mrates, noisy), points=24, rounds=2)
+    res = cal.calibrate(cal.measured_flow_curve(mrates, noisy), points=24)
     for k, t in truth.items():
         assert abs(res.values[k] - t) < 2 * res.errors[k], (k, res.values[k], res.errors[k])
     assert abs(res.scales.stress_scale - 25.0) < 2 * res.scales.stress_scale_err

@@ -51,6 +51,12 @@ def test_cli_examples(tmp_path):
     (tmp_path / "sweep.toml").write_text(  # a tiny sweep for the sweep lines
         '[base]\nlattice = { lx = 12, ly = 12 }\nrun = { t_end = 20.0 }\n'
         '[axes]\n"loading.shear_rate" = [0.05, 0.1]\n[sweep]\nseeds = 2\n')
+    import shutil
+    from importlib import resources
+
+    shutil.copy(str(resources.files("rheodata.datasets") / "mason1996_fig5" / "data.csv"),
+                tmp_path / "emulsion.csv")  # (rheopy-rheodata: the test extra)
+    small["calibrate"] = ["--no-progress"]
     for line in lines:
         words = line.split(">")[0].split()
         assert words[0] == "epmflow"
@@ -60,6 +66,8 @@ def test_cli_examples(tmp_path):
             args = [a.replace("lattice.lx=64", "lattice.lx=16") for a in args]
         if cmd == "resume":
             args = ["shear.ckpt.nc", "--t-end", "80"]
+        if cmd == "calibrate" and "full" in args:  # a small design
+            args = [*args, "--points", "12", "--rounds", "1", "--lattice", "8"]
         if args[:1] == ["run"] and cmd == "sweep":
             args = [*args, "--no-progress"]
         full = [sys.executable, "-m", "epmflow.cli", cmd, *args, *small.get(cmd, [])]

@@ -523,7 +523,7 @@ def calibrate(data: Annotated[Path, typer.Argument(
               points: Annotated[int, typer.Option(
                   help="full: design points per round.", min=12, max=400)] = 24,
               rounds: Annotated[int, typer.Option(
-                  help="full: design rounds.", min=1, max=5)] = 2,
+                  help="full: design rounds.", min=1, max=6)] = 3,
               runs: Annotated[Path | None, typer.Option(
                   help="full: keep the design's runs in this folder (a second call reuses "
                        "them).", show_default=False)] = None,
@@ -613,6 +613,9 @@ def calibrate(data: Annotated[Path, typer.Argument(
         typer.echo(", ".join(f"{k} = {a[k]:.4g} +- {a[k + '_err']:.2g}" for k in cal.NAMES)
                    + f" ({a['calibration_design_points']} design points, chi2/dof "
                      f"{a['chi2_reduced']:.2f})")
+        if result.at_bound:
+            typer.echo(f"warning: {', '.join(result.at_bound)} at an edge of the design box "
+                       "(a bound, not an optimum: more --rounds move it)", err=True)
     typer.echo(f"wrote {output} and {png} in {time.perf_counter() - t0:.1f} s")
 
 

@@ -344,7 +344,8 @@ LIMITS = {"sigma_uy": (0.01, 0.6), "x_loc": (0.03, 1.5), "x_res": (0.2, 8.0)}
 class CalibrationResult:
     """The fitted parameters (``values``, ``errors``, ``correlation`` of the five: the three
     material parameters, log S and log T), the scale fit at the optimum, the design and its
-    simulated curves, and the surrogate's residual scatter."""
+    simulated curves, the surrogate's residual scatter, and the parameters that ended at an
+    edge of the last design box (``at_bound``)."""
 
     values: dict[str, float]
     errors: dict[str, float]
@@ -360,9 +361,12 @@ class CalibrationResult:
     rounds: int
     lattice: int
     seconds: float
+    at_bound: list[str] = field(default_factory=list)
+    """Parameters at an edge of the last design's box: a bound, not an optimum (their
+    errors are not meaningful; more rounds, or a wider box, move it)."""
 
     def attrs(self) -> dict[str, Any]:
-        out: dict[str, Any] = {}
+        out: dict[str, Any] = {"at_bound": ", ".join(self.at_bound) or "none"}
         for k in NAMES:
             out[k] = float(self.values[k])
             out[f"{k}_err"] = float(self.errors[k])
@@ -473,7 +477,7 @@ def _fit_full(sur: _Surrogate, rates, data: MeasuredFlowCurve, sd: float, box, s
 
 def calibrate(measured: MeasuredFlowCurve, base=None, rate_min: float | None = None,
               rate_max: float | None = None, lattice: int = 16, points: int = 24,
-              rounds: int = 2, seeds: int = 1, rates: Sequence[float] = CAL_RATES,
+              rounds: int = 3, seeds: int = 1, rates: Sequence[float] = CAL_RATES,
               client=None, folder=None, progress: bool = False, seed: int = 0,
               scatter: float | None = None) -> CalibrationResult:
     """Fit ``sigma_uy``, ``x_loc``, ``x_res`` and the two scales to a measured flow curve
@@ -522,6 +526,11 @@ def calibrate(measured: MeasuredFlowCurve, base=None, rate_min: float | None = N
                    for i, n in enumerate(NAMES)}
     cov, chi2r = _covariance(fit.jac, fit.fun, n_params=5)
     err = np.sqrt(np.diag(cov))
+    lo = np.array([box[n][0] for n in NAMES])
+    hi = np.array([box[n][1] for n in NAMES])
+    tol = 1e-3 * (hi - lo)
+    at_bound = [n for i, n in enumerate(NAMES)
+                if fit.x[i] <= lo[i] + tol[i] or fit.x[i] >= hi[i] - tol[i]]
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(err, err)
     theta = fit.x[:3]
@@ -536,7 +545,7 @@ def calibrate(measured: MeasuredFlowCurve, base=None, rate_min: float | None = N
         design=np.vstack(designs), rates=rates, stresses=np.vstack(stresses),
         sems=np.vstack(sems), surrogate_scatter=sur.scatter, fitted_curve=curve,
         chi2_reduced=chi2r, rounds=rounds, lattice=lattice,
-        seconds=time.perf_counter() - t0)
+        seconds=time.perf_counter() - t0, at_bound=at_bound)
 
 
 def calibration_dataset(measured: MeasuredFlowCurve, scales: ScaleFit, model_rates,
