@@ -222,3 +222,29 @@ def test_cli_calibrate_bad_input_is_one_line(tmp_path, args, message):
     assert res.exit_code == 2, res.output
     assert message in one_error_line(res)
     assert not list(tmp_path.iterdir())
+
+
+def test_a_calibration_resumes_from_its_runs_and_plots(tmp_path):
+    """With a folder the design's runs are files (the sweep machinery): a second calibration
+    reuses them (same result, a fraction of the time); `epmflow plot` draws its file."""
+    import time
+
+    rates = np.logspace(-1, 1, 9)
+    curve = cal._Curve(SIM_RATES, SIM_STRESS, SIM_SEM / SIM_STRESS)
+    data = cal.measured_flow_curve(rates, 20.0 * np.exp(curve.g(np.log(rates * 0.01))))
+    kw = {"lattice": 8, "points": 12, "rounds": 1, "folder": tmp_path / "runs"}
+    t0 = time.perf_counter()
+    first = cal.calibrate(data, **kw)
+    t1 = time.perf_counter()
+    again = cal.calibrate(data, **kw)
+    t2 = time.perf_counter()
+    assert again.values == first.values
+    np.testing.assert_array_equal(again.stresses, first.stresses)
+    assert t2 - t1 < 0.5 * (t1 - t0)
+    ds = cal.calibration_dataset(data, first.scales, first.rates, first.fitted_curve, first)
+    assert ds.attrs["at_bound"] == (", ".join(first.at_bound) or "none")
+    path = tmp_path / "cal.nc"
+    epmflow.io.write_dataset(ds, path)
+    res = runner.invoke(app, ["plot", str(path), "-o", str(tmp_path / "cal.png")])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "cal.png").stat().st_size > 5000

@@ -107,6 +107,10 @@ from . import response as _response  # noqa: E402
 register_plot("single_event_response", _response.plot_response_map)
 register_plot("wall_self_response_profile", _response.plot_wall_profile)
 
+from . import calibration as _calibration  # noqa: E402
+
+register_plot("calibration", lambda ds, ax=None: _calibration.plot_calibration(ds, ax)[0])
+
 from . import protocols as _protocols  # noqa: E402
 
 register_plot("run", _protocols.plot_lissajous, protocol="oscillatory")

@@ -11,14 +11,15 @@ __all__ = ["plot_calibration"]
 def plot_calibration(ds: xr.Dataset, axes=None):
     """Measured flow curve (points; open where outside the fitted window) and the model's
     curve scaled to Pa and 1/s (line) on log-log axes, and the relative residuals
-    ``log(measured / fitted)`` below. ``axes``: two Axes (a new figure when ``None``).
-    Returns the two Axes."""
+    ``log(measured / fitted)`` below. ``axes``: two Axes, or one (no residual panel), or
+    ``None`` (a new figure). Returns the Axes drawn on (an array)."""
     if axes is None:
         import matplotlib.pyplot as plt
 
         _, axes = plt.subplots(2, 1, figsize=(5.0, 5.0), sharex=True, height_ratios=(3, 1.3),
                                constrained_layout=True)
-    top, bottom = axes
+    axes = np.atleast_1d(axes)
+    top, bottom = axes[0], (axes[1] if axes.size > 1 else None)
     a = ds.attrs
     rate, stress = ds.shear_rate.values, ds.stress_measured.values
     used = ds.used_in_fit.values.astype(bool)
@@ -38,6 +39,9 @@ def plot_calibration(ds: xr.Dataset, axes=None):
                       fontsize="small")
     top.set_ylabel("shear stress [Pa]")
     top.legend(fontsize="x-small")
+    if bottom is None:
+        top.set_xlabel("shear rate [1/s]")
+        return axes
     res = ds.relative_residual.values
     bottom.semilogx(rate[used], res[used], "o", color="C0")
     if (~used).any():
