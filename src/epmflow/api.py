@@ -142,7 +142,10 @@ def _execute(sim: Simulation, trackers: list, output, checkpoint, t_end=None,
         ckp = Checkpointer(checkpoint, recs, rc.checkpoint_interval, rc.checkpoint_min_seconds,
                            checkpoint_at_end, rc.checkpoint_wall_interval, journal)
         trackers = trackers + [ckp]
-    guard = DivergenceGuard(sim.protocol.sample_interval(), ckp)
+    # the guard keeps a copy of the last good state 10 times per checkpoint interval (30 s
+    # by default: a copy of the state costs nothing at that rate, even at 4096 x 4096)
+    keep = max(1.0, 0.1 * sim.config.run.checkpoint_wall_interval)
+    guard = DivergenceGuard(sim.protocol.sample_interval(), ckp, keep_seconds=keep)
     if ckp is not None:
         ckp.guard = guard
     trackers = trackers + [guard]

@@ -220,17 +220,18 @@ class DivergenceGuard(Tracker):
     to a one-line message and the run stops with reason ``"diverged"``. With a
     ``checkpointer`` (whose ``guard`` this is: it checks the state before every write, so no
     checkpoint is ever of a diverged state), the checkpoint is the last state that passed:
-    the last checkpoint written, or the state kept at the last good sample (at most once a
-    wall second) if that is more recent.
+    the last checkpoint written, or the state kept at the last good sample (at most once
+    every ``keep_seconds`` of wall time: a copy of the state) if that is more recent.
     """
 
     RUNAWAY = 1e6
 
     def __init__(self, interval: float, checkpointer: Checkpointer | None = None,
-                 limit: float | None = None):
+                 limit: float | None = None, keep_seconds: float = 1.0):
         self.interval = float(interval)
         self.checkpointer = checkpointer
         self.limit = limit
+        self.keep_seconds = float(keep_seconds)
         self.kept = None
         self._kept_at = -np.inf
 
@@ -262,7 +263,7 @@ class DivergenceGuard(Tracker):
         if not self.ok(sim):
             return
         ck = self.checkpointer
-        if ck is not None and time.monotonic() - self._kept_at >= 1.0:
+        if ck is not None and time.monotonic() - self._kept_at >= self.keep_seconds:
             self.kept = (sim.snapshot(), ck.tracker_state(),
                          [getattr(r, "n_samples", 0) for r in ck.recorders])
             self._kept_at = time.monotonic()
