@@ -387,3 +387,21 @@ def test_a_sweep_removes_its_runs_checkpoints_and_their_data(tmp_path):
     names = sorted(p.name for p in (tmp_path / "s").iterdir())
     assert not [n for n in names if ".ckpt" in n], names
     assert any(n.endswith(".nc") for n in names)
+
+
+def test_a_recorder_without_a_samples_method_still_has_its_samples_checkpointed(tmp_path):
+    """The Recorder's samples taken, for the test, through its Dataset only (as a new
+    recorder without ``samples`` would be): resumed, the run is the uninterrupted one."""
+    from epmflow.trackers import Recorder
+
+    full = epmflow.simulate(small(t_end=20.0))
+    saved = Recorder.samples
+    del Recorder.samples
+    try:
+        epmflow.simulate(small(t_end=8.5, checkpoint_interval=2.0),
+                         checkpoint=tmp_path / "n.ckpt.nc")
+        back = epmflow.resume(tmp_path / "n.ckpt.nc", t_end=20.0)
+    finally:
+        Recorder.samples = saved
+    for name in ("mean_stress_xy", "stress_xy", "plastic", "time"):
+        np.testing.assert_array_equal(back[name].values, full[name].values, err_msg=name)

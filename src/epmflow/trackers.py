@@ -362,9 +362,23 @@ class Checkpointer(Tracker):
                 (self.wall_interval and now - self._last >= self.wall_interval):
             self.write(sim)
 
-    def _fetch(self, i: int, start: int, stop: int) -> xr.Dataset:
+    def _block(self, sim, i: int, start: int, stop: int | None) -> xr.Dataset:
+        """Recorder ``i``'s samples ``start:stop``: its ``samples`` method, or else the
+        variables along ``time`` of its Dataset (a recorder that does not say which of its
+        data are samples still has them checkpointed)."""
         r = self.recorders[i]
-        return r.samples(start, stop) if hasattr(r, "samples") else xr.Dataset()
+        if hasattr(r, "samples"):
+            return r.samples(start, stop)
+        ds = r.to_dataset(sim)
+        if "time" not in ds.dims:
+            return xr.Dataset()
+        timed = ds[[v for v in ds.data_vars if "time" in ds[v].dims]]
+        timed = timed.drop_vars([c for c in timed.coords if c != "time"])
+        block = timed.isel(time=slice(start, stop))
+        block.attrs = {}
+        for v in block.variables.values():
+            v.attrs = {}
+        return block if block.sizes["time"] else xr.Dataset()
 
     def tracker_state(self) -> dict[str, Any]:
         return {f"recorder_{i}": r.get_state() for i, r in enumerate(self.recorders)}
@@ -382,12 +396,9 @@ class Checkpointer(Tracker):
         journal = self.journal
         old = list(journal.segments)
         try:
-            blocks = []
-            for i, r in enumerate(self.recorders):
-                stop = None if counts is None else counts[i]
-                blocks.append(r.samples(journal.count(i), stop) if hasattr(r, "samples")
-                              else xr.Dataset())
-            journal.append(blocks, self._fetch)
+            blocks = [self._block(sim, i, journal.count(i), None if counts is None
+                                  else counts[i]) for i in range(len(self.recorders))]
+            journal.append(blocks, lambda i, a, b: self._block(sim, i, a, b))
             save_checkpoint(self.path, sim, tracker_state or self.tracker_state(), journal,
                             snapshot)
         except OSError as err:
