@@ -92,6 +92,40 @@ class MaterialConfig(_Table):
     sigma_uy: float = Field(0.17, ge=0, description="threshold for yielding and recovery")
     x_loc: float = Field(0.249, gt=0, description="activation temperature of yielding")
     x_res: float = Field(1.66, gt=0, description="activation temperature of recovery")
+    rows: dict[str, list[float]] = Field(
+        default_factory=dict, description="per-row profiles (lattice.ly values, row 0 first) "
+                                          "of sigma_y, sigma_uy, x_loc, x_res, replacing the "
+                                          "scalar: rows = { sigma_y = [0.5, 1.0, ...] }")
+    sites: str = Field("", description="netCDF file of per-block arrays (dims y, x) named "
+                                       "sigma_y, sigma_uy, x_loc, x_res (any of them; they "
+                                       "replace the scalars and the rows)")
+
+    @field_validator("rows")
+    @classmethod
+    def _rows(cls, value: dict[str, list[float]]) -> dict[str, list[float]]:
+        for name, values in value.items():
+            if name == "tau":
+                raise ValueError("tau per row is not supported yet (sigma_y, sigma_uy, x_loc, "
+                                 "x_res are)")
+            if name not in SITE_FIELDS:
+                raise ValueError(f"{name}: not a per-row field; allowed: "
+                                 f"{', '.join(SITE_FIELDS)}")
+            low = 0.0 if name == "sigma_uy" else None
+            if any(not math.isfinite(v) or (v < 0 if low == 0.0 else v <= 0) for v in values):
+                raise ValueError(f"{name}: values must be finite and "
+                                 f"{'>= 0' if low == 0.0 else '> 0'}")
+        return value
+
+    @field_validator("sites")
+    @classmethod
+    def _sites(cls, value: str) -> str:
+        if value and not Path(value).is_file():
+            raise ValueError("no such file")
+        return value
+
+
+SITE_FIELDS = ("sigma_y", "sigma_uy", "x_loc", "x_res")
+"""Material parameters that may vary from block to block (``[material] rows``, ``sites``)."""
 
 
 class LoadingConfig(_Table):
@@ -332,6 +366,10 @@ class Config(_Table):
         if self.run.dt > 0.1 * self.material.tau:
             raise ValueError(f"run.dt must be <= 0.1 tau = {0.1 * self.material.tau:g} "
                              f"(got {self.run.dt:g})")
+        for name, values in self.material.rows.items():
+            if len(values) != self.lattice.ly:
+                raise ValueError(f"material.rows.{name}: needs lattice.ly = {self.lattice.ly} "
+                                 f"values, one per row (got {len(values)})")
         if self.run.record_interval < self.run.dt:
             raise ValueError("run.record_interval must be >= run.dt")
         if (self.loading.protocol == "oscillatory"

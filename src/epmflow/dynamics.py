@@ -56,6 +56,9 @@ __all__ = [
     "switch_probability",
     "initial_state",
     "euler_update",
+    "euler_update_sites",
+    "Sites",
+    "site_material",
     "plastic_source",
     "ExponentialPool",
     "Lattice",
@@ -107,6 +110,55 @@ class Params(NamedTuple):
     sigma_uy: float
     x_loc: float
     x_res: float
+
+
+class Sites(NamedTuple):
+    """Material parameters that vary from block to block (flat, (N,) each), for
+    :func:`euler_update_sites`; the other parameters stay in :class:`Params`."""
+
+    sigma_y: np.ndarray
+    sigma_uy: np.ndarray
+    inv_x_loc: np.ndarray
+    inv_x_res: np.ndarray
+
+
+def site_material(config, ly: int, lx: int) -> Sites | None:
+    """The per-block material of ``config`` (``[material] rows`` and ``sites``), or ``None``
+    when it is uniform (then the kernels take the scalars, unchanged)."""
+    m = config.material
+    if not m.rows and not m.sites:
+        return None
+    fields = {name: np.full((ly, lx), float(getattr(m, name))) for name in
+              ("sigma_y", "sigma_uy", "x_loc", "x_res")}
+    for name, values in m.rows.items():
+        fields[name][...] = np.asarray(values, dtype=float)[:, None]
+    if m.sites:
+        import xarray as xr
+
+        try:
+            with xr.open_dataset(m.sites, engine="h5netcdf") as ds:
+                found = [name for name in fields if name in ds]
+                for name in found:
+                    arr = np.asarray(ds[name].values, dtype=float)
+                    if arr.shape != (ly, lx):
+                        raise ValueError(f"material.sites: {m.sites}: {name} has shape "
+                                         f"{arr.shape}, the lattice (ly, lx) = ({ly}, {lx})")
+                    fields[name][...] = arr
+        except OSError as err:
+            raise ValueError(f"material.sites: {m.sites}: not a readable netCDF file "
+                             f"({err})") from None
+        if not found:
+            raise ValueError(f"material.sites: {m.sites} holds none of sigma_y, sigma_uy, "
+                             "x_loc, x_res")
+    for name, arr in fields.items():
+        bad = ~np.isfinite(arr) | ((arr < 0) if name == "sigma_uy" else (arr <= 0))
+        if bad.any():
+            raise ValueError(f"material.sites: {name} must be finite and "
+                             f"{'>= 0' if name == 'sigma_uy' else '> 0'} on every block")
+    return Sites(np.ascontiguousarray(fields["sigma_y"].ravel()),
+                 np.ascontiguousarray(fields["sigma_uy"].ravel()),
+                 np.ascontiguousarray(1.0 / fields["x_loc"].ravel()),
+                 np.ascontiguousarray(1.0 / fields["x_res"].ravel()))
 
 
 class Draws(NamedTuple):
@@ -398,6 +450,34 @@ def run_clocks(sxx_a, sxy_a, plastic, inert, clock, row_switches, dt_over_tau, s
 
 
 @numba.njit(fastmath=_FAST, **_JIT)
+def run_clocks_sites(sxx_a, sxy_a, plastic, inert, clock, row_switches, dt_over_tau, sigma_y,
+                     sigma_uy, inv_x_loc, inv_x_res):  # pragma: no cover - compiled
+    """:func:`run_clocks` with the thresholds and temperatures per block (flat arrays)."""
+    ly = row_switches.size
+    lx = clock.size // ly
+    total = 0
+    for j in range(ly):
+        count = 0
+        base = j * lx
+        for i in range(lx):
+            k = base + i
+            sxx = sxx_a[k]
+            sxy = sxy_a[k]
+            n = plastic[k] != 0
+            norm = math.sqrt(sxx * sxx + sxy * sxy)
+            suy = sigma_uy[k]
+            arg = (suy - norm) * inv_x_res[k] if n else (norm - sigma_y[k]) * inv_x_loc[k]
+            active = (n | (norm > suy)) & (inert[k] == 0)
+            rate = vexp(arg) if active else 0.0
+            v = clock[k] - rate * dt_over_tau
+            clock[k] = v
+            count += v <= 0.0
+        row_switches[j] = count
+        total += count
+    return total
+
+
+@numba.njit(fastmath=_FAST, **_JIT)
 def euler_component(s, work, plastic, ext, dt, inv_tau, row_new, row_plastic):  # pragma: no cover
     """One stress component (flat): ``s += dt (ext + work)``, then ``work <- n s / tau``.
 
@@ -499,6 +579,15 @@ def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau
 
 @numba.njit(**_JIT)
 def euler_update(lat, work, par, drive, draws, acc, n_plastic):  # pragma: no cover - compiled
+    """One explicit Euler step with the material of ``par`` everywhere (see
+    :func:`euler_update_sites`, which this is with ``sites = None``: the branch is removed
+    when numba compiles it, so the uniform step is the same code as before)."""
+    return euler_update_sites(lat, work, par, drive, draws, acc, n_plastic, None)
+
+
+@numba.njit(**_JIT)
+def euler_update_sites(lat, work, par, drive, draws, acc, n_plastic,
+                       sites):  # pragma: no cover - compiled
     """One explicit Euler step over the lattice, in place (groups: :class:`Lattice`,
     :class:`Work`, :class:`Params`, :class:`Drive`, :class:`Draws`, :class:`Totals`).
 
@@ -507,7 +596,8 @@ def euler_update(lat, work, par, drive, draws, acc, n_plastic):  # pragma: no co
     source). Inert blocks never switch. ``acc`` accumulates the lattice means and the yield
     angles; ``work``'s row sums receive the step's per-row sums. ``n_plastic`` is the number
     of plastic blocks on entry; returns ``(n_plastic after the step, plastic shear rate
-    <n sigma_xy>/(mu tau) of the step)``.
+    <n sigma_xy>/(mu tau) of the step)``. ``sites``: a :class:`Sites` of per-block
+    thresholds and temperatures that replace ``par``'s, or ``None``.
     """
     # Work on blocks of whole rows (~BLOCK_SITES blocks) so that the passes of a block stay in
     # cache: one trip through memory per step for large lattices. Blocks are visited in
@@ -532,9 +622,15 @@ def euler_update(lat, work, par, drive, draws, acc, n_plastic):  # pragma: no co
         j1 = min(ly, j0 + rb)
         a = j0 * lx
         b = j1 * lx
-        switching = run_clocks(sxx[a:b], sxy[a:b], plastic[a:b], lat.inert[a:b], clock[a:b],
-                               row_switches[j0:j1], dt * inv_tau, par.sigma_y, par.sigma_uy,
-                               1.0 / par.x_loc, 1.0 / par.x_res)
+        if sites is None:
+            switching = run_clocks(sxx[a:b], sxy[a:b], plastic[a:b], lat.inert[a:b],
+                                   clock[a:b], row_switches[j0:j1], dt * inv_tau, par.sigma_y,
+                                   par.sigma_uy, 1.0 / par.x_loc, 1.0 / par.x_res)
+        else:
+            switching = run_clocks_sites(sxx[a:b], sxy[a:b], plastic[a:b], lat.inert[a:b],
+                                         clock[a:b], row_switches[j0:j1], dt * inv_tau,
+                                         sites.sigma_y[a:b], sites.sigma_uy[a:b],
+                                         sites.inv_x_loc[a:b], sites.inv_x_res[a:b])
         s_xx, _ = euler_component(sxx[a:b], wxx[a:b], plastic[a:b], drive.ext_xx, dt, inv_tau,
                                   work.row_xx[j0:j1], work.row_plastic_xx[j0:j1])
         s_xy, s_pl = euler_component(sxy[a:b], wxy[a:b], plastic[a:b], drive.ext_xy, dt,

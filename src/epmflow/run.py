@@ -37,6 +37,7 @@ from .dynamics import (
     Work,
     initial_state,
     plastic_source,
+    site_material,
 )
 from .propagators import build_propagator
 from .protocols import build_protocol
@@ -138,6 +139,8 @@ class Simulation:
         self.draws = self.pool.draws
         self.params = Params(self.dt, 1.0 / m.tau, 1.0 / m.mu, m.sigma_y, m.sigma_uy, m.x_loc,
                              m.x_res)
+        # per-block thresholds and temperatures ([material] rows, sites), or None: uniform
+        self.sites = site_material(config, *state.plastic.shape)
         buf = self.propagator.buffer
         self.work = Work(buf[0].reshape(-1), buf[1].reshape(-1), np.zeros(ly, dtype=np.int64),
                          np.zeros(ly), np.zeros(ly), np.zeros(ly), np.zeros(ly))

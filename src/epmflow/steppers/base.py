@@ -122,3 +122,10 @@ class Stepper:
     def counters(self) -> dict[str, int]:
         """Counts worth reporting (steps, and the stepper's own)."""
         return {self.name: self.steps}
+
+
+def varies(config) -> bool:
+    """Whether the material varies from block to block (``[material] rows`` or ``sites``):
+    only the dense stepper takes it; the sparse, thinned and event-driven paths, whose
+    kernels have the laws' scalars built in, decline."""
+    return bool(config.material.rows or config.material.sites)

@@ -16,17 +16,24 @@ real-space columns instead.
 
 from __future__ import annotations
 
-from ..dynamics import NEVER, Drive, compiled, euler_update
+from ..dynamics import NEVER, Drive, compiled, euler_update, euler_update_sites
 from .base import Stepper
 
 __all__ = ["DenseStepper", "take_step", "bind_update"]
 
 
 def bind_update(sim):
-    """:func:`~epmflow.dynamics.euler_update` compiled for ``sim``'s argument groups."""
+    """:func:`~epmflow.dynamics.euler_update` compiled for ``sim``'s argument groups (with a
+    per-block material, :func:`~epmflow.dynamics.euler_update_sites` bound to it)."""
     probe = Drive(0.0, 0.0, False, 0.0, NEVER)
-    return compiled(euler_update, sim.lattice, sim.work, sim.params, probe, sim.draws, sim.acc,
-                    0)
+    if sim.sites is None:
+        return compiled(euler_update, sim.lattice, sim.work, sim.params, probe, sim.draws,
+                        sim.acc, 0)
+    fn = compiled(euler_update_sites, sim.lattice, sim.work, sim.params, probe, sim.draws,
+                  sim.acc, 0, sim.sites)
+    sites = sim.sites
+    return lambda lat, work, par, drive, draws, acc, n: fn(lat, work, par, drive, draws, acc,
+                                                           n, sites)
 
 
 def take_step(sim, drive: Drive, update) -> None:

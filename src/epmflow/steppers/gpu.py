@@ -139,6 +139,9 @@ def _check_supported(sim) -> None:
         raise RuntimeError("epmflow.steppers.gpu accumulates 5 running sums; TOTALS has "
                            f"{N_TOTALS}: update the engine")
     prot = sim.protocol
+    if sim.sites is not None:
+        raise ConfigError('run.backend: "gpu" takes a uniform material; [material] rows or '
+                          'sites need backend = "cpu"')
     if getattr(prot, "geometry", None) != "periodic" or prot.has_step_hooks():
         raise ConfigError(f'run.backend: "gpu" supports the periodic geometry without step '
                           f"hooks (simple shear without convection); protocol {prot.name!r} "

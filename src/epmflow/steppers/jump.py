@@ -31,7 +31,7 @@ import numba
 import numpy as np
 
 from ..dynamics import _JIT, Drive, apply_switches, compiled, vexp
-from .base import MIN_STRETCH, Stepper
+from .base import MIN_STRETCH, Stepper, varies
 
 __all__ = ["JumpStepper", "event_jump", "finish_jump"]
 
@@ -239,7 +239,7 @@ class JumpStepper(Stepper):
     def supports(cls, protocol, config) -> bool:
         run_cfg = config.run
         return (run_cfg.backend == "cpu" and run_cfg.event_driven
-                and not protocol.has_step_hooks())
+                and not protocol.has_step_hooks() and not varies(config))
 
     def wants(self, drive: Drive) -> bool:
         return self.sim.n_plastic == 0 and drive.ext_xx == 0.0 and drive.steps >= MIN_STRETCH

@@ -24,7 +24,7 @@ import numba
 import numpy as np
 
 from ..dynamics import _FAST, _JIT, Drive, compiled, euler_update
-from .base import Stepper
+from .base import Stepper, varies
 from .dense import bind_update, take_step
 
 __all__ = ["SparseStepper", "SparseKernel", "Columns", "auto_sparse_max", "add_columns",
@@ -180,7 +180,7 @@ class SparseStepper(Stepper):
     @classmethod
     def supports(cls, protocol, config) -> bool:
         run_cfg = config.run
-        if run_cfg.backend != "cpu" or run_cfg.sparse_max_plastic == 0:
+        if run_cfg.backend != "cpu" or run_cfg.sparse_max_plastic == 0 or varies(config):
             return False
         if run_cfg.sparse_max_plastic > 0:
             return True

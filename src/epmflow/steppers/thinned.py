@@ -101,7 +101,7 @@ import numpy as np
 
 from ..dynamics import _FAST, _JIT, Drive, compiled, plastic_source, record_yield, vexp
 from ..hooks.convection import Streamlines, line_velocity, roll_lattice_row, streamline_coefficients
-from .base import MIN_STRETCH, Stepper
+from .base import MIN_STRETCH, Stepper, varies
 from .sparse import MAX_TABLE_BYTES, SparseKernel, add_columns
 
 __all__ = ["ThinnedStepper", "Segment", "Norms", "auto_thinned_max", "thinned_steps",
@@ -950,7 +950,7 @@ class ThinnedStepper(Stepper):
     @classmethod
     def supports(cls, protocol, config) -> bool:
         run_cfg = config.run
-        if run_cfg.backend != "cpu" or run_cfg.thinned_max_plastic == 0:
+        if run_cfg.backend != "cpu" or run_cfg.thinned_max_plastic == 0 or varies(config):
             return False
         if not set(protocol.step_hook_names()) <= {"convection"}:  # it convects itself
             return False
