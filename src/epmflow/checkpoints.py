@@ -40,6 +40,7 @@ import numpy as np
 import xarray as xr
 
 from .dynamics import TOTALS, State
+from .io import first_line
 
 __all__ = ["CHECKPOINT_FORMAT", "Checkpoint", "CheckpointError", "Journal",
            "save_checkpoint", "load_checkpoint", "data_dir", "remove_checkpoint"]
@@ -200,7 +201,7 @@ class Journal:
             try:
                 blocks = self.read(seg)
             except (OSError, ValueError) as err:
-                raise CheckpointError(f"data segment {path} is unreadable ({_first_line(err)})"
+                raise CheckpointError(f"data segment {path} is unreadable ({first_line(err)})"
                                       ) from None
             if _hash_blocks(blocks) != seg["sha256"] or \
                     [int(b.sizes.get("time", 0)) for b in blocks] != seg["counts"]:
@@ -320,11 +321,6 @@ class Checkpoint:
         return self.samples[i] if i < len(self.samples) else xr.Dataset()
 
 
-def _first_line(err: BaseException) -> str:
-    text = str(err).strip().splitlines()
-    return text[0] if text else type(err).__name__
-
-
 def _read_raw(path: Path) -> tuple[dict[str, np.ndarray], dict[str, dict], dict[str, Any]]:
     import h5netcdf
 
@@ -349,7 +345,7 @@ def _read_raw(path: Path) -> tuple[dict[str, np.ndarray], dict[str, dict], dict[
         raise
     except (OSError, ValueError, KeyError) as err:
         raise CheckpointError(f"{path}: not a readable checkpoint (truncated, corrupted or "
-                              f"not netCDF: {_first_line(err)})") from None
+                              f"not netCDF: {first_line(err)})") from None
     for name, a in var_attrs.items():  # bool arrays are stored as int8 by xarray
         if a.get("dtype") == "bool":
             arrays[name] = arrays[name].astype(bool)
@@ -385,7 +381,7 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
                               f"({format_validation_error(err)})") from None
     except (ConfigError, ValueError, KeyError) as err:
         raise CheckpointError(f"{path}: its stored configuration is invalid "
-                              f"({_first_line(err)})") from None
+                              f"({first_line(err)})") from None
     try:
         state = State(
             stress=np.ascontiguousarray(arrays["state_stress"], dtype=np.float64),
@@ -401,7 +397,7 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
         tracker_state = json.loads(attrs["tracker_state"])
     except (KeyError, ValueError, TypeError) as err:
         raise CheckpointError(f"{path}: incomplete checkpoint (missing or malformed "
-                              f"{_first_line(err)})") from None
+                              f"{first_line(err)})") from None
     _check_state(path, config, state, arrays)
     ly = state.plastic.shape[0]
     samples = journal = None

@@ -46,7 +46,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 from numba import types
-from numba.extending import intrinsic
+from numba.extending import intrinsic, overload
 
 __all__ = [
     "Material",
@@ -418,14 +418,29 @@ def vexp(x):  # pragma: no cover - compiled
     return p * _int64_bits_as_float64((np.int64(n) + 1023) << 52)
 
 
+def at(value, k):
+    """``value[k]`` for a per-block array, ``value`` itself for a scalar (inside kernels:
+    numba compiles one version of a kernel for each, so a uniform parameter costs nothing)."""
+    return value if np.ndim(value) == 0 else value[k]
+
+
+@overload(at, inline="always")
+def _at(value, k):  # pragma: no cover - compiled
+    if isinstance(value, types.Array):
+        return lambda value, k: value[k]
+    return lambda value, k: value
+
+
 @numba.njit(fastmath=_FAST, **_JIT)
 def run_clocks(sxx_a, sxy_a, plastic, inert, clock, row_switches, dt_over_tau, sigma_y,
                sigma_uy, inv_x_loc, inv_x_res):  # pragma: no cover - compiled
     """``clock -= rate * dt`` with the rate ``l`` or ``e`` at the current stress (flat arrays).
 
-    ``row_switches[j]`` (one entry per lattice row) receives the number of blocks of row ``j``
-    whose clock ran out; returns the total. (The inner loop's fixed length lets it
-    vectorise; a ``min()`` bound or a call in the loop body does not.)"""
+    ``sigma_y``, ``sigma_uy``, ``inv_x_loc``, ``inv_x_res``: numbers, or per-block arrays
+    (a material that varies in space, :class:`Sites`). ``row_switches[j]`` (one entry per
+    lattice row) receives the number of blocks of row ``j`` whose clock ran out; returns the
+    total. (The inner loop's fixed length lets it vectorise; a ``min()`` bound or a call in
+    the loop body that is not inlined does not.)"""
     ly = row_switches.size
     lx = clock.size // ly
     total = 0
@@ -438,35 +453,9 @@ def run_clocks(sxx_a, sxy_a, plastic, inert, clock, row_switches, dt_over_tau, s
             sxy = sxy_a[k]
             n = plastic[k] != 0
             norm = math.sqrt(sxx * sxx + sxy * sxy)
-            arg = (sigma_uy - norm) * inv_x_res if n else (norm - sigma_y) * inv_x_loc
-            active = (n | (norm > sigma_uy)) & (inert[k] == 0)
-            rate = vexp(arg) if active else 0.0
-            v = clock[k] - rate * dt_over_tau
-            clock[k] = v
-            count += v <= 0.0
-        row_switches[j] = count
-        total += count
-    return total
-
-
-@numba.njit(fastmath=_FAST, **_JIT)
-def run_clocks_sites(sxx_a, sxy_a, plastic, inert, clock, row_switches, dt_over_tau, sigma_y,
-                     sigma_uy, inv_x_loc, inv_x_res):  # pragma: no cover - compiled
-    """:func:`run_clocks` with the thresholds and temperatures per block (flat arrays)."""
-    ly = row_switches.size
-    lx = clock.size // ly
-    total = 0
-    for j in range(ly):
-        count = 0
-        base = j * lx
-        for i in range(lx):
-            k = base + i
-            sxx = sxx_a[k]
-            sxy = sxy_a[k]
-            n = plastic[k] != 0
-            norm = math.sqrt(sxx * sxx + sxy * sxy)
-            suy = sigma_uy[k]
-            arg = (suy - norm) * inv_x_res[k] if n else (norm - sigma_y[k]) * inv_x_loc[k]
+            suy = at(sigma_uy, k)
+            arg = (suy - norm) * at(inv_x_res, k) if n else \
+                (norm - at(sigma_y, k)) * at(inv_x_loc, k)
             active = (n | (norm > suy)) & (inert[k] == 0)
             rate = vexp(arg) if active else 0.0
             v = clock[k] - rate * dt_over_tau
@@ -626,11 +615,11 @@ def euler_update_sites(lat, work, par, drive, draws, acc, n_plastic,
             switching = run_clocks(sxx[a:b], sxy[a:b], plastic[a:b], lat.inert[a:b],
                                    clock[a:b], row_switches[j0:j1], dt * inv_tau, par.sigma_y,
                                    par.sigma_uy, 1.0 / par.x_loc, 1.0 / par.x_res)
-        else:
-            switching = run_clocks_sites(sxx[a:b], sxy[a:b], plastic[a:b], lat.inert[a:b],
-                                         clock[a:b], row_switches[j0:j1], dt * inv_tau,
-                                         sites.sigma_y[a:b], sites.sigma_uy[a:b],
-                                         sites.inv_x_loc[a:b], sites.inv_x_res[a:b])
+        else:  # (the same kernel, compiled for per-block arrays)
+            switching = run_clocks(sxx[a:b], sxy[a:b], plastic[a:b], lat.inert[a:b],
+                                   clock[a:b], row_switches[j0:j1], dt * inv_tau,
+                                   sites.sigma_y[a:b], sites.sigma_uy[a:b],
+                                   sites.inv_x_loc[a:b], sites.inv_x_res[a:b])
         s_xx, _ = euler_component(sxx[a:b], wxx[a:b], plastic[a:b], drive.ext_xx, dt, inv_tau,
                                   work.row_xx[j0:j1], work.row_plastic_xx[j0:j1])
         s_xy, s_pl = euler_component(sxy[a:b], wxy[a:b], plastic[a:b], drive.ext_xy, dt,

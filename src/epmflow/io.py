@@ -250,6 +250,12 @@ def atomic_path(path: str | Path):
         raise
 
 
+def first_line(err: BaseException) -> str:
+    """The first line of an exception's message (its type's name when it has none)."""
+    text = str(err).strip().splitlines()
+    return text[0] if text else type(err).__name__
+
+
 class OutputWriteError(OSError):
     """A file that could not be written (full disk, quota, I/O error); the previous file
     of that name is unchanged. The message is one line naming the file and the cause
@@ -274,7 +280,7 @@ def write_bytes(data, path: str | Path) -> Path:
                 fh.flush()
                 os.fsync(fh.fileno())
     except OSError as err:
-        cause = err.strerror or (str(err).strip().splitlines() or [type(err).__name__])[0]
+        cause = err.strerror or first_line(err)
         raise OutputWriteError(err.errno, f"could not write {path}: {cause} (any previous "
                                           "file of that name is unchanged)") from err
     return path

@@ -347,17 +347,12 @@ class Checkpointer(Tracker):
         self.last_step: int | None = None  # of the last checkpoint written
         self.guard: DivergenceGuard | None = None  # checks the state before each write
         self._last = time.monotonic()
-        self._due: int | None = None
-
-    def start(self, sim, end_step: int) -> None:
-        super().start(sim, end_step)
-        self._due = self.next_step(sim.state.step)
 
     def handle(self, sim) -> None:
+        # called every chunk; the loop ends a chunk at each multiple of the interval's steps
+        # (the next_step grid), so the step says whether the interval is due
         now = time.monotonic()
-        due = self._due is not None and sim.state.step >= self._due
-        if due:
-            self._due = self.next_step(sim.state.step)
+        due = self._k is not None and sim.state.step % self._k == 0
         if (due and now - self._last >= self.min_seconds) or \
                 (self.wall_interval and now - self._last >= self.wall_interval):
             self.write(sim)
@@ -389,6 +384,7 @@ class Checkpointer(Tracker):
         import sys
 
         from .checkpoints import save_checkpoint
+        from .io import first_line
 
         if snapshot is None and self.guard is not None and not self.guard.ok(sim):
             return False  # (never a checkpoint of a diverged state: the run stops)
@@ -403,7 +399,7 @@ class Checkpointer(Tracker):
                             snapshot)
         except OSError as err:
             journal.segments = old  # as the checkpoint on disk lists them
-            msg = str(err).strip().splitlines()[0] if str(err).strip() else repr(err)
+            msg = first_line(err)
             self.failures.append(msg)
             print(f"warning: checkpoint at step {sim.state.step} not written: {msg}; the "
                   "previous checkpoint is kept", file=sys.stderr)

@@ -293,18 +293,26 @@ def _factor(kind: str, stress_scale: float, time_scale: float) -> float:
             "fluidity": 1.0 / (stress_scale * time_scale)}[kind]
 
 
+def _rescale(ds: xr.Dataset, table: dict[str, tuple[str, str]], stress_scale: float,
+             time_scale: float, power: int) -> xr.Dataset:
+    """Every variable whose ``units`` is a key of ``table`` times its factor ** ``power``,
+    with the new units."""
+    out = ds.copy()
+    for name in list(out.variables):
+        units = out[name].attrs.get("units")
+        if units in table:
+            new, kind = table[units]
+            attrs = dict(out[name].attrs, units=new)
+            out[name] = out[name] * _factor(kind, stress_scale, time_scale) ** power
+            out[name].attrs = attrs
+    return out
+
+
 def to_physical(ds: xr.Dataset, stress_scale: float, time_scale: float) -> xr.Dataset:
     """``ds`` with every variable and coordinate in model units (``units`` sigma_y, tau,
     1/tau, 1/(sigma_y tau)) converted to Pa and s, its ``units`` updated; the scales go into
     ``attrs`` (``stress_scale``, ``time_scale``) so that :func:`to_model` converts back."""
-    out = ds.copy()
-    for name in list(out.variables):
-        units = out[name].attrs.get("units")
-        if units in _TO_PHYSICAL:
-            new, kind = _TO_PHYSICAL[units]
-            attrs = dict(out[name].attrs, units=new)
-            out[name] = out[name] * _factor(kind, stress_scale, time_scale)
-            out[name].attrs = attrs
+    out = _rescale(ds, _TO_PHYSICAL, stress_scale, time_scale, 1)
     out.attrs.update(stress_scale=float(stress_scale), time_scale=float(time_scale),
                      units_note=f"physical units: stress_scale = {stress_scale:g} Pa per "
                                 f"sigma_y, time_scale = {time_scale:g} s per tau")
@@ -316,15 +324,8 @@ def to_model(ds: xr.Dataset, stress_scale: float | None = None,
     """The inverse of :func:`to_physical` (scales default to the Dataset's attrs)."""
     s = float(ds.attrs["stress_scale"] if stress_scale is None else stress_scale)
     t = float(ds.attrs["time_scale"] if time_scale is None else time_scale)
-    back = {v[0]: (k, v[1]) for k, v in _TO_PHYSICAL.items()}
-    out = ds.copy()
-    for name in list(out.variables):
-        units = out[name].attrs.get("units")
-        if units in back:
-            new, kind = back[units]
-            attrs = dict(out[name].attrs, units=new)
-            out[name] = out[name] / _factor(kind, s, t)
-            out[name].attrs = attrs
+    back = {new: (units, kind) for units, (new, kind) in _TO_PHYSICAL.items()}
+    out = _rescale(ds, back, s, t, -1)
     out.attrs.pop("units_note", None)
     return out
 
