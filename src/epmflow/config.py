@@ -13,7 +13,9 @@ Every field has a default, from the paper where it gives one. Unknown keys, wron
 and infinities are rejected; :func:`format_validation_error` turns the first problem into a
 single line that names the field and what is allowed (a table of the wrong type: ``lattice:
 must be a table``; never the whole table or configuration). Centre walls need an even
-``lattice.refine`` and ``ly >= 3``. :func:`load_config` reads files as UTF-8 (``FILE: not
+``lattice.refine`` and ``ly >= 3``; wall noise (``[channel] noise_fraction`` and
+``noise_amplitude`` both > 0) needs protocol ``channel``, centre walls and at least one source
+per wall. :func:`load_config` reads files as UTF-8 (``FILE: not
 UTF-8 text``) and refuses fields that the run's protocol would ignore
 (:func:`check_protocol_fields`: ``loading.shear_stress``, ``loading.grad_p``,
 ``loading.wall_stress``, ``loading.wall_velocity`` and ``[channel]`` in a run of another
@@ -294,6 +296,17 @@ class ChannelConfig(_Table):
     fluidity_min_stress: float = Field(0.01, ge=0, description="rows whose streamline stress "
                                                                "is smaller get no fluidity "
                                                                "(NaN)")
+    noise_fraction: float = Field(0.0, ge=0, le=1,
+                                  description="fraction of the blocks of each wall row that "
+                                              "are fictitious plastic sources (the paper: "
+                                              "1/3; 0: no wall noise)")
+    noise_amplitude: float = Field(0.0, ge=0,
+                                   description="plastic stress rate |s_xy| = 2 mu |eps_pl_dot_xy|"
+                                               " of each source, along its wall's shear (the "
+                                               "paper: 4.5; 0: no wall noise)")
+    noise_reshuffle_interval: float = Field(0.0, ge=0,
+                                            description="time between redraws of the sources "
+                                                        "(0: never)")
 
 
 class FlowCurveConfig(_Table):
@@ -381,7 +394,20 @@ class Config(_Table):
     @model_validator(mode="after")
     def _walls(self):
         """Centre walls (propagators.channel.wall_grid): the walls run through the wall rows'
-        centres, which must lie on subblock boundaries, and two wall rows need a medium."""
+        centres, which must lie on subblock boundaries, and two wall rows need a medium.
+        Wall noise (hooks.wallnoise) lives on the inert wall rows of a pressure-driven
+        channel with centre walls."""
+        cc = self.channel
+        if cc.noise_fraction > 0 and cc.noise_amplitude > 0:
+            if self.loading.protocol != "channel":
+                raise ValueError(f"channel.noise_fraction: wall noise needs protocol "
+                                 f'"channel" (got {self.loading.protocol})')
+            if cc.walls != "centre":
+                raise ValueError('channel.noise_fraction: wall noise needs channel.walls = '
+                                 '"centre" (its sources are blocks of the inert wall rows)')
+            if round(cc.noise_fraction * self.lattice.lx) < 1:
+                raise ValueError(f"channel.noise_fraction: {cc.noise_fraction:g} of "
+                                 f"lattice.lx = {self.lattice.lx} blocks is no source")
         geometry = _PROTOCOL_REGISTRY[self.loading.protocol].geometry
         if geometry != "channel" or self.channel.walls != "centre":
             return self

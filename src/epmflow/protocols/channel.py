@@ -19,7 +19,8 @@ fixed walls).
 
 Geometry: x periodic (length ``lx``), walls along x (:class:`~epmflow.propagators.channel.
 ChannelPropagator`); with ``[channel] walls = "centre"`` the rows 0 and ``ly - 1`` are
-plastically inert wall rows.
+plastically inert wall rows, on which ``[channel] noise_fraction`` and ``noise_amplitude`` put
+fictitious plastic sources (:mod:`epmflow.hooks.wallnoise`).
 """
 
 from __future__ import annotations
@@ -103,6 +104,25 @@ class Channel(WallBounded):
         return {"wall_stress": self.wall_stress, "grad_p": self.grad_p,
                 **super().channel_attrs()}
 
+    def step_hook_names(self) -> tuple[str, ...]:
+        from ..hooks.wallnoise import noise_on
+
+        return ("wallnoise",) * noise_on(self.config) + super().step_hook_names()
+
+    def step_hooks(self, sim) -> list:
+        """The wall noise (:mod:`epmflow.hooks.wallnoise`, when on) first: its response is in
+        the step's before the channel measures the local shear rate, and its sources are in
+        the wall rows' plastic sums before the channel takes the velocities."""
+        from ..hooks.wallnoise import WallNoise, noise_on
+
+        noise = [WallNoise(sim)] if noise_on(self.config) else []
+        return noise + super().step_hooks(sim)
+
     def describe(self) -> str:
+        noise = ""
+        cc = self.config.channel
+        if "wallnoise" in self.step_hook_names():
+            noise = (f", wall noise {cc.noise_fraction:g} of the wall blocks at plastic "
+                     f"stress rate {cc.noise_amplitude:g}")
         return (f"channel flow, width {self.ly} ({self.walls} walls), wall stress "
-                f"{self.wall_stress:g} (grad_p = {self.grad_p:g})")
+                f"{self.wall_stress:g} (grad_p = {self.grad_p:g}){noise}")

@@ -125,7 +125,11 @@ class Stepper:
 
 
 def varies(config) -> bool:
-    """Whether the material varies from block to block (``[material] rows`` or ``sites``):
-    only the dense stepper takes it; the sparse, thinned and event-driven paths, whose
-    kernels have the laws' scalars built in, decline."""
-    return bool(config.material.rows or config.material.sites)
+    """Whether the step varies from block to block beyond the uniform kernels: a material
+    that does (``[material] rows`` or ``sites``), or fictitious wall sources (``[channel]
+    noise_fraction`` and ``noise_amplitude``, :mod:`epmflow.hooks.wallnoise`). Only the dense
+    stepper takes it; the sparse, thinned and event-driven paths, whose kernels have the laws'
+    scalars and a source ``n sigma / tau`` built in, decline."""
+    from ..hooks.wallnoise import noise_on
+
+    return bool(config.material.rows or config.material.sites) or noise_on(config)
