@@ -188,3 +188,34 @@ def test_bad_noise_settings_are_one_line_errors(overrides, message):
     with pytest.raises(ConfigError, match=message.replace(".", r"\.")) as err:
         load_config(None, base + overrides)
     assert "\n" not in str(err.value)
+
+
+def test_fluctuation_plots_leave_the_wall_rows_out():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from epmflow.plotting.channel import plot_shear_rate_fluctuation
+
+    ds = epmflow.simulate(noisy(t_end=10.0))
+    ax = plot_shear_rate_fluctuation(ds)
+    assert ax.lines[0].get_xdata().size == LY - 2
+    assert ax.get_legend().get_texts()[0].get_text().startswith("W=10,")
+
+
+@pytest.mark.slow
+def test_noise_raises_the_near_wall_shear_rate_and_its_fluctuation():
+    """Width 12, sigma_w 0.48, lx 32, 400 tau (measured: mean shear rate of the first row of
+    the medium 0.182 with noise against 0.035 1/tau without, its fluctuation 0.071 against
+    0.036): with the paper's noise the first row of the medium shears several times faster
+    and fluctuates more."""
+    def run(fraction):
+        cfg = epmflow.default_config("channel").replace(
+            lattice={"lx": 32, "ly": 13}, loading={"wall_stress": 0.48},
+            channel={"walls": "centre", "noise_fraction": fraction, "noise_amplitude": A,
+                     "transient": 100.0}, run={"t_end": 400.0, "progress": False})
+        return epmflow.simulate(cfg)
+    plain, noise = run(0.0), run(1 / 3)
+    r0, r1 = (np.abs(d.shear_rate_mean.values[[1, -2]]).mean() for d in (plain, noise))
+    g0, g1 = (d.shear_rate_fluctuation.values[[1, -2]].mean() for d in (plain, noise))
+    assert r1 > 3 * r0, (r0, r1)
+    assert g1 > 1.5 * g0, (g0, g1)

@@ -25,7 +25,8 @@ def _many(ds) -> list[xr.Dataset]:
 
 
 def _label(ds: xr.Dataset) -> str:
-    return f"W={ds.sizes['y']}, $\\sigma_w$={ds.attrs.get('wall_stress', float('nan')):.2f}"
+    width = ds.attrs.get("channel_width", ds.sizes["y"])
+    return f"W={width:g}, $\\sigma_w$={ds.attrs.get('wall_stress', float('nan')):.2f}"
 
 
 def plot_velocity_profile(ds, ax=None, flowcurve=None, relative: bool = True):
@@ -89,12 +90,16 @@ def plot_max_velocity(ds, ax=None):
 
 
 def plot_shear_rate_fluctuation(ds, ax=None):
-    """Shear-rate fluctuation profiles ``delta_gamma_dot(y)`` (Figs. 12 and 13)."""
+    """Shear-rate fluctuation profiles ``delta_gamma_dot(y)`` (Figs. 12, 13 and 18; the wall
+    rows of centre walls, which are not material, left out)."""
+    from ..analysis.cooperativity import _inert_rows
+
     ax = new_axes(ax)
     for i, d in enumerate(_many(ds)):
         y = d["y"].values
-        ax.plot(y - y.mean(), d["shear_rate_fluctuation"], "o-", ms=3, color=f"C{i}",
-                label=_label(d))
+        keep = ~_inert_rows(d)
+        ax.plot(y[keep] - y.mean(), d["shear_rate_fluctuation"].values[keep], "o-", ms=3,
+                color=f"C{i}", label=_label(d))
     ax.set_yscale("log")
     ax.set_xlabel("y - centre [a]")
     ax.set_ylabel(r"$\delta\dot\gamma$ [1/$\tau$]")

@@ -175,14 +175,17 @@ def plot_fluctuation_vs_fluidity(channel_datasets: Sequence[xr.Dataset] | xr.Dat
 def plot_local_flow_curve(channel_ds: Sequence[xr.Dataset] | xr.Dataset,
                           flowcurve_ds: xr.Dataset, ax=None):
     """Local ``|line_stress_xy|`` against ``|shear_rate_mean|`` of every row (one line per
-    run), with the bulk flow curve: its points with error bars and the interpolated inverse
-    (:func:`~epmflow.analysis.cooperativity.bulk_shear_rate`), log-log (Fig. 16)."""
-    from ..analysis.cooperativity import bulk_shear_rate
+    run; the wall rows of centre walls, which are not material, left out), with the bulk flow
+    curve: its points with error bars and the interpolated inverse
+    (:func:`~epmflow.analysis.cooperativity.bulk_shear_rate`), log-log (Figs. 16 and 17)."""
+    from ..analysis.cooperativity import _inert_rows, bulk_shear_rate
 
     ax = new_axes(ax)
     for i, d in enumerate(_many(channel_ds)):
-        ax.plot(np.abs(d["shear_rate_mean"].values), np.abs(d["line_stress_xy"].values), "o",
-                ms=3, color=f"C{i}", label=_label(d))
+        keep = ~_inert_rows(d)
+        ax.plot(np.abs(d["shear_rate_mean"].values[keep]),
+                np.abs(d["line_stress_xy"].values[keep]), "o", ms=3, color=f"C{i}",
+                label=_label(d))
     stress = flowcurve_ds["stress"].values
     ax.errorbar(flowcurve_ds["shear_rate"].values, stress, yerr=flowcurve_ds["stress_sem"].values,
                 fmt="ks", ms=3, label="bulk flow curve")
