@@ -107,7 +107,8 @@ class Channel(WallBounded):
     def step_hook_names(self) -> tuple[str, ...]:
         from ..hooks.wallnoise import noise_on
 
-        return ("wallnoise",) * noise_on(self.config) + super().step_hook_names()
+        noise = ("wallnoise",) if noise_on(self.config) else ()
+        return noise + super().step_hook_names()
 
     def step_hooks(self, sim) -> list:
         """The wall noise (:mod:`epmflow.hooks.wallnoise`, when on) first: its response is in
