@@ -735,6 +735,104 @@ def sweep_collect(spec: SweepArg, output: OutOpt = None,
         typer.echo(f"wrote {path}")
 
 
+@app.command()
+def paper(smoke: Annotated[bool, typer.Option(
+              "--smoke", help="Every figure from tiny runs (seconds; the test suite).")] = False,
+          quick: Annotated[bool, typer.Option(
+              "--quick", help="Small lattices, short runs (the default; minutes on 2 cores).")
+          ] = False,
+          full: Annotated[bool, typer.Option(
+              "--full", help="The sizes and lengths of the documented results (a cluster).")
+          ] = False,
+          output: Annotated[Path, typer.Option(
+              "--output", "-o", help="Folder of the report, figures, data and runs.")
+          ] = Path("paper"),
+          workers: Annotated[int, typer.Option(
+              help="Local Dask worker processes (1: run here, one after the other).", min=1)
+          ] = 1,
+          scheduler: Annotated[str | None, typer.Option(
+              help="Address of a running Dask scheduler, e.g. tcp://host:8786.",
+              show_default=False)] = None,
+          progress: ProgressOpt = True) -> None:
+    """Reproduce the paper: run (or reuse) every figure's runs, write figures/figNN.png and
+    .pdf, data/, report.html and report.md (docs/paper.md). A killed call resumes.
+
+    Exit status: 0 done; 1 some figure failed (its page says why); 2 bad input;
+    130 / 143 stopped by a signal (run it again to continue)."""
+    import shlex
+
+    from .paper import build_paper
+    from .sweep import SweepInterrupted
+
+    chosen = [name for name, on in (("smoke", smoke), ("quick", quick), ("full", full)) if on]
+    if len(chosen) > 1:
+        _fail(f"choose one of --smoke, --quick, --full (got {', '.join(chosen)})")
+    if workers > 1 and scheduler is not None:
+        _fail("--workers and --scheduler: choose one")
+    size = chosen[0] if chosen else "quick"
+    if scheduler is not None:
+        from dask.distributed import Client
+
+        try:
+            client_cm = Client(scheduler, timeout="20s")
+        except OSError as err:
+            _fail(f"--scheduler {scheduler}: {err}")
+    else:
+        client_cm = _client(workers)
+    command = "epmflow paper " + shlex.join(sys.argv[2:]) if sys.argv[1:2] == ["paper"] \
+        else f"epmflow paper --{size} -o {output}"
+    t0 = time.perf_counter()
+    try:
+        with client_cm as client:
+            res = build_paper(output, size, client=client, progress=progress, command=command)
+    except SweepInterrupted as err:
+        typer.echo(f"{err} (run the same command again to continue)", err=True)
+        raise typer.Exit(128 + int(err.signum)) from None
+    n = sum(len(v) for v in res.verdicts.values())
+    counts = {k: sum(x.verdict == k for v in res.verdicts.values() for x in v)
+              for k in ("agrees", "differs", "not comparable")}
+    typer.echo(f"{len(res.figures)} figures, {n} verdicts ("
+               + ", ".join(f"{c} {k}" for k, c in counts.items())
+               + f"); {res.runs_new} run files made, {res.runs_reused} reused; "
+                 f"{time.perf_counter() - t0:.0f} s")
+    typer.echo(f"wrote {res.html} and {res.markdown}")
+    for key, err in res.failed.items():
+        typer.echo(f"failed: {key}: {err}", err=True)
+    if res.failed:
+        raise typer.Exit(1)
+
+
+@app.command()
+def animate(file: Annotated[Path, typer.Argument(help="A run written with snapshots "
+                                                      "(run.snapshots = true).")],
+            output: Annotated[Path | None, typer.Option(
+                "--output", "-o", help="Movie file: .gif or .mp4 (needs ffmpeg; default: "
+                                       "FILE with .gif).", show_default=False)] = None,
+            fps: Annotated[int, typer.Option(help="Frames per second.", min=1)] = 10,
+            every: Annotated[int, typer.Option(help="Use every n-th snapshot.", min=1)] = 1,
+            max_frames: Annotated[int | None, typer.Option(
+                help="At most this many frames, evenly spaced.", min=1,
+                show_default=False)] = None,
+            progress: ProgressOpt = True) -> None:
+    """Movie of a run's snapshots: block stresses, plastic blocks and, for a channel, the
+    velocity profile beside the fields."""
+    from .io import first_line, open_dataset
+    from .plotting.movie import MovieError, animate_run, movie_frames
+
+    output = output or file.with_suffix(".gif")
+    try:
+        ds = open_dataset(file)
+    except (OSError, ValueError) as err:
+        _fail(f"{file}: cannot read it as a netCDF file ({first_line(err)})")
+    try:
+        n = len(movie_frames(ds, max_frames, every))
+        animate_run(ds, output, fps=fps, max_frames=max_frames, every=every,
+                    progress=bool(progress))
+    except MovieError as err:
+        _fail(str(err))
+    typer.echo(f"wrote {output} ({n} frames)")
+
+
 @app.command("config")
 def show_config(config: ConfigArg = None, set_: SetOpt = None) -> None:
     """Print the full configuration (default, or CONFIG with overrides) as TOML."""
