@@ -47,7 +47,8 @@ def test_cli_examples(tmp_path):
                            "flowcurve.min_duration=10", "--no-progress"],
              "channel": ["--set", "lattice.lx=24", "--set", "run.t_end=30", "--set",
                          "channel.transient=10", "--no-progress"],
-             "response": ["--lx", "24"]}
+             "response": ["--lx", "24"],
+             "animate": ["--max-frames", "3", "--no-progress"]}
     (tmp_path / "sweep.toml").write_text(  # a tiny sweep for the sweep lines
         '[base]\nlattice = { lx = 12, ly = 12 }\nrun = { t_end = 20.0 }\n'
         '[axes]\n"loading.shear_rate" = [0.05, 0.1]\n[sweep]\nseeds = 2\n')
@@ -80,6 +81,6 @@ def test_cli_examples(tmp_path):
                                  timeout=300)
         assert res.returncode == 0, (line, res.stderr)
     for name in ("shear.toml", "shear.nc", "shear.ckpt.nc", "flowcurve.nc", "flowcurve.png",
-                 "channel.nc", "event.nc", "fluidity.nc", "fluidity.png", "sweep/status.json",
-                 "all.nc", "all-mean.nc"):
+                 "shear.gif", "channel.nc", "event.nc", "fluidity.nc", "fluidity.png",
+                 "sweep/status.json", "all.nc", "all-mean.nc"):
         assert (tmp_path / name).exists(), name

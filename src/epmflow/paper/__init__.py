@@ -114,7 +114,7 @@ def build_paper(directory: str | Path, size: str | PaperSize = "quick", client=N
             from ..io import open_dataset
 
             with open_dataset(runs.movie) as ds:
-                animate_run(ds, movie, fps=8, max_frames=60, progress=progress)
+                animate_run(ds, movie, fps=8, max_frames=40, dpi=64, progress=progress)
     wall = time.perf_counter() - t0
     meta = {"size": size.name,
             "command": command or f"build_paper({str(directory)!r}, {size.name!r})",

@@ -209,7 +209,7 @@ def fig03(runs) -> FigureResult:
     plot_wall_profile(ds, ax=axes[0])
     excess = float(ds["ratio"].values[0]) - 1.0
     v = [compare("local relaxation next to a wall, excess over the bulk", 0.35,
-                 "section 2.2 (\"around 35 % higher\")", excess, tol=0.15 * 0.35,
+                 "section 2.3 (\"around 35 % higher\")", excess, tol=0.15 * 0.35,
                  why="a property of the discretisation of a block-sized event at a wall "
                      "(refine 1: 32 %, refine 2: 39 %; docs/walls.md)",
                  paper_text="around 0.35")]
@@ -318,7 +318,8 @@ def fig06(runs) -> FigureResult:
                         "Fig. 6 caption", "the experimental data are not shipped here"),
          _unit_row("stress unit of Figs. 5-6", _FIG6_PA, _FIG6_STRESSES, "Fig. 6 caption",
                    runs)]
-    return FigureResult(fig, {"profiles": _stack(chans, ["velocity_mean", "line_stress_xy"]), "plug": data}, v)
+    profiles = _stack(chans, ["velocity_mean", "line_stress_xy"])
+    return FigureResult(fig, {"profiles": profiles, "plug": data}, v)
 
 
 @register("fig07", "Yield angles across the channel",

@@ -21,10 +21,15 @@ figure{margin:0}figcaption{font-size:0.9em;color:#444;background:#f6f6f6;padding
 border-left:3px solid #999}
 table{border-collapse:collapse;width:100%;font-size:0.85em;margin:0.8em 0;table-layout:auto}
 th,td{border:1px solid #ccc;padding:0.3em 0.5em;vertical-align:top;text-align:left;
-overflow-wrap:anywhere}
+overflow-wrap:break-word}
+td.fig{white-space:nowrap}
 th{background:#eee}.agrees{color:#176317;font-weight:600}.differs{color:#a33;font-weight:600}
 .notcomparable{color:#666;font-weight:600}.note{font-size:0.9em;color:#555}
 """
+
+
+_SKETCH = ("Fig. 2 of the paper is a sketch of the duplicated system (the image construction "
+           "of the walls), not a result, and is not reproduced.")
 
 
 def _cls(verdict: str) -> str:
@@ -39,7 +44,8 @@ def _rows_html(verdicts, with_figure: bool) -> str:
     cells = []
     for item in verdicts:
         key, v = item if with_figure else (None, item)
-        fig = f"<td><a href='#{key}'>Fig. {int(key[3:5])}</a></td>" if with_figure else ""
+        fig = (f"<td class='fig'><a href='#{key}'>Fig. {int(key[3:5])}</a></td>"
+               if with_figure else "")
         cells.append(
             f"<tr>{fig}<td>{html.escape(v.quantity)}</td><td>{html.escape(v.paper)}</td>"
             f"<td>{html.escape(v.source)}</td><td>{html.escape(v.ours)}</td>"
@@ -96,12 +102,13 @@ def write_report(directory: str | Path, entries: list[dict], meta: dict,
              "<h1>Reproduction of Nicolas &amp; Barrat, Soft Matter 2013</h1>",
              f"<p>{intro}</p><p>Verdicts: {html.escape(summary)}.</p>",
              f"<p class='note'>{html.escape(rule)}</p>",
+             f"<p class='note'>{html.escape(_SKETCH)}</p>",
              "<h2 id='summary'>All verdicts</h2>", _rows_html(every, True)]
     md = ["# Reproduction of Nicolas & Barrat, Soft Matter 2013", "",
           f"Size **{meta['size']}**, built by `{meta['command']}` in "
           f"{meta['wall_seconds']:.0f} s ({meta['runs_new']} runs made, "
           f"{meta['runs_reused']} reused); {meta['versions']}.", "",
-          f"Verdicts: {summary}.", "", rule, "", "## All verdicts", ""]
+          f"Verdicts: {summary}.", "", rule, "", _SKETCH, "", "## All verdicts", ""]
     md += _rows_md(every, True)
     if movie is not None and Path(movie).exists():
         rel = Path(movie).relative_to(directory).as_posix()
