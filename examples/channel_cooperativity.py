@@ -26,16 +26,11 @@ import epmflow  # noqa: E402
 from epmflow.analysis import cooperativity as coop  # noqa: E402
 from epmflow.analysis.flowcurve import batch_sem, run_flow_curve  # noqa: E402
 from epmflow.io import open_dataset, write_dataset  # noqa: E402
+from epmflow.paper.cases import PAPER_CHANNELS  # noqa: E402
 from epmflow.plotting import cooperativity as cplot  # noqa: E402
 from epmflow.sweep import local_client, run_points  # noqa: E402
 
-FULL = {  # width -> wall stresses (the paper's figures)
-    6: [0.36, 0.48, 0.60, 0.72],
-    10: [0.36, 0.48, 0.60, 0.72],
-    12: [0.20, 0.28, 0.36, 0.48, 0.60, 0.72],
-    16: [0.36, 0.48, 0.60, 0.72, 0.75, 1.0, 1.25, 1.52],
-    24: [0.20, 0.36, 0.40, 0.48, 0.50, 0.60, 0.72],
-}
+FULL = {w: list(s) for w, s in PAPER_CHANNELS.items()}  # width -> the paper's wall stresses
 QUICK = {6: [0.48, 0.72], 12: [0.36, 0.72]}
 
 

@@ -786,7 +786,8 @@ def paper(smoke: Annotated[bool, typer.Option(
         with client_cm as client:
             res = build_paper(output, size, client=client, progress=progress, command=command)
     except SweepInterrupted as err:
-        typer.echo(f"{err} (run the same command again to continue)", err=True)
+        done = str(err).split(";")[0]
+        typer.echo(f"{done}; run the same command again to continue", err=True)
         raise typer.Exit(128 + int(err.signum)) from None
     n = sum(len(v) for v in res.verdicts.values())
     counts = {k: sum(x.verdict == k for v in res.verdicts.values() for x in v)

@@ -19,11 +19,11 @@ from pathlib import Path
 
 import xarray as xr
 
-__all__ = ["PaperSize", "PaperRuns", "SIZES", "NOISE_STRESSES", "noise_available", "make_runs",
-           "run_files"]
+__all__ = ["PaperSize", "PaperRuns", "SIZES", "PAPER_CHANNELS", "NOISE_STRESSES",
+           "noise_available", "make_runs", "run_files"]
 
 #: the wall stresses of the paper's channel figures, by width (Figs. 6-16, docs/cooperativity.md)
-_FULL_TABLE = {
+PAPER_CHANNELS = {
     6: (0.36, 0.48, 0.60, 0.72),
     10: (0.36, 0.48, 0.60, 0.72),
     12: (0.20, 0.28, 0.36, 0.48, 0.60, 0.72),
@@ -84,12 +84,12 @@ SIZES: dict[str, PaperSize] = {
         movie_width=6, movie_lx=16, movie_t_end=6.0, movie_interval=1.0, noise=(0.48, 1.0),
         noise_width=8),
     "quick": PaperSize(
-        "quick", _FULL_TABLE, lx=64, t_end=1000.0, transient=150.0, fc_n=32,
+        "quick", PAPER_CHANNELS, lx=64, t_end=1000.0, transient=150.0, fc_n=32,
         fc_rates=_PAPER_RATES, fc_seeds=1, fc_strain_total=4.0, fc_strain_transient=1.5,
         fc_min_duration=100.0, response_n=64, movie_width=16, movie_lx=64, movie_t_end=120.0,
         movie_interval=1.0),
     "full": PaperSize(
-        "full", _FULL_TABLE, lx=128, t_end=3000.0, transient=300.0, fc_n=32,
+        "full", PAPER_CHANNELS, lx=128, t_end=3000.0, transient=300.0, fc_n=32,
         fc_rates=_PAPER_RATES + (3.0,), fc_seeds=4, response_n=64, movie_width=16,
         movie_lx=128, movie_t_end=300.0, movie_interval=1.0),
 }
