@@ -140,3 +140,20 @@ def test_sizes_grow():
     assert set(f.channels) == {6, 10, 12, 16, 24} and f.channels[12] == (
         0.20, 0.28, 0.36, 0.48, 0.60, 0.72)  # Fig. 10's wall stresses
     assert np.all(np.isin([0.75, 1.0, 1.25, 1.52], f.channels[16]))  # Fig. 9's
+
+
+def test_wall_noise_builders(smoke):
+    """Figs. 17-18 draw and judge noise runs when there are some (here: stand-ins made from
+    the width-24 channel, its fluctuations scaled)."""
+    out, _ = smoke
+    runs = make_runs("smoke", out / "runs" / "smoke", progress=False)
+    ref = runs.channel(24, 0.48)
+    for scale, verdict in ((2.0, "agrees"), (0.5, "differs")):
+        noisy = ref.copy()
+        noisy["shear_rate_fluctuation"] = ref["shear_rate_fluctuation"] * scale
+        fake = dataclasses.replace(runs, noise={0.48: noisy, 1.0: runs.channel(16, 0.72)},
+                                   noise_reference=ref)
+        v18 = FIGURES["fig18"].build(fake).verdicts[0]
+        assert v18.verdict == verdict and f"{scale:.3g}" in v18.ours
+        res17 = FIGURES["fig17"].build(fake)
+        assert res17.verdicts[0].verdict in ("agrees", "differs") and res17.data

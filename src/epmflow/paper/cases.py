@@ -36,6 +36,7 @@ NOISE_STRESSES = (0.36, 0.48, 0.8, 1.0, 1.1)
 NOISE_WIDTH = 24
 NOISE_FRACTION = 1.0 / 3.0
 NOISE_AMPLITUDE = 4.5
+NOISE_REFERENCE = 0.48  # Fig. 18's comparison: the same channel without noise at this sigma_w
 
 
 @dataclass(frozen=True)
@@ -111,7 +112,8 @@ class PaperRuns:
     curve (no convection, the paper's); ``responses``: ``"periodic"``, ``"channel"`` (single
     events) and ``"wall_profile"``; ``movie``: the path of the channel run with snapshots;
     ``noise``: ``wall_stress -> run`` of Figs. 17-18, empty when this build has no wall
-    noise."""
+    noise; ``noise_reference``: the same channel (centre walls) at sigma_w 0.48 without noise,
+    what Fig. 18 compares with."""
 
     size: PaperSize
     channels: dict[tuple[int, float], xr.Dataset]
@@ -119,6 +121,7 @@ class PaperRuns:
     responses: dict[str, xr.Dataset]
     movie: Path | None = None
     noise: dict[float, xr.Dataset] = field(default_factory=dict)
+    noise_reference: xr.Dataset | None = None
 
     def channel(self, width: int, wall_stress: float) -> xr.Dataset:
         """The run at ``(width, wall_stress)``; KeyError if this size has none."""
@@ -195,17 +198,19 @@ def _movie(size: PaperSize, folder: Path, client, progress: bool) -> Path:
     return sweep.runs[0].output
 
 
-def _noise(size: PaperSize, folder: Path, client, progress: bool) -> dict[float, xr.Dataset]:
+def _noise(size: PaperSize, folder: Path, client, progress: bool):
+    """The wall-noise runs (Figs. 17, 18) and the same channel at 0.48 without noise."""
     from ..sweep import run_points
 
     base = _channel_base(size).replace(
         lattice={"ly": size.noise_width},
-        channel={"walls": "centre", "noise_fraction": NOISE_FRACTION,
-                 "noise_amplitude": NOISE_AMPLITUDE})
-    points = [{"loading": {"wall_stress": s}} for s in size.noise]
+        channel={"walls": "centre", "noise_amplitude": NOISE_AMPLITUDE})
+    cases = [(s, NOISE_FRACTION) for s in size.noise] + [(NOISE_REFERENCE, 0.0)]
+    points = [{"loading": {"wall_stress": s}, "channel": {"noise_fraction": f}}
+              for s, f in cases]
     runs = run_points(base, points, 1, client=client, progress=progress, desc="wall noise",
                       folder=folder / "noise")
-    return {round(s, 6): ds for s, ds in zip(size.noise, runs, strict=True)}
+    return {round(s, 6): ds for s, ds in zip(size.noise, runs[:-1], strict=True)}, runs[-1]
 
 
 def run_files(folder: Path) -> set[Path]:
@@ -241,5 +246,6 @@ def make_runs(size: PaperSize | str, folder: str | Path, client=None,
                       folder=folder / "channels")
     channels = {(w, round(s, 6)): ds for (w, s), ds in zip(pts, done, strict=True)}
     movie = _movie(size, folder, client, progress)
-    noise = _noise(size, folder, client, progress) if noise_available() else {}
-    return PaperRuns(size, channels, flowcurve, responses, movie, noise)
+    noise, reference = _noise(size, folder, client, progress) if noise_available() \
+        else ({}, None)
+    return PaperRuns(size, channels, flowcurve, responses, movie, noise, reference)

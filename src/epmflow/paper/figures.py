@@ -705,15 +705,14 @@ def fig18(runs) -> FigureResult:
     fig, axes = _figure(1)
     plot_shear_rate_fluctuation(chans, ax=axes[0])
     s = min(runs.noise, key=lambda x: abs(x - 0.48))
-    w = runs.noise[s].attrs.get("channel_width", runs.size.noise_width)
-    ref = runs.channels.get((_nearest_width(runs, 24), round(s, 6)))
+    ref = runs.noise_reference
     if ref is None:
-        v = [not_comparable(quantity, paper, "section 5.3", "no run without noise at this "
-                                                             "wall stress")]
+        v = [not_comparable(quantity, paper, "section 5.3", "no run without noise")]
     else:
         ratio = float(np.nanmean(runs.noise[s]["shear_rate_fluctuation"].values)
                       / np.nanmean(ref["shear_rate_fluctuation"].values))
-        v = [check(quantity, paper, "section 5.3", f"{ratio:.3g} (width {w})", ratio > 1.0,
-                   "agrees when above 1")]
+        v = [check(quantity, paper, "section 5.3",
+                   f"{ratio:.3g} (sigma_w {s:g} with noise / {ref.attrs['wall_stress']:g} "
+                   "without, centre walls)", ratio > 1.0, "agrees when above 1")]
     data = _stack(chans, ["shear_rate_fluctuation"])
     return FigureResult(fig, {"fluctuation": data}, v)
