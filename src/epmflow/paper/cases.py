@@ -203,7 +203,7 @@ def _noise(size: PaperSize, folder: Path, client, progress: bool):
     from ..sweep import run_points
 
     base = _channel_base(size).replace(
-        lattice={"ly": size.noise_width},
+        lattice={"ly": size.noise_width + 1},  # width noise_width between the walls
         channel={"walls": "centre", "noise_amplitude": NOISE_AMPLITUDE})
     cases = [(s, NOISE_FRACTION) for s in size.noise] + [(NOISE_REFERENCE, 0.0)]
     points = [{"loading": {"wall_stress": s}, "channel": {"noise_fraction": f}}

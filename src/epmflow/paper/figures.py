@@ -690,6 +690,14 @@ def fig17(runs) -> FigureResult:
     return FigureResult(fig, {"local_flow_curve": data}, v)
 
 
+def _medium_mean(ds, name: str) -> float:
+    """Mean of a profile over the medium's rows (the inert wall rows of centre walls left
+    out: their shear-rate entries do not include their own plastic sources)."""
+    from ..analysis.cooperativity import _inert_rows
+
+    return float(np.nanmean(ds[name].values[~_inert_rows(ds)]))
+
+
 @register("fig18", "Fluctuation profiles with wall noise",
           "Shear rate fluctuation profiles in the presence of fictitious plastic events along "
           "the walls. A third of the blocks on wall lines have been randomly selected to "
@@ -709,8 +717,8 @@ def fig18(runs) -> FigureResult:
     if ref is None:
         v = [not_comparable(quantity, paper, "section 5.3", "no run without noise")]
     else:
-        ratio = float(np.nanmean(runs.noise[s]["shear_rate_fluctuation"].values)
-                      / np.nanmean(ref["shear_rate_fluctuation"].values))
+        ratio = _medium_mean(runs.noise[s], "shear_rate_fluctuation") \
+            / _medium_mean(ref, "shear_rate_fluctuation")
         v = [check(quantity, paper, "section 5.3",
                    f"{ratio:.3g} (sigma_w {s:g} with noise / {ref.attrs['wall_stress']:g} "
                    "without, centre walls)", ratio > 1.0, "agrees when above 1")]
