@@ -52,6 +52,9 @@ CASES = {
     "channel": (channel(10, "boundary"), 3000),
     "channel_dense": (channel(10, "boundary", sparse_max_plastic=0), 3000),
     "channel_centre": (channel(12, "centre"), 3000),
+    # a per-row material that repeats the scalars (the per-site kernels, same trajectory)
+    "dense_rows_1e-2": (shear(1e-2, **OFF).replace(material={"rows": {"sigma_y": [1.0] * 24}}),
+                        3000),
 }
 FIELDS = ("stress", "plastic", "clock", "totals", "strain", "cursor", "line_disp", "row_shift")
 

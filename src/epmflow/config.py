@@ -94,19 +94,16 @@ class MaterialConfig(_Table):
     x_res: float = Field(1.66, gt=0, description="activation temperature of recovery")
     rows: dict[str, list[float]] = Field(
         default_factory=dict, description="per-row profiles (lattice.ly values, row 0 first) "
-                                          "of sigma_y, sigma_uy, x_loc, x_res, replacing the "
-                                          "scalar: rows = { sigma_y = [0.5, 1.0, ...] }")
+                                          "of sigma_y, sigma_uy, x_loc, x_res, tau, replacing "
+                                          "the scalar: rows = { sigma_y = [0.5, 1.0, ...] }")
     sites: str = Field("", description="netCDF file of per-block arrays (dims y, x) named "
-                                       "sigma_y, sigma_uy, x_loc, x_res (any of them; they "
-                                       "replace the scalars and the rows)")
+                                       "sigma_y, sigma_uy, x_loc, x_res, tau (any of them; "
+                                       "they replace the scalars and the rows)")
 
     @field_validator("rows")
     @classmethod
     def _rows(cls, value: dict[str, list[float]]) -> dict[str, list[float]]:
         for name, values in value.items():
-            if name == "tau":
-                raise ValueError("tau per row is not supported yet (sigma_y, sigma_uy, x_loc, "
-                                 "x_res are)")
             if name not in SITE_FIELDS:
                 raise ValueError(f"{name}: not a per-row field; allowed: "
                                  f"{', '.join(SITE_FIELDS)}")
@@ -124,7 +121,7 @@ class MaterialConfig(_Table):
         return value
 
 
-SITE_FIELDS = ("sigma_y", "sigma_uy", "x_loc", "x_res")
+SITE_FIELDS = ("sigma_y", "sigma_uy", "x_loc", "x_res", "tau")
 """Material parameters that may vary from block to block (``[material] rows``, ``sites``)."""
 
 
@@ -363,8 +360,10 @@ class Config(_Table):
 
     @model_validator(mode="after")
     def _check(self):
-        if self.run.dt > 0.1 * self.material.tau:
-            raise ValueError(f"run.dt must be <= 0.1 tau = {0.1 * self.material.tau:g} "
+        tau = min(self.material.rows.get("tau", [self.material.tau]) or [self.material.tau])
+        if self.run.dt > 0.1 * tau:
+            where = " (the smallest of material.rows.tau)" if "tau" in self.material.rows else ""
+            raise ValueError(f"run.dt must be <= 0.1 tau = {0.1 * tau:g}{where} "
                              f"(got {self.run.dt:g})")
         for name, values in self.material.rows.items():
             if len(values) != self.lattice.ly:

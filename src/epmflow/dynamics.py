@@ -114,22 +114,33 @@ class Params(NamedTuple):
 
 class Sites(NamedTuple):
     """Material parameters that vary from block to block (flat, (N,) each), for
-    :func:`euler_update_sites`; the other parameters stay in :class:`Params`."""
+    :func:`euler_update_sites`; the other parameters stay in :class:`Params`.
+
+    ``tau_ratio``: ``tau / tau_i``, the reference duration ``tau`` (``Params.inv_tau = 1 /
+    tau``) over the block's own; ``None`` when tau is uniform (then the kernels are those of
+    the scalar ``tau``). A block's plastic stress rate is ``n sigma / tau_i = n sigma inv_tau
+    tau_ratio`` and its rates ``l, e`` carry ``1 / tau_i`` (module docstring)."""
 
     sigma_y: np.ndarray
     sigma_uy: np.ndarray
     inv_x_loc: np.ndarray
     inv_x_res: np.ndarray
+    tau_ratio: np.ndarray | None = None
 
 
 def site_material(config, ly: int, lx: int) -> Sites | None:
     """The per-block material of ``config`` (``[material] rows`` and ``sites``), or ``None``
-    when it is uniform (then the kernels take the scalars, unchanged)."""
+    when it is uniform (then the kernels take the scalars, unchanged). ``tau_ratio`` is
+    ``None`` unless ``tau`` is given per row or per block. Raises ``ValueError`` (one line,
+    naming the field) for a file of the wrong shape, a non-positive value, or a ``tau`` of
+    the file below ``10 run.dt``."""
+    from .config import SITE_FIELDS
+
     m = config.material
     if not m.rows and not m.sites:
         return None
-    fields = {name: np.full((ly, lx), float(getattr(m, name))) for name in
-              ("sigma_y", "sigma_uy", "x_loc", "x_res")}
+    fields = {name: np.full((ly, lx), float(getattr(m, name))) for name in SITE_FIELDS}
+    given = set(m.rows)
     for name, values in m.rows.items():
         fields[name][...] = np.asarray(values, dtype=float)[:, None]
     if m.sites:
@@ -138,6 +149,7 @@ def site_material(config, ly: int, lx: int) -> Sites | None:
         try:
             with xr.open_dataset(m.sites, engine="h5netcdf") as ds:
                 found = [name for name in fields if name in ds]
+                given.update(found)
                 for name in found:
                     arr = np.asarray(ds[name].values, dtype=float)
                     if arr.shape != (ly, lx):
@@ -148,17 +160,20 @@ def site_material(config, ly: int, lx: int) -> Sites | None:
             raise ValueError(f"material.sites: {m.sites}: not a readable netCDF file "
                              f"({err})") from None
         if not found:
-            raise ValueError(f"material.sites: {m.sites} holds none of sigma_y, sigma_uy, "
-                             "x_loc, x_res")
+            raise ValueError(f"material.sites: {m.sites} holds none of "
+                             f"{', '.join(SITE_FIELDS)}")
     for name, arr in fields.items():
         bad = ~np.isfinite(arr) | ((arr < 0) if name == "sigma_uy" else (arr <= 0))
         if bad.any():
             raise ValueError(f"material.sites: {name} must be finite and "
                              f"{'>= 0' if name == 'sigma_uy' else '> 0'} on every block")
-    return Sites(np.ascontiguousarray(fields["sigma_y"].ravel()),
-                 np.ascontiguousarray(fields["sigma_uy"].ravel()),
-                 np.ascontiguousarray(1.0 / fields["x_loc"].ravel()),
-                 np.ascontiguousarray(1.0 / fields["x_res"].ravel()))
+    tau_min = float(fields["tau"].min())
+    if config.run.dt > 0.1 * tau_min:
+        raise ValueError(f"run.dt must be <= 0.1 tau = {0.1 * tau_min:g} on every block "
+                         f"(the smallest tau of material.sites; got {config.run.dt:g})")
+    flat = {name: np.ascontiguousarray(arr.ravel()) for name, arr in fields.items()}
+    return Sites(flat["sigma_y"], flat["sigma_uy"], 1.0 / flat["x_loc"], 1.0 / flat["x_res"],
+                 float(m.tau) / flat["tau"] if "tau" in given else None)
 
 
 class Draws(NamedTuple):
@@ -431,13 +446,41 @@ def _at(value, k):  # pragma: no cover - compiled
     return lambda value, k: value
 
 
+def ratio(weight, k):
+    """``weight[k]`` for a per-block array, 1 for ``None`` (inside kernels: numba compiles
+    the ``None`` version with the constant 1, and ``x * 1.0`` is ``x``, so a uniform tau costs
+    nothing and gives the same bits)."""
+    return 1.0 if weight is None else weight[k]
+
+
+@overload(ratio, inline="always")
+def _ratio(weight, k):  # pragma: no cover - compiled
+    if isinstance(weight, (types.NoneType, types.Omitted)):
+        return lambda weight, k: 1.0
+    return lambda weight, k: weight[k]  # (an optional array fails to type: never a silent 1)
+
+
+def part(value, a, b):
+    """``value[a:b]`` for a per-block array, ``value`` itself for a number or ``None``."""
+    return value if value is None or np.ndim(value) == 0 else value[a:b]
+
+
+@overload(part, inline="always")
+def _part(value, a, b):  # pragma: no cover - compiled
+    if isinstance(value, types.Array):
+        return lambda value, a, b: value[a:b]
+    return lambda value, a, b: value
+
+
 @numba.njit(fastmath=_FAST, **_JIT)
 def run_clocks(sxx_a, sxy_a, plastic, inert, clock, row_switches, dt_over_tau, sigma_y,
-               sigma_uy, inv_x_loc, inv_x_res):  # pragma: no cover - compiled
+               sigma_uy, inv_x_loc, inv_x_res, tau_ratio):  # pragma: no cover - compiled
     """``clock -= rate * dt`` with the rate ``l`` or ``e`` at the current stress (flat arrays).
 
     ``sigma_y``, ``sigma_uy``, ``inv_x_loc``, ``inv_x_res``: numbers, or per-block arrays
-    (a material that varies in space, :class:`Sites`). ``row_switches[j]`` (one entry per
+    (a material that varies in space, :class:`Sites`); ``tau_ratio``: ``None`` or the
+    per-block ``tau / tau_i`` (the rate of block ``i`` is ``l tau / tau_i``, its local time
+    unit). ``row_switches[j]`` (one entry per
     lattice row) receives the number of blocks of row ``j`` whose clock ran out; returns the
     total. (The inner loop's fixed length lets it vectorise; a ``min()`` bound or a call in
     the loop body that is not inlined does not.)"""
@@ -458,7 +501,7 @@ def run_clocks(sxx_a, sxy_a, plastic, inert, clock, row_switches, dt_over_tau, s
                 (norm - at(sigma_y, k)) * at(inv_x_loc, k)
             active = (n | (norm > suy)) & (inert[k] == 0)
             rate = vexp(arg) if active else 0.0
-            v = clock[k] - rate * dt_over_tau
+            v = clock[k] - rate * dt_over_tau * ratio(tau_ratio, k)
             clock[k] = v
             count += v <= 0.0
         row_switches[j] = count
@@ -467,12 +510,15 @@ def run_clocks(sxx_a, sxy_a, plastic, inert, clock, row_switches, dt_over_tau, s
 
 
 @numba.njit(fastmath=_FAST, **_JIT)
-def euler_component(s, work, plastic, ext, dt, inv_tau, row_new, row_plastic):  # pragma: no cover
-    """One stress component (flat): ``s += dt (ext + work)``, then ``work <- n s / tau``.
+def euler_component(s, work, plastic, ext, dt, inv_tau, tau_ratio, row_new,
+                    row_plastic):  # pragma: no cover - compiled
+    """One stress component (flat): ``s += dt (ext + work)``, then ``work <- n s / tau_i``.
 
     ``row_new[j]`` receives the sum over row ``j`` of the new ``s``, ``row_plastic[j]`` the
-    sum of ``n * s`` at the start of the step (one entry per row). Returns the lattice sums
-    ``(sum of the new s, sum of n * old s)``."""
+    sum of ``n * s * tau / tau_i`` at the start of the step (one entry per row; times
+    ``inv_tau`` it is the row's summed plastic stress rate). ``tau_ratio``: ``None`` (uniform
+    tau) or the per-block ``tau / tau_i``. Returns the lattice sums ``(sum of the new s, sum
+    of n * old s * tau / tau_i)``."""
     ly = row_new.size
     lx = s.size // ly
     tot_s = 0.0
@@ -485,10 +531,11 @@ def euler_component(s, work, plastic, ext, dt, inv_tau, row_new, row_plastic):  
             k = base + i
             n = plastic[k] == 1
             old = s[k]
-            acc_p += old if n else 0.0
+            r = ratio(tau_ratio, k)
+            acc_p += old * r if n else 0.0
             v = old + dt * (ext + work[k])
             s[k] = v
-            work[k] = v * inv_tau if n else 0.0
+            work[k] = v * inv_tau * r if n else 0.0
             acc_s += v
         row_new[j] = acc_s
         row_plastic[j] = acc_p
@@ -534,12 +581,13 @@ def axial_statistics(count, csum, ssum):
 
 
 @numba.njit(**_JIT)
-def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau, pool,
-                   cursor, count, csum, ssum):  # pragma: no cover - compiled
+def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau, tau_ratio,
+                   pool, cursor, count, csum, ssum):  # pragma: no cover - compiled
     """Switch every block whose clock ran out, in raster order (only rows that have one);
-    new clocks come from ``pool[cursor[0]:]``. Flat arrays of whole rows; ``count, csum,
-    ssum`` (one entry per row) receive the yield angles (:func:`record_yield`). Returns the
-    change in the number of plastic blocks."""
+    new clocks come from ``pool[cursor[0]:]``; a new plastic block's source is ``sigma /
+    tau_i`` (``tau_ratio``: ``None`` or ``tau / tau_i`` per block). Flat arrays of whole
+    rows; ``count, csum, ssum`` (one entry per row) receive the yield angles
+    (:func:`record_yield`). Returns the change in the number of plastic blocks."""
     c = cursor[0]
     dn = 0
     ly = row_switches.size
@@ -554,8 +602,9 @@ def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau
                 clock[k] = pool[c]
                 c += 1
                 if n:
-                    wxx[k] = sxx_a[k] * inv_tau
-                    wxy[k] = sxy_a[k] * inv_tau
+                    r = ratio(tau_ratio, k)
+                    wxx[k] = sxx_a[k] * inv_tau * r
+                    wxy[k] = sxy_a[k] * inv_tau * r
                     dn += 1
                     record_yield(count, csum, ssum, j, sxx_a[k], sxy_a[k])
                 else:
@@ -585,8 +634,8 @@ def euler_update_sites(lat, work, par, drive, draws, acc, n_plastic,
     source). Inert blocks never switch. ``acc`` accumulates the lattice means and the yield
     angles; ``work``'s row sums receive the step's per-row sums. ``n_plastic`` is the number
     of plastic blocks on entry; returns ``(n_plastic after the step, plastic shear rate
-    <n sigma_xy>/(mu tau) of the step)``. ``sites``: a :class:`Sites` of per-block
-    thresholds and temperatures that replace ``par``'s, or ``None``.
+    <n sigma_xy / tau_i>/mu of the step)``. ``sites``: a :class:`Sites` of per-block
+    thresholds, temperatures and durations that replace ``par``'s, or ``None``.
     """
     # Work on blocks of whole rows (~BLOCK_SITES blocks) so that the passes of a block stay in
     # cache: one trip through memory per step for large lattices. Blocks are visited in
@@ -604,6 +653,7 @@ def euler_update_sites(lat, work, par, drive, draws, acc, n_plastic,
     ly = row_switches.size
     lx = sxx.size // ly
     rb = max(1, BLOCK_SITES // lx)
+    tau_ratio = None if sites is None else sites.tau_ratio
     sum_xx = 0.0
     sum_xy = 0.0
     sum_pl = 0.0
@@ -611,25 +661,27 @@ def euler_update_sites(lat, work, par, drive, draws, acc, n_plastic,
         j1 = min(ly, j0 + rb)
         a = j0 * lx
         b = j1 * lx
+        r = part(tau_ratio, a, b)
         if sites is None:
             switching = run_clocks(sxx[a:b], sxy[a:b], plastic[a:b], lat.inert[a:b],
                                    clock[a:b], row_switches[j0:j1], dt * inv_tau, par.sigma_y,
-                                   par.sigma_uy, 1.0 / par.x_loc, 1.0 / par.x_res)
+                                   par.sigma_uy, 1.0 / par.x_loc, 1.0 / par.x_res, r)
         else:  # (the same kernel, compiled for per-block arrays)
             switching = run_clocks(sxx[a:b], sxy[a:b], plastic[a:b], lat.inert[a:b],
                                    clock[a:b], row_switches[j0:j1], dt * inv_tau,
                                    sites.sigma_y[a:b], sites.sigma_uy[a:b],
-                                   sites.inv_x_loc[a:b], sites.inv_x_res[a:b])
+                                   sites.inv_x_loc[a:b], sites.inv_x_res[a:b], r)
         s_xx, _ = euler_component(sxx[a:b], wxx[a:b], plastic[a:b], drive.ext_xx, dt, inv_tau,
-                                  work.row_xx[j0:j1], work.row_plastic_xx[j0:j1])
+                                  r, work.row_xx[j0:j1], work.row_plastic_xx[j0:j1])
         s_xy, s_pl = euler_component(sxy[a:b], wxy[a:b], plastic[a:b], drive.ext_xy, dt,
-                                     inv_tau, work.row_xy[j0:j1], work.row_plastic_xy[j0:j1])
+                                     inv_tau, r, work.row_xy[j0:j1],
+                                     work.row_plastic_xy[j0:j1])
         sum_xx += s_xx
         sum_xy += s_xy
         sum_pl += s_pl
         if switching:
             n_plastic += apply_switches(sxx[a:b], sxy[a:b], plastic[a:b], clock[a:b],
-                                        row_switches[j0:j1], wxx[a:b], wxy[a:b], inv_tau,
+                                        row_switches[j0:j1], wxx[a:b], wxy[a:b], inv_tau, r,
                                         draws.values, draws.cursor, acc.yield_count[j0:j1],
                                         acc.yield_cos[j0:j1], acc.yield_sin[j0:j1])
     inv_n = 1.0 / sxx.size
@@ -643,15 +695,18 @@ def euler_update_sites(lat, work, par, drive, draws, acc, n_plastic,
 
 
 @numba.njit(**_JIT)
-def plastic_source(stress, plastic, inv_tau, work):  # pragma: no cover - compiled
-    """``work <- n sigma / tau`` (arrays (2, ly, lx)); returns the number of plastic blocks."""
+def plastic_source(stress, plastic, inv_tau, work, tau_ratio=None):  # pragma: no cover
+    """``work <- n sigma / tau_i`` (arrays (2, ly, lx); ``tau_ratio``: ``None``, uniform tau,
+    or the flat (ly * lx,) ``tau / tau_i`` of :class:`Sites`); returns the number of plastic
+    blocks."""
     ly, lx = plastic.shape
     count = 0
     for j in range(ly):
         for i in range(lx):
             if plastic[j, i]:
-                work[0, j, i] = stress[0, j, i] * inv_tau
-                work[1, j, i] = stress[1, j, i] * inv_tau
+                r = ratio(tau_ratio, j * lx + i)
+                work[0, j, i] = stress[0, j, i] * inv_tau * r
+                work[1, j, i] = stress[1, j, i] * inv_tau * r
                 count += 1
             else:
                 work[0, j, i] = 0.0

@@ -139,8 +139,10 @@ class Simulation:
         self.draws = self.pool.draws
         self.params = Params(self.dt, 1.0 / m.tau, 1.0 / m.mu, m.sigma_y, m.sigma_uy, m.x_loc,
                              m.x_res)
-        # per-block thresholds and temperatures ([material] rows, sites), or None: uniform
+        # per-block thresholds, temperatures, durations ([material] rows, sites), or None
         self.sites = site_material(config, *state.plastic.shape)
+        # tau / tau_i per block (flat), or None for a uniform tau (what the hooks' kernels take)
+        self.tau_ratio = None if self.sites is None else self.sites.tau_ratio
         buf = self.propagator.buffer
         self.work = Work(buf[0].reshape(-1), buf[1].reshape(-1), np.zeros(ly, dtype=np.int64),
                          np.zeros(ly), np.zeros(ly), np.zeros(ly), np.zeros(ly))
@@ -180,7 +182,7 @@ class Simulation:
                                state.plastic.reshape(-1), self.inert.reshape(-1),
                                state.clock.reshape(-1))
         self.n_plastic = plastic_source(state.stress, state.plastic, self.params.inv_tau,
-                                        self.propagator.buffer)
+                                        self.propagator.buffer, self.tau_ratio)
 
     @property
     def time(self) -> float:

@@ -44,7 +44,7 @@ import numba
 import numpy as np
 import xarray as xr
 
-from ..dynamics import _JIT, Drive, axial_statistics, compiled
+from ..dynamics import _JIT, Drive, axial_statistics, compiled, ratio
 from .base import StepHook, draw_uniform
 from .convection import convect_rows, line_velocity, streamline_coefficients
 
@@ -92,12 +92,14 @@ class ChannelOptions(NamedTuple):
     transient_step: int
     window_steps: int
     affine_rate: float  # V / W of plane Couette flow (0: pressure-driven)
+    tau_ratio: np.ndarray | None = None  # tau / tau_i per block (flat), None: uniform tau
 
 
 @numba.njit(fastmath={"contract", "reassoc", "nsz", "arcp"}, **_JIT)
-def _accumulate_local_rate(sxy, plastic, wxy, inv_tau, inv_mu, ext, acc):  # pragma: no cover
+def _accumulate_local_rate(sxy, plastic, wxy, inv_tau, tau_ratio, inv_mu, ext,
+                           acc):  # pragma: no cover - compiled
     for k in range(acc.size):
-        s = sxy[k] * inv_tau if plastic[k] == 1 else 0.0
+        s = sxy[k] * inv_tau * ratio(tau_ratio, k) if plastic[k] == 1 else 0.0
         acc[k] += (s + wxy[k] + ext) * inv_mu
 
 
@@ -112,7 +114,8 @@ def _close_window(acc, steps, total, total_sq):  # pragma: no cover - compiled
 
 
 @numba.njit(**_JIT)
-def _restore_rows(sxy, plastic, wxy, delta, inv_tau, apply, counts):  # pragma: no cover
+def _restore_rows(sxy, plastic, wxy, delta, inv_tau, tau_ratio, apply,
+                  counts):  # pragma: no cover - compiled
     ly = counts.size
     lx = sxy.size // ly
     for j in range(ly):
@@ -124,7 +127,7 @@ def _restore_rows(sxy, plastic, wxy, delta, inv_tau, apply, counts):  # pragma: 
             if apply:
                 sxy[k] -= d
                 if n:  # exactly as plastic_source computes it (restarts rebuild it so)
-                    wxy[k] = sxy[k] * inv_tau
+                    wxy[k] = sxy[k] * inv_tau * ratio(tau_ratio, k)
             c += n
         counts[j] = c
 
@@ -150,7 +153,8 @@ def _post_step(lat, work, acc, geo, opt, sums, target, step, offset, velocity, d
     for j in range(ly):
         delta[j] -= mean_dev
         worst = max(worst, abs(delta[j]))
-    _restore_rows(lat.sxy, lat.plastic, work.wxy, delta, opt.inv_tau, opt.restore, counts)
+    _restore_rows(lat.sxy, lat.plastic, work.wxy, delta, opt.inv_tau, opt.tau_ratio,
+                  opt.restore, counts)
     sums.interval_steps[0] += 1.0
     sums.interval_max_correction[0] = max(sums.interval_max_correction[0], worst)
     for j in range(ly):
@@ -210,7 +214,8 @@ class ChannelHook(StepHook):
         self.options = ChannelOptions(1.0 / (lx * m.mu * m.tau), 1.0 / m.mu, dt, 1.0 / m.tau,
                                       bool(self.restore), bool(self.convection),
                                       self.transient_step, self.window_steps,
-                                      float(getattr(proto, "affine_rate", 0.0)))
+                                      float(getattr(proto, "affine_rate", 0.0)),
+                                      sim.tau_ratio)
         self.sums = ChannelSums.zeros(ly * lx, ly)
         # scratch
         self.velocity = np.zeros(ly)
@@ -230,7 +235,7 @@ class ChannelHook(StepHook):
             lat = sim.lattice
             opt = self.options
             _accumulate_local_rate(lat.sxy, lat.plastic, sim.work.wxy, opt.inv_tau,
-                                   opt.inv_mu, drive.ext_xy, self.sums.rate_acc)
+                                   opt.tau_ratio, opt.inv_mu, drive.ext_xy, self.sums.rate_acc)
             self.sums.window_fill[0] += 1
 
     def after_update(self, drive: Drive) -> None:
