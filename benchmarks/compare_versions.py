@@ -55,6 +55,8 @@ CASES = {
     # a per-row material that repeats the scalars (the per-site kernels, same trajectory)
     "dense_rows_1e-2": (shear(1e-2, **OFF).replace(material={"rows": {"sigma_y": [1.0] * 24}}),
                         3000),
+    "dense_tau_rows_1e-2": (shear(1e-2, **OFF).replace(material={"rows": {"tau": [1.0] * 24}}),
+                            3000),
 }
 FIELDS = ("stress", "plastic", "clock", "totals", "strain", "cursor", "line_disp", "row_shift")
 

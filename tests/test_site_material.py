@@ -64,9 +64,10 @@ def small(**material):
 def test_a_uniform_profile_is_the_dense_run_bit_for_bit():
     """Rows that repeat the scalars: the same trajectory as the uniform material on the dense
     path, bit for bit (and the run uses the dense stepper only)."""
-    dense = small().replace(run={"thinned_max_plastic": 0, "sparse_max_plastic": 0})
-    a = epmflow.simulate(dense)
-    b = epmflow.simulate(small(rows={"sigma_y": [1.0] * 16, "x_res": [1.66] * 16}))
+    off = {"thinned_max_plastic": 0, "sparse_max_plastic": 0}
+    a = epmflow.simulate(small().replace(run=off))
+    b = epmflow.simulate(small(rows={"sigma_y": [1.0] * 16, "x_res": [1.66] * 16}).replace(
+        run=off))
     assert b.attrs["steppers"] == "dense"
     np.testing.assert_array_equal(a.stress_xy.values, b.stress_xy.values)
     np.testing.assert_array_equal(a.plastic.values, b.plastic.values)
@@ -244,3 +245,62 @@ def test_a_block_file_with_a_small_tau_is_refused(tmp_path):
     xr.Dataset({"tau": (("y", "x"), tau)}).to_netcdf(path, engine="h5netcdf")
     with pytest.raises(ValueError, match=r"material\.sites: tau must be finite and > 0"):
         Simulation(small(sites=str(path)))
+
+
+VARYING = {"sigma_y": [0.8, 1.0, 1.2, 1.0] * 4, "tau": [0.5, 1.0, 2.0, 1.0] * 4,
+           "x_loc": [0.2, 0.249, 0.3, 0.249] * 4}
+
+
+def fork(sim, **run):
+    return Simulation(sim.config.replace(run=run), snapshot=sim.snapshot())
+
+
+@pytest.mark.parametrize("kind", ["shear", "channel"])
+def test_sparse_steps_follow_the_dense_trajectory_with_a_varying_material(kind):
+    """From a flowing state with sigma_y, x_loc and tau per row, sparse steps (real-space
+    columns of the sources n sigma / tau_i) and dense steps give the same trajectory up to
+    round-off: same states, same pool use (as tests/test_stepping.py for the uniform one)."""
+    if kind == "shear":
+        cfg = small(rows=VARYING)
+    else:
+        cfg = epmflow.default_config("channel").replace(
+            lattice={"lx": 16, "ly": 16}, loading={"wall_stress": 0.6},
+            run={"progress": False}, channel={"transient": 0.0}, material={"rows": VARYING})
+    base = Simulation(cfg.replace(run={"sparse_max_plastic": 0, "thinned_max_plastic": 0}))
+    base.advance(2000)
+    assert base.n_plastic > 0
+    dense = fork(base, sparse_max_plastic=0)
+    sparse = fork(base, sparse_max_plastic=10**6)
+    for sim in (dense, sparse):
+        sim.advance(1000)
+    assert sparse.path_steps["sparse"] == 1000 and dense.path_steps["sparse"] == 0
+    np.testing.assert_array_equal(dense.state.plastic, sparse.state.plastic)
+    np.testing.assert_allclose(sparse.state.stress, dense.state.stress, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(sparse.state.clock, dense.state.clock, rtol=0, atol=1e-11)
+    assert sparse.pool.cursor[0] == dense.pool.cursor[0]
+
+
+def test_jumps_land_on_the_dense_activation_step_with_a_varying_material():
+    """All blocks elastic under a constant stress with sigma_y, x_loc and tau per row: one
+    event-driven jump lands on the step (and the block) in which dense stepping first
+    activates one, in every replica (the jump's rates are each block's l / tau_i)."""
+    from epmflow.steppers.jump import JumpStepper
+
+    for seed in range(12):
+        cfg = small(rows=VARYING).replace(
+            loading={"protocol": "shear_stress", "shear_stress": 0.5},
+            run={"seed": seed, "event_driven": True, "thinned_max_plastic": 0})
+        out = []
+        for jump in (False, True):
+            sim = Simulation(cfg)
+            start = sim.state.step
+            if jump:
+                jumper = JumpStepper(sim)
+                drive = sim.protocol.drive(sim.state.step)
+                assert jumper.wants(drive)
+                jumper.advance(drive, 10**7)
+            else:
+                while sim.n_plastic == 0:
+                    sim.advance(1)
+            out.append((sim.state.step - start, np.flatnonzero(sim.state.plastic).tolist()))
+        assert out[0] == out[1], (seed, out)

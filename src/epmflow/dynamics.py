@@ -472,6 +472,24 @@ def _part(value, a, b):  # pragma: no cover - compiled
     return lambda value, a, b: value
 
 
+def site_law(par, sites):
+    """``(sigma_y, sigma_uy, inv_x_loc, inv_x_res, tau_ratio)`` as the kernels read them:
+    ``par``'s numbers (and ``None``) for a uniform material (``sites is None``), else the
+    per-block arrays of ``sites`` (inside kernels: chosen when numba compiles)."""
+    if sites is None:
+        return par.sigma_y, par.sigma_uy, 1.0 / par.x_loc, 1.0 / par.x_res, None
+    return sites.sigma_y, sites.sigma_uy, sites.inv_x_loc, sites.inv_x_res, sites.tau_ratio
+
+
+@overload(site_law, inline="always")
+def _site_law(par, sites):  # pragma: no cover - compiled
+    if isinstance(sites, (types.NoneType, types.Omitted)):
+        return lambda par, sites: (par.sigma_y, par.sigma_uy, 1.0 / par.x_loc,
+                                   1.0 / par.x_res, None)
+    return lambda par, sites: (sites.sigma_y, sites.sigma_uy, sites.inv_x_loc,
+                               sites.inv_x_res, sites.tau_ratio)
+
+
 @numba.njit(fastmath=_FAST, **_JIT)
 def run_clocks(sxx_a, sxy_a, plastic, inert, clock, row_switches, dt_over_tau, sigma_y,
                sigma_uy, inv_x_loc, inv_x_res, tau_ratio):  # pragma: no cover - compiled
@@ -653,7 +671,7 @@ def euler_update_sites(lat, work, par, drive, draws, acc, n_plastic,
     ly = row_switches.size
     lx = sxx.size // ly
     rb = max(1, BLOCK_SITES // lx)
-    tau_ratio = None if sites is None else sites.tau_ratio
+    sigma_y, sigma_uy, inv_x_loc, inv_x_res, tau_ratio = site_law(par, sites)
     sum_xx = 0.0
     sum_xy = 0.0
     sum_pl = 0.0
@@ -662,15 +680,11 @@ def euler_update_sites(lat, work, par, drive, draws, acc, n_plastic,
         a = j0 * lx
         b = j1 * lx
         r = part(tau_ratio, a, b)
-        if sites is None:
-            switching = run_clocks(sxx[a:b], sxy[a:b], plastic[a:b], lat.inert[a:b],
-                                   clock[a:b], row_switches[j0:j1], dt * inv_tau, par.sigma_y,
-                                   par.sigma_uy, 1.0 / par.x_loc, 1.0 / par.x_res, r)
-        else:  # (the same kernel, compiled for per-block arrays)
-            switching = run_clocks(sxx[a:b], sxy[a:b], plastic[a:b], lat.inert[a:b],
-                                   clock[a:b], row_switches[j0:j1], dt * inv_tau,
-                                   sites.sigma_y[a:b], sites.sigma_uy[a:b],
-                                   sites.inv_x_loc[a:b], sites.inv_x_res[a:b], r)
+        # (one kernel, compiled for numbers or for per-block arrays)
+        switching = run_clocks(sxx[a:b], sxy[a:b], plastic[a:b], lat.inert[a:b], clock[a:b],
+                               row_switches[j0:j1], dt * inv_tau, part(sigma_y, a, b),
+                               part(sigma_uy, a, b), part(inv_x_loc, a, b),
+                               part(inv_x_res, a, b), r)
         s_xx, _ = euler_component(sxx[a:b], wxx[a:b], plastic[a:b], drive.ext_xx, dt, inv_tau,
                                   r, work.row_xx[j0:j1], work.row_plastic_xx[j0:j1])
         s_xy, s_pl = euler_component(sxy[a:b], wxy[a:b], plastic[a:b], drive.ext_xy, dt,

@@ -126,6 +126,7 @@ class Stepper:
 
 def varies(config) -> bool:
     """Whether the material varies from block to block (``[material] rows`` or ``sites``):
-    only the dense stepper takes it; the sparse, thinned and event-driven paths, whose
-    kernels have the laws' scalars built in, decline."""
+    the dense, sparse and event-driven steppers take it (their kernels read per-block values,
+    :class:`~epmflow.dynamics.Sites`); the thinned one, whose tabulated laws have the scalars
+    built in, declines, and the GPU backend refuses it."""
     return bool(config.material.rows or config.material.sites)

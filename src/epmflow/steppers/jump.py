@@ -30,8 +30,8 @@ import math
 import numba
 import numpy as np
 
-from ..dynamics import _JIT, Drive, apply_switches, compiled, vexp
-from .base import MIN_STRETCH, Stepper, varies
+from ..dynamics import _JIT, Drive, apply_switches, at, compiled, ratio, site_law, vexp
+from .base import MIN_STRETCH, Stepper
 
 __all__ = ["JumpStepper", "event_jump", "finish_jump"]
 
@@ -116,9 +116,12 @@ def _hazard(a, b, rate_b, t, sigma_y, sigma_uy, inv_x_loc, gl_x, gl_w):  # pragm
 
 
 @numba.njit(**_JIT)
-def event_jump(max_steps, lat, par, drive, gl_x, gl_w, hazard_out):  # pragma: no cover
+def event_jump(max_steps, lat, par, drive, gl_x, gl_w, hazard_out,
+               sites):  # pragma: no cover - compiled
     """Steps ``K <= max_steps`` to the step in which the first block activates (all blocks
-    elastic; drive ``(0, drive.ext_xy)``), with ``hazard_out`` the rate integrated over them.
+    elastic; drive ``(0, drive.ext_xy)``), with ``hazard_out`` the rate integrated over them
+    (``sites``: the per-block material, :class:`~epmflow.dynamics.Sites`, or ``None``; each
+    block's ``sigma_y``, ``sigma_uy``, ``x_loc`` and its rate ``l / tau_i``).
 
     Returns ``K`` (``max_steps`` if no block activates before). The horizon is first cut to
     ``min_b c_b / l_b(0)`` over the blocks whose rate cannot decrease (an upper bound of
@@ -130,16 +133,14 @@ def event_jump(max_steps, lat, par, drive, gl_x, gl_w, hazard_out):  # pragma: n
     clock = lat.clock
     ext_xy = drive.ext_xy
     dt = par.dt
-    inv_tau = par.inv_tau
-    sigma_y = par.sigma_y
-    sigma_uy = par.sigma_uy
-    x_loc = par.x_loc
+    sy_k, suy_k, ixl_k, _, tau_ratio = site_law(par, sites)  # numbers or per-block arrays
     n = clock.size
-    inv_x_loc = 1.0 / x_loc
     horizon = max_steps * dt
     for k in range(n):
         if inert[k]:
             continue
+        sigma_y, sigma_uy, inv_x_loc = at(sy_k, k), at(suy_k, k), at(ixl_k, k)
+        inv_tau = par.inv_tau * ratio(tau_ratio, k)
         f0 = _log_rate(sxx[k], sxy[k], ext_xy, 0.0, sigma_y, sigma_uy, inv_x_loc)
         if f0 > -700.0 and sxy[k] * ext_xy >= 0.0:  # |sigma| is not decreasing
             horizon = min(horizon, clock[k] / (inv_tau * vexp(f0)))
@@ -150,6 +151,8 @@ def event_jump(max_steps, lat, par, drive, gl_x, gl_w, hazard_out):  # pragma: n
         if inert[k]:
             hazard_out[k] = 0.0
             continue
+        sigma_y, sigma_uy, inv_x_loc = at(sy_k, k), at(suy_k, k), at(ixl_k, k)
+        inv_tau = par.inv_tau * ratio(tau_ratio, k)
         h = inv_tau * _hazard(sxx[k], sxy[k], ext_xy, t_max, sigma_y, sigma_uy, inv_x_loc,
                               gl_x, gl_w)
         hazard_out[k] = h
@@ -170,16 +173,19 @@ def event_jump(max_steps, lat, par, drive, gl_x, gl_w, hazard_out):  # pragma: n
         for k in range(n):
             if inert[k]:
                 continue
+            sigma_y, sigma_uy, inv_x_loc = at(sy_k, k), at(suy_k, k), at(ixl_k, k)
+            inv_tau = par.inv_tau * ratio(tau_ratio, k)
             hazard_out[k] = inv_tau * _hazard(sxx[k], sxy[k], ext_xy, t, sigma_y, sigma_uy,
                                               inv_x_loc, gl_x, gl_w)
     return best
 
 
 @numba.njit(**_JIT)
-def finish_jump(steps, lat, work, par, drive, draws, acc, hazard):  # pragma: no cover
+def finish_jump(steps, lat, work, par, drive, draws, acc, hazard,
+                sites):  # pragma: no cover - compiled
     """Apply a jump of ``steps`` steps computed by :func:`event_jump`: stress, clocks, the
-    switches at its end, and the statistics the dense steps would have accumulated.
-    Returns the number of plastic blocks after it."""
+    switches at its end (sources ``sigma / tau_i``; ``sites`` as there), and the statistics
+    the dense steps would have accumulated. Returns the number of plastic blocks after it."""
     sxx = lat.sxx
     sxy = lat.sxy
     plastic = lat.plastic
@@ -211,8 +217,8 @@ def finish_jump(steps, lat, work, par, drive, draws, acc, hazard):  # pragma: no
     n_plastic = 0
     if from_pool:
         n_plastic = apply_switches(sxx, sxy, plastic, clock, row_switches, work.wxx, work.wxy,
-                                   par.inv_tau, draws.values, draws.cursor, acc.yield_count,
-                                   acc.yield_cos, acc.yield_sin)
+                                   par.inv_tau, site_law(par, sites)[4], draws.values,
+                                   draws.cursor, acc.yield_count, acc.yield_cos, acc.yield_sin)
     inv_n = 1.0 / n
     delta = dt * ext_xy
     acc.steps[0] += steps
@@ -239,7 +245,7 @@ class JumpStepper(Stepper):
     def supports(cls, protocol, config) -> bool:
         run_cfg = config.run
         return (run_cfg.backend == "cpu" and run_cfg.event_driven
-                and not protocol.has_step_hooks() and not varies(config))
+                and not protocol.has_step_hooks())
 
     def wants(self, drive: Drive) -> bool:
         return self.sim.n_plastic == 0 and drive.ext_xx == 0.0 and drive.steps >= MIN_STRETCH
@@ -251,15 +257,15 @@ class JumpStepper(Stepper):
         sim = self.sim
         if self._kernels is None:
             self._kernels = (compiled(event_jump, 1, sim.lattice, sim.params, drive, _GL_X,
-                                      _GL_W, self._hazard),
+                                      _GL_W, self._hazard, sim.sites),
                              compiled(finish_jump, 1, sim.lattice, sim.work, sim.params, drive,
-                                      sim.draws, sim.acc, self._hazard))
+                                      sim.draws, sim.acc, self._hazard, sim.sites))
         jump, finish = self._kernels
         sim.pool.ensure()
         k = jump(min(max_steps, drive.steps), sim.lattice, sim.params, drive, _GL_X, _GL_W,
-                 self._hazard)
+                 self._hazard, sim.sites)
         sim.n_plastic = finish(k, sim.lattice, sim.work, sim.params, drive, sim.draws,
-                               sim.acc, self._hazard)
+                               sim.acc, self._hazard, sim.sites)
         st = sim.state
         st.strain += k * sim.dt * (drive.imposed_rate if drive.imposed else 0.0)
         st.step += k

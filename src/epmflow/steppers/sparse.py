@@ -8,8 +8,10 @@ kernel ``K(j - j_b, i - i_b)``; channel: one per pair of rows ``(j, j_b)``. Cost
 ``O(n_plastic * N)`` instead of the FFTs' ``O(N log N)``; the switch between the two is at
 ``run.sparse_max_plastic`` plastic blocks (``-1``: the geometry's measured crossover, see
 :func:`auto_sparse_max`). The elementwise part (rates, clocks, Euler update, switches) is the
-dense step's own kernel, and for protocols without per-step observers many sparse steps run in
-one compiled call. The generator is consumed identically (same clocks, same pool).
+dense step's own kernel (with a material that varies in space, :class:`~epmflow.dynamics.Sites`,
+too: the sources ``n sigma / tau_i`` it leaves in the work arrays are what the columns spread),
+and for protocols without per-step observers many sparse steps run in one compiled call. The
+generator is consumed identically (same clocks, same pool).
 
 With step hooks (the channel, convection) the steps are taken one at a time, the hooks called
 around each (:func:`epmflow.steppers.dense.take_step`).
@@ -23,8 +25,8 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from ..dynamics import _FAST, _JIT, Drive, compiled, euler_update
-from .base import Stepper, varies
+from ..dynamics import _FAST, _JIT, Drive, compiled, euler_update_sites
+from .base import Stepper
 from .dense import bind_update, take_step
 
 __all__ = ["SparseStepper", "SparseKernel", "Columns", "auto_sparse_max", "add_columns",
@@ -144,17 +146,19 @@ def sparse_response(plastic, wxx, wxy, cols, idx, src):  # pragma: no cover - co
 
 @numba.njit(**_JIT)
 def sparse_steps(max_steps, n_max, lat, work, par, drive, draws, acc, cols, idx, src, strain,
-                 n_plastic):  # pragma: no cover - compiled
+                 n_plastic, sites):  # pragma: no cover - compiled
     """Up to ``max_steps`` sparse steps in one call; stops before a step with no plastic
     block, with more than ``n_max``, or with fewer than ``draws.reserve`` pool values left.
-    ``strain`` (1,) is advanced like the dense path does. Returns ``(steps, n_plastic)``."""
+    ``strain`` (1,) is advanced like the dense path does; ``sites``: the per-block material
+    (:class:`~epmflow.dynamics.Sites`) or ``None``. Returns ``(steps, n_plastic)``."""
     done = 0
     while done < max_steps:
         if (n_plastic == 0 or n_plastic > n_max
                 or draws.values.size - draws.cursor[0] < draws.reserve):
             break
         sparse_response(lat.plastic, work.wxx, work.wxy, cols, idx, src)
-        n_plastic, pl_rate = euler_update(lat, work, par, drive, draws, acc, n_plastic)
+        n_plastic, pl_rate = euler_update_sites(lat, work, par, drive, draws, acc, n_plastic,
+                                                sites)
         strain[0] += par.dt * (drive.imposed_rate if drive.imposed else pl_rate)
         done += 1
     return done, n_plastic
@@ -180,7 +184,7 @@ class SparseStepper(Stepper):
     @classmethod
     def supports(cls, protocol, config) -> bool:
         run_cfg = config.run
-        if run_cfg.backend != "cpu" or run_cfg.sparse_max_plastic == 0 or varies(config):
+        if run_cfg.backend != "cpu" or run_cfg.sparse_max_plastic == 0:
             return False
         if run_cfg.sparse_max_plastic > 0:
             return True
@@ -218,12 +222,12 @@ class SparseStepper(Stepper):
         if not hasattr(self, "_steps_kernel"):
             self._steps_kernel = compiled(sparse_steps, 1, 1, sim.lattice, sim.work,
                                           sim.params, drive, sim.draws, sim.acc, ker.columns,
-                                          ker.idx, ker.src, self._strain, 0)
+                                          ker.idx, ker.src, self._strain, 0, sim.sites)
         st = sim.state
         self._strain[0] = st.strain
         k, sim.n_plastic = self._steps_kernel(
             max_steps, self.n_max, sim.lattice, sim.work, sim.params, drive, sim.draws,
-            sim.acc, ker.columns, ker.idx, ker.src, self._strain, sim.n_plastic)
+            sim.acc, ker.columns, ker.idx, ker.src, self._strain, sim.n_plastic, sim.sites)
         st.strain = float(self._strain[0])
         st.step += k
         self.steps += k
