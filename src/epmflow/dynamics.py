@@ -19,6 +19,10 @@ plastic event":
     \quad (0 \to 1), \qquad
     e(\sigma) = e^{(\sigma_{uy} - |\sigma|)/x_{res}} / \tau \quad (1 \to 0).
 
+A material that varies in space (:class:`Sites`) gives each block its own ``sigma_y``,
+``sigma_uy``, ``x_loc``, ``x_res`` and ``tau_i``; ``tau_i`` is the block's time unit
+everywhere tau appears above: ``s = n sigma / tau_i`` and both rates ``/ tau_i``.
+
 One step of length ``dt`` (the order is part of the model's definition)
 ------------------------------------------------------------------------
 1. The plastic stress rate ``s = n sigma / tau`` and the switching rate ``l`` or ``e`` of each
