@@ -125,11 +125,10 @@ class Stepper:
 
 
 def varies(config) -> bool:
-    """Whether the step varies from block to block beyond the uniform kernels: a material
-    that does (``[material] rows`` or ``sites``), or fictitious wall sources (``[channel]
-    noise_fraction`` and ``noise_amplitude``, :mod:`epmflow.hooks.wallnoise`). Only the dense
-    stepper takes it; the sparse, thinned and event-driven paths, whose kernels have the laws'
-    scalars and a source ``n sigma / tau`` built in, decline."""
-    from ..hooks.wallnoise import noise_on
-
-    return bool(config.material.rows or config.material.sites) or noise_on(config)
+    """Whether the material varies from block to block (``[material] rows`` or ``sites``):
+    the dense, sparse and event-driven steppers take it (their kernels read per-block values,
+    :class:`~epmflow.dynamics.Sites`); the thinned one, whose tabulated laws have the scalars
+    built in, declines, and the GPU backend refuses it. Fictitious wall sources (the
+    ``wallnoise`` step hook, :mod:`epmflow.hooks.wallnoise`) are a separate matter: only the
+    dense stepper takes them."""
+    return bool(config.material.rows or config.material.sites)
