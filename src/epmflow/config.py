@@ -39,7 +39,7 @@ from pydantic import (
     model_validator,
 )
 
-from .propagators.channel import WALLS
+from .propagators.channel import WALL_KERNELS, WALLS
 from .protocols import PROTOCOLS as _PROTOCOL_REGISTRY
 
 __all__ = [
@@ -66,6 +66,7 @@ __all__ = [
 PROTOCOLS = tuple(_PROTOCOL_REGISTRY)  # the registry's names (epmflow.protocols)
 ProtocolName = Literal[PROTOCOLS]  # type: ignore[valid-type]
 WallPlacement = Literal[WALLS]  # type: ignore[valid-type]
+WallKernel = Literal[WALL_KERNELS]  # type: ignore[valid-type]
 
 
 class _Table(BaseModel):
@@ -285,6 +286,12 @@ class ChannelConfig(_Table):
     walls: WallPlacement = Field(
         "boundary", description="no-slip walls on the lattice edges (boundary) or on the "
                                 "centre lines of wall rows of inert blocks (centre)")
+    wall_kernel: WallKernel = Field(
+        "continuum", description="wall terms of the propagator: continuum (wall compliance "
+                                 "and wall-force strain of the continuum, spectrum kept in "
+                                 "[-1, 0]; second order) or lattice (cut at the lattice's "
+                                 "sine modes, the kernel before issue 11; first-order "
+                                 "far-field error next to the walls); see docs/walls.md")
     shear_rate_window: float = Field(1.0, gt=0, description="averaging window of the local "
                                                             "shear rate field")
     transient: float = Field(100.0, ge=0, description="time-averaged profiles accumulate "

@@ -3,7 +3,7 @@ block-averaged response. Uses the test-suite's exact ODE solution per streamwise
 (continuum_strip_operator: free-line Green function + 4 homogeneous modes), summed over the x
 aliases p_m + 2 pi a with weight sinc^2 (source block spread x receiver block mean)."""
 import sys, numpy as np
-sys.path.insert(0, "/work/main/tests")
+sys.path.insert(0, __import__("os").path.join(__import__("os").path.dirname(__import__("os").path.abspath(__file__)), "../../../tests"))
 from test_propagator_channel import continuum_strip_operator
 
 def continuum_response(lx, ly, row, col, comp, A=60, edges=None):

@@ -82,9 +82,10 @@ try:  # pragma: no cover - import guard
 except ImportError:  # pragma: no cover
     pyfftw = None
 
-__all__ = ["ChannelPropagator", "WALLS", "wall_grid", "sine_stiffness", "fine_x_aliases"]
+__all__ = ["ChannelPropagator", "WALLS", "WALL_KERNELS", "wall_grid", "sine_stiffness", "fine_x_aliases"]
 
 WALLS = ("boundary", "centre")
+WALL_KERNELS = ("continuum", "lattice")
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
 
@@ -213,6 +214,76 @@ def _wall_vectors(p: np.ndarray, n_fine: int, width: float):
         b[:, :-1] /= 2.0
         vs.append(scipy.fft.dst(b, type=3, axis=-1))
         es.append(np.where(mask, ee, 0.0).sum(axis=-1))
+    return np.stack(us), np.stack(vs), np.stack(es)
+
+
+def _line_force_series(theta, a):
+    r"""Closed forms of the continuum wall-force series (all ``n >= 1``), ``a > 0``.
+
+    ``F = sum n sin(n theta) / (n^2 + a^2)^2``, ``H = sum (a^2 - n^2) cos(n theta) /
+    (n^2 + a^2)^2`` (valid for ``0 <= theta <= 2 pi``) and ``f = sum n^2 / (n^2 + a^2)^2``,
+    from ``sum cos(n theta) / (n^2 + a^2) = pi cosh(a (pi - theta)) / (2 a sinh(pi a)) -
+    1 / (2 a^2)`` (written with decaying exponentials: no overflow for large ``a``).
+
+    Parameters
+    ----------
+    theta : ndarray, shape (K,)
+    a : ndarray, shape (M,)
+
+    Returns
+    -------
+    F, H : ndarray, shape (M, K)
+    f : ndarray, shape (M,)
+    """
+    a = np.asarray(a, dtype=float)[:, None]
+    theta = np.asarray(theta, dtype=float)[None, :]
+    one_s = -np.expm1(-2.0 * np.pi * a)  # 1 - exp(-2 pi a)
+    x1 = np.exp(-a * theta)
+    x2 = np.exp(-a * (2.0 * np.pi - theta))
+    ch = (x1 + x2) / one_s  # cosh(a (pi - theta)) / sinh(pi a)
+    sh = (x1 - x2) / one_s  # sinh(a (pi - theta)) / sinh(pi a)
+    coth = (2.0 - one_s) / one_s
+    big_f = np.pi / (4.0 * a) * (np.pi * coth * sh - (np.pi - theta) * ch)
+    big_h = np.pi / 2.0 * (np.pi * coth * ch - (np.pi - theta) * sh) - 0.5 / (a * a)
+    csch2 = 4.0 * np.exp(-2.0 * np.pi * a) / (one_s * one_s)
+    f = (np.pi * coth / a - np.pi ** 2 * csch2)[:, 0] / 4.0
+    return big_f, big_h, f
+
+
+def _continuum_wall_vectors(p: np.ndarray, n_fine: int, width: float):
+    r"""Continuum counterpart of :func:`_wall_vectors`: all sine modes, subrow means.
+
+    ``b = sum_{n in set} (q_n / D_n) w_n`` and ``e = sum_{n in set} q_n^2 / D_n`` summed over
+    every ``n >= 1`` of the parity set with the continuum stiffness ``D_n = (k_n^4 / 4)
+    (N / 2)``, and ``u, v`` the means of the wall-force strain over each subrow instead of
+    its values at the centres. With ``a = p L / pi`` and ``theta = pi y / L``:
+    ``u = (8 L a / pi^2) [F]``, ``v = (4 L / pi^2) [-H]`` (``[.]`` the difference across the
+    subrow), ``e = 8 L^2 f / (pi^2 N)``; the even set is ``F(2 theta, a / 2) / 8``,
+    ``H(2 theta, a / 2) / 4``, ``f(a / 2) / 4`` (:func:`_line_force_series`), the odd set the
+    rest (paper, Appendix A: ``e_E(m) = e(m / 2) / 4``).
+
+    Parameters
+    ----------
+    p : ndarray, shape (M,)
+        Streamwise wavenumbers (non-zero).
+
+    Returns
+    -------
+    u, v : ndarray, shape (2, M, N)
+        ``[0]`` even set, ``[1]`` odd set: subrow means of ``b_xx = i u`` and ``b_xy = v``.
+    e : ndarray, shape (2, M)
+    """
+    a = p * width / np.pi
+    aa = np.abs(a)
+    theta = np.pi * np.arange(n_fine + 1) / n_fine  # subrow edges
+    f_all, h_all, e_all = _line_force_series(theta, aa)
+    f_e, h_e, e_e = _line_force_series(2.0 * theta, aa / 2.0)
+    f_e, h_e, e_e = f_e / 8.0, h_e / 4.0, e_e / 4.0
+    us, vs, es = [], [], []
+    for big_f, big_h, f in ((f_e, h_e, e_e), (f_all - f_e, h_all - h_e, e_all - e_e)):
+        us.append(8.0 * width / np.pi ** 2 * a[:, None] * np.diff(big_f, axis=-1))
+        vs.append(-4.0 * width / np.pi ** 2 * np.diff(big_h, axis=-1))
+        es.append(8.0 * width ** 2 / (np.pi ** 2 * n_fine) * f)
     return np.stack(us), np.stack(vs), np.stack(es)
 
 
@@ -481,9 +552,12 @@ class ChannelPropagator(Propagator):
     geometry = "channel"
 
     def __init__(self, lx: int, ly: int, refine: int = 1, mean_mode: str = "strain",
-                 walls: str = "boundary", fft_backend: str | None = None,
-                 fft_threads: int | None = None):
+                 walls: str = "boundary", wall_kernel: str = "continuum",
+                 fft_backend: str | None = None, fft_threads: int | None = None):
         super().__init__(lx, ly, refine, fft_backend, fft_threads)
+        if wall_kernel not in WALL_KERNELS:
+            raise ValueError(f"wall_kernel must be one of {WALL_KERNELS}, not {wall_kernel!r}")
+        self.wall_kernel = wall_kernel
         if mean_mode not in ("strain", "stress"):
             raise ValueError("mean_mode must be 'strain' or 'stress'")
         if self.refine < 1:
@@ -562,7 +636,9 @@ class ChannelPropagator(Propagator):
         return tuple(np.ascontiguousarray(a * scale) for a in (gxx, gc, gxy))
 
     def _wall_terms(self):
-        """Right vectors ``sqrt(gamma) (u, v)`` of the rank-1 wall terms, (T, ly, nk) each."""
+        """Right vectors of the rank-1 wall terms, ``(u, v)`` of ``R = (i u, v)``, (T, ly, nk)
+        each: ``G_wall = -diag(1 / weight) sum_t R_t R_t^H`` per coarse mode (term
+        ``t = 2 a + parity`` of fine alias a; ``t = 1`` of m = 0 the uniform shear term)."""
         lx, ly, r = self.lx, self.ly, self.refine
         nk = lx // 2 + 1
         n, rows = self.n_fine, self.fine_rows
@@ -575,23 +651,157 @@ class ChannelPropagator(Propagator):
         sel = (np.arange(nk)[:, None] > 0) & (w > 1e-300)
         idx = np.nonzero(sel)
         if idx[0].size:
-            u, v, e = _wall_vectors(p[idx], n, self.width)
+            vectors = _wall_vectors if self.wall_kernel == "lattice" else _continuum_wall_vectors
+            u, v, e = vectors(p[idx], n, self.width)
             # sum the subrows of each block row (contiguous): (2, K, N) -> (2, K, ly)
             starts = np.searchsorted(rows, np.arange(ly))
             u_c = np.add.reduceat(u, starts, axis=-1)
             v_c = np.add.reduceat(v, starts, axis=-1)
-            # (2, K); a set without modes (N = 1 has no even n) constrains nothing
-            s = np.sqrt(w[idx] / np.where(e > 0, e, np.inf))
-            for parity in (0, 1):
-                t = 2 * idx[1] + parity
-                ru[t, :, idx[0]] = u_c[parity] * s[parity][:, None]
-                rv[t, :, idx[0]] = v_c[parity] * s[parity][:, None]
+            if self.wall_kernel == "lattice":
+                # (2, K); a set without modes (N = 1 has no even n) constrains nothing
+                s = np.sqrt(w[idx] / np.where(e > 0, e, np.inf))
+                for parity in (0, 1):
+                    t = 2 * idx[1] + parity
+                    ru[t, :, idx[0]] = u_c[parity] * s[parity][:, None]
+                    rv[t, :, idx[0]] = v_c[parity] * s[parity][:, None]
+            else:
+                bu = np.zeros((2, nk, r, ly))
+                bv = np.zeros((2, nk, r, ly))
+                ee = np.ones((2, nk, r))
+                s = np.sqrt(w[idx])[:, None]
+                bu[:, idx[0], idx[1]] = u_c * s
+                bv[:, idx[0], idx[1]] = v_c * s
+                ee[:, idx[0], idx[1]] = e
+                bu, bv = self._bounded_wall_terms(bu, bv, ee)
+                for parity in (0, 1):
+                    ru[parity::2] = bu[parity].transpose(1, 2, 0)
+                    rv[parity::2] = bv[parity].transpose(1, 2, 0)
+                ru[:, :, 0] = 0.0
+                rv[:, :, 0] = 0.0
         ru[1, :, 0] = ru_m0  # the odd slot: v even under the mirror
         rv[1, :, 0] = rv_m0
         if ly % 2:  # the mirror-odd part vanishes on the middle row
             ru[1::2, ly // 2] = 0.0
             rv[0::2, ly // 2] = 0.0
         return np.ascontiguousarray(ru), np.ascontiguousarray(rv)
+
+    def _bounded_wall_terms(self, bu, bv, e):
+        r"""Wall terms ``B E^{-1} B^H`` of the continuum kernel, kept inside ``[-1, 0]``.
+
+        Per coarse mode and parity set, with ``Q = 1 + G_image`` on the block space (real
+        symmetric after ``xx -> -i xx`` and the row weights ``W^{1/2}``; positive
+        semidefinite), ``Q - B E^{-1} B^T >= 0`` iff B lies in range(Q) and ``E >= B^T Q^+ B``.
+        B is projected onto range(Q) (it matters where Q is singular: refine 1) and
+        ``E = E_c^{1/2} V diag(max(w, 1)) V^T E_c^{1/2}`` with ``E_c = diag(e)`` and
+        ``E_c^{-1/2} (B^T Q^+ B) E_c^{-1/2} = V diag(w) V^T``: the continuum weights wherever
+        they already keep the spectrum (``w <= 1``), the least increase otherwise. Returned
+        as ``B E_c^{-1/2} V diag(max(w, 1))^{-1/2}`` (unit weights, same parity set, so the
+        mirror symmetry of the vectors is kept).
+
+        Parameters
+        ----------
+        bu, bv : ndarray, shape (2, nk, r, ly)
+            ``sqrt(B(p')^2)`` times the block sums of ``u, v`` per parity, mode, alias.
+        e : ndarray, shape (2, nk, r)
+            Continuum ``e`` (1 where the alias carries no weight).
+
+        Returns
+        -------
+        bu, bv : ndarray, shape (2, nk, r, ly)
+        """
+        root = np.sqrt(self._weight)
+        b = np.concatenate([bu, bv], axis=-1) / np.tile(root, 2)  # (2, nk, r, 2 ly)
+        qb, b = self._image_pinv(b)
+        gram = np.einsum("smai,smbi->smab", b, qb)
+        sc = 1.0 / np.sqrt(e)
+        gram = gram * sc[..., :, None] * sc[..., None, :]
+        lam, vec = np.linalg.eigh(0.5 * (gram + np.swapaxes(gram, -1, -2)))
+        fac = vec / np.sqrt(np.maximum(lam, 1.0))[..., None, :]  # (2, nk, r, r)
+        out = np.einsum("smai,sma,smab->smbi", b, sc, fac) * np.tile(root, 2)
+        ly = self.ly
+        return out[..., :ly], out[..., ly:]
+
+    def _image_pinv(self, b):
+        """``Q^+ b`` and the projection of ``b`` onto range(Q), ``Q = 1 + G_image`` per coarse
+        mode in the symmetric real form of :meth:`_bounded_wall_terms`; ``b`` (..., nk, r,
+        2 ly). Boundary walls: Q is 2 x 2 block diagonal in the orthonormal DCT-II / DST-II
+        basis of the block rows; centre walls: conjugate gradients on the subrows."""
+        lx, ly = self.lx, self.ly
+        nk = lx // 2 + 1
+        n_img = self._ybuf.shape[1]
+        gxx, gc, gxy = (g * (n_img * lx) for g in self._image)  # (n_img + 1, nk)
+        tol = 1e-10
+        if self._folded:
+            bx = scipy.fft.dct(b[..., :ly], type=2, norm="ortho", axis=-1)
+            by = scipy.fft.dst(b[..., ly:], type=2, norm="ortho", axis=-1)
+            z = np.zeros(b.shape[:-1] + (ly + 1, 2))  # mode n = 0..ly: (cos, sin) coefficients
+            z[..., :ly, 0] = bx
+            z[..., 1:, 1] = by
+            q = np.zeros((nk, ly + 1, 2, 2))
+            q[..., 0, 0] = 1.0 + gxx.T
+            q[..., 1, 1] = 1.0 + gxy.T
+            q[..., 0, 1] = q[..., 1, 0] = -gc.T
+            q[:, 0, 1, 1] = 1.0  # no sine at n = 0, no cosine at n = ly
+            q[:, ly, 0, 0] = 1.0
+            lam, vec = np.linalg.eigh(q)  # (nk, ly + 1, 2), (nk, ly + 1, 2, 2)
+            keep = lam > tol
+            inv = np.where(keep, 1.0 / np.where(keep, lam, 1.0), 0.0)
+            pinv = np.einsum("mnik,mnk,mnjk->mnij", vec, inv, vec)
+            proj = np.einsum("mnik,mnk,mnjk->mnij", vec, keep.astype(float), vec)
+            zq = np.einsum("mnij,...manj->...mani", pinv, z)
+            zp = np.einsum("mnij,...manj->...mani", proj, z)
+
+            def back(zz):
+                return np.concatenate([
+                    scipy.fft.idct(zz[..., :ly, 0], type=2, norm="ortho", axis=-1),
+                    scipy.fft.idst(zz[..., 1:, 1], type=2, norm="ortho", axis=-1)], axis=-1)
+            return back(zq), back(zp)
+        # centre walls: Q = A^T (1 + G_fine) A with A the orthonormal spreading onto the
+        # subrows. Q^+ b by conjugate gradients (all modes and vectors at once, Q applied with
+        # the subrow transforms); Q has a null vector, orthogonal to the wall vectors (checked:
+        # their projection onto range(Q) moves them by < 2e-15), so b is returned as it is
+        n, rows = self.n_fine, self.fine_rows
+        spread = 1.0 / np.sqrt(self._weight[rows])
+        gxx, gc, gxy = (np.ascontiguousarray(g.T) for g in (gxx, gc, gxy))  # (nk, n + 1)
+        active = np.arange(nk) > 0  # m = 0 carries no wall vectors here
+
+        def q_apply(x):
+            fx = scipy.fft.dct(x[..., :ly][..., rows] * spread, type=2, norm="ortho", axis=-1)
+            fy = scipy.fft.dst(x[..., ly:][..., rows] * spread, type=2, norm="ortho", axis=-1)
+            gx = (1.0 + gxx[:, None, :n]) * fx
+            gx[..., 1:] -= gc[:, None, 1:n] * fy[..., :-1]
+            gy = (1.0 + gxy[:, None, 1:]) * fy
+            gy[..., :-1] -= gc[:, None, 1:n] * fx[..., 1:]
+            out = np.empty_like(x)
+            starts = np.searchsorted(rows, np.arange(ly))
+            out[..., :ly] = np.add.reduceat(
+                scipy.fft.idct(gx, type=2, norm="ortho", axis=-1) * spread, starts, axis=-1)
+            out[..., ly:] = np.add.reduceat(
+                scipy.fft.idst(gy, type=2, norm="ortho", axis=-1) * spread, starts, axis=-1)
+            out[..., ~active, :, :] = 0.0
+            return out
+
+        x = np.zeros_like(b)
+        res = b.copy()
+        d = res.copy()
+        rs = np.einsum("...i,...i->...", res, res)
+        stop = 1e-26 * rs
+        for _ in range(20 * (2 * ly + 10)):
+            live = rs > stop  # converged systems (and b = 0) are frozen
+            if not live.any():
+                break
+            qd = q_apply(d)
+            dq = np.einsum("...i,...i->...", d, qd)
+            alpha = np.where(live, rs / np.where(live, dq, 1.0), 0.0)[..., None]
+            x += alpha * d
+            res -= alpha * qd
+            rs_new = np.einsum("...i,...i->...", res, res)
+            beta = np.where(live, rs_new / np.where(live, rs, 1.0), 0.0)[..., None]
+            d = np.where(live[..., None], res + beta * d, 0.0)
+            rs = np.where(live, rs_new, rs)
+        else:
+            raise RuntimeError("channel wall terms: conjugate gradients did not converge")
+        return x, b
 
     # -- application -------------------------------------------------------------------------
     def convolve(self) -> None:

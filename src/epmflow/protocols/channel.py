@@ -46,10 +46,11 @@ class WallBounded(Protocol):
         super().__init__(config)
         cc = config.channel
         self.walls = cc.walls
+        self.wall_kernel = cc.wall_kernel
         self.width = float(self.ly if cc.walls == "boundary" else self.ly - 1)
 
     def propagator_options(self) -> dict:
-        return {"walls": self.walls}
+        return {"walls": self.walls, "wall_kernel": self.wall_kernel}
 
     def row_centres(self) -> np.ndarray:
         """Block-centre heights ``y_j = j + 1/2``."""
@@ -77,7 +78,8 @@ class WallBounded(Protocol):
 
     def channel_attrs(self) -> dict:
         """The channel's parameters for the output's attributes."""
-        return {"walls": self.walls, "channel_width": self.width}
+        return {"walls": self.walls, "wall_kernel": self.wall_kernel,
+                "channel_width": self.width}
 
 
 class Channel(WallBounded):
