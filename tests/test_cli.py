@@ -129,7 +129,7 @@ def test_help_of_every_command_lists_its_options():
                 "resume": ["--t-end", "--output"], "plot": ["--output"], "config": ["--set"],
                 "channel": ["--wall-stress", "--width", "--set"],
                 "response": ["--geometry", "--lx", "--ly", "--row", "--col", "--component",
-                             "--refine", "--walls", "--output"]}
+                             "--refine", "--walls", "--wall-kernel", "--output"]}
     for cmd, options in expected.items():
         res = runner.invoke(app, [cmd, "--help"], env={"COLUMNS": "200"})
         assert res.exit_code == 0

@@ -217,26 +217,31 @@ def appendix_b(gamma, row_width):
 
 @pytest.mark.parametrize(("lx", "ly", "refine", "walls"), CASES)
 def test_equals_the_explicit_doubled_domain_construction(lx, ly, refine, walls):
-    """The fast operator (DCT/DST, folded multipliers, rank-1 wall terms) equals the paper's
-    construction done literally on the subblock lattice, to round-off."""
+    """The fast operator with the lattice wall kernel (DCT/DST, folded multipliers, rank-1
+    wall terms) equals the paper's construction done literally on the subblock lattice (line
+    forces band-limited on the doubled lattice), to round-off. The continuum kernel shares
+    everything but the wall terms (tested below against the continuum)."""
     rng = np.random.default_rng(lx * 100 + ly * 10 + refine)
     src = rng.standard_normal((2, ly, lx))
-    fast = ChannelPropagator(lx, ly, refine=refine, walls=walls).apply(src)
+    fast = ChannelPropagator(lx, ly, refine=refine, walls=walls,
+                             wall_kernel="lattice").apply(src)
     slow = doubled_domain_response(src, refine, walls)
     np.testing.assert_allclose(fast, slow, atol=2e-14 * np.abs(slow).max())
 
 
-@pytest.mark.parametrize(("walls", "errors"), [
-    ("boundary", (2.39e-2, 1.26e-2, 6.44e-3)),
-    ("centre", (5.275e-2, 1.789e-2, 1.046e-2)),
+@pytest.mark.parametrize(("walls", "kernel", "errors", "far_errors"), [
+    ("boundary", "continuum", (1.262e-2, 4.233e-3, 1.323e-3), (1.921e-3, 4.89e-4, 1.22e-4)),
+    ("centre", "continuum", (3.841e-2, 5.06e-3, 1.78e-3), (4.198e-3, 6.21e-4, 1.564e-4)),
+    ("boundary", "lattice", (2.39e-2, 1.26e-2, 6.44e-3), (8.51e-3, 4.13e-3, 2.02e-3)),
+    ("centre", "lattice", (5.275e-2, 1.789e-2, 1.046e-2), (1.571e-2, 5.88e-3, 2.85e-3)),
 ])
-def test_converges_to_the_continuum_clamped_channel(walls, errors):
+def test_converges_to_the_continuum_clamped_channel(walls, kernel, errors, far_errors):
     """Streamwise mode m = 1 of a 16 x 8 lattice against the continuum clamped channel with
     square eigenstrains (strip source, strip mean; x aliases p + 2 pi a weighted by
-    sinc^2), refine 2, 4, 8: the largest deviation over all row pairs, self-responses
-    included, falls at first order (about 0.05 / refine for boundary walls; the half wall
-    blocks of centre walls are the slowest, about 0.1 / refine from refine 8 on); for rows
-    two apart it is 2.5x smaller."""
+    sinc^2), refine 2, 4, 8: the largest deviation over all row pairs (self-responses
+    included) and over rows two or more apart. Continuum wall kernel: the far part falls at
+    second order (x 3.9 to 4 per doubling), the near part faster than first order; lattice
+    kernel: both at first order (the far part about 0.017 / refine)."""
     lx, ly, m = 16, 8, 1
     p = 2 * np.pi * m / lx + 2 * np.pi * np.arange(-200, 201)
     weights = np.sinc(p / (2 * np.pi)) ** 2
@@ -246,14 +251,114 @@ def test_converges_to_the_continuum_clamped_channel(walls, errors):
         edges = np.concatenate([[0.0], np.arange(0.5, ly - 1.0), [ly - 1.0]])
     cont = np.einsum("a,aijkl->ijkl", weights, continuum_strip_operator(p, edges))
     far = np.abs(np.subtract.outer(np.arange(ly), np.arange(ly))) >= 2
-    got = []
+    got, got_far = [], []
     for r in (2, 4, 8):
-        diff = np.abs(lattice_mode_operator(ChannelPropagator(lx, ly, refine=r, walls=walls),
-                                            m) - cont)
+        prop = ChannelPropagator(lx, ly, refine=r, walls=walls, wall_kernel=kernel)
+        diff = np.abs(lattice_mode_operator(prop, m) - cont)
         got.append(diff.max())
-        assert diff.transpose(0, 2, 1, 3)[:, :, far].max() < diff.max() / 2.5
+        got_far.append(diff.transpose(0, 2, 1, 3)[:, :, far].max())
     np.testing.assert_allclose(got, errors, rtol=0.02)
+    np.testing.assert_allclose(got_far, far_errors, rtol=0.02)
     assert got[0] / got[1] > 1.6 and got[1] / got[2] > 1.6
+    if kernel == "continuum":
+        assert got_far[0] / got_far[1] > 3.5 and got_far[1] / got_far[2] > 3.5
+
+
+def _band_ratio(lat, ref, row, col, dmin, dmax=np.inf):
+    """Least-squares ratio lattice / continuum over the receivers (both components) at
+    distance ``dmin <= d < dmax`` blocks from the event."""
+    ly, lx = lat.shape[1:]
+    yy, xx = np.mgrid[0:ly, 0:lx]
+    d = np.hypot(yy - row, xx - col)
+    sel = (d >= dmin) & (d < dmax)
+    a, b = lat[:, sel], ref[:, sel]
+    return (a * b).sum() / (b * b).sum()
+
+
+def continuum_event_response(lx, ly, row, col, comp, walls):
+    """Continuum block-averaged response (2, ly, lx) of a unit square eigenstrain on block
+    (row, col) between clamped walls (the half wall blocks of centre walls as strips of width
+    1/2), x aliases p + 2 pi a (|a| <= 30, sinc^2 weights; converged to 1e-7), p = 0 exact."""
+    if walls == "boundary":
+        edges = np.arange(ly + 1.0)
+    else:
+        edges = np.concatenate([[0.0], np.arange(0.5, ly - 1.0), [ly - 1.0]])
+    c = 0 if comp == "xx" else 1
+    spec = np.zeros((2, ly, lx), complex)
+    ms = np.fft.fftfreq(lx, 1.0 / lx).astype(int)
+    a = np.arange(-30, 31)
+    for mi, m in enumerate(ms):
+        if m == 0:
+            if c == 0:
+                spec[0, row, mi] = -1.0
+            else:
+                spec[1, :, mi] = -np.diff(edges)[row] / edges[-1]
+            continue
+        p = 2 * np.pi * m / lx + 2 * np.pi * a
+        op = continuum_strip_operator(p, edges)[:, :, :, c, row]
+        spec[:, :, mi] = np.einsum("a,aij->ij", np.sinc(p / (2 * np.pi)) ** 2, op)
+    phase = np.exp(2j * np.pi * np.outer(ms, np.arange(lx) - col) / lx)
+    return (spec @ phase).real / lx
+
+
+@pytest.mark.parametrize(("walls", "ly", "row", "comp", "ratios"), [
+    ("boundary", 8, 0, "xx", (1.0077, 1.0041)),
+    ("boundary", 8, 0, "xy", (1.0062, 1.0001)),
+    ("boundary", 8, 1, "xx", (1.0073, 1.0022)),
+    ("boundary", 8, 1, "xy", (1.0130, 1.0000)),
+    ("centre", 9, 0, "xx", (1.0085, 0.9277)),
+    ("centre", 9, 0, "xy", (0.9936, 0.9723)),
+    ("centre", 9, 1, "xx", (0.9992, 0.9776)),
+    ("centre", 9, 1, "xy", (1.0045, 0.9716)),
+])
+def test_wall_events_far_field_matches_the_continuum(walls, ly, row, comp, ratios):
+    """Default resolution (refine 2), lx = 32: the response to an event in the wall row or
+    next to it, against the continuum clamped channel, least-squares ratio over receivers at
+    4-8 blocks and at >= 8 blocks. Boundary walls: within 1.3 % (the lattice wall kernel:
+    0.84 and 0.78 for a wall-row xx event); centre walls: within 1 % at 4-8 blocks and 7.5 %
+    beyond (the half wall block's far field; 1 % at refine 4, docs/walls.md)."""
+    lx, col = 32, 16
+    ref = continuum_event_response(lx, ly, row, col, comp, walls)
+    lat = ChannelPropagator(lx, ly, refine=2, walls=walls).response(comp, row, col)
+    got = (_band_ratio(lat, ref, row, col, 4, 8), _band_ratio(lat, ref, row, col, 8))
+    np.testing.assert_allclose(got, ratios, atol=3e-4)
+    assert abs(got[0] - 1) < 0.015 and abs(got[1] - 1) < (0.015 if walls == "boundary" else 0.08)
+    if (walls, row, comp) == ("boundary", 0, "xx"):  # the issue: the lattice kernel's deficit
+        old = ChannelPropagator(lx, ly, refine=2, wall_kernel="lattice").response(comp, row, col)
+        assert _band_ratio(old, ref, row, col, 4, 8) < 0.85
+
+
+@pytest.mark.slow
+def test_wall_events_far_field_converges_at_second_order():
+    """lx 64, ly 16 (the issue's case), wall-row and next-to-wall events, xx and xy: the
+    deviation of the least-squares ratio (receivers >= 4 blocks away) from 1 falls about
+    4x from refine 2 to 4 to 8; within 1 % at refine 2."""
+    lx, ly, col = 64, 16, 32
+    for row in (0, 1):
+        for comp in ("xx", "xy"):
+            ref = continuum_event_response(lx, ly, row, col, comp, "boundary")
+            dev = [abs(_band_ratio(ChannelPropagator(lx, ly, refine=r).response(comp, row, col),
+                                   ref, row, col, 4) - 1) for r in (2, 4, 8)]
+            assert dev[0] < 0.01
+            assert dev[0] / dev[1] > 3.5 and dev[1] / dev[2] > 3.5
+
+
+def test_closed_forms_of_the_wall_series():
+    """The closed forms behind the continuum wall kernel equal the sums (10^6 terms; the tails
+    of H at theta = 0 and of f, -1/M and +1/M, added)."""
+    from epmflow.propagators.channel import _line_force_series
+
+    n = np.arange(1, 1_000_001, dtype=float)
+    theta = np.array([0.0, 0.3, 2.0, 3.1, 5.0])
+    for a in (0.05, 0.7, 3.0, 40.0):
+        big_f, big_h, f = _line_force_series(theta, np.array([a]))
+        den = (n * n + a * a) ** 2
+        for k, th in enumerate(theta):
+            assert big_f[0, k] == pytest.approx((n * np.sin(n * th) / den).sum(), abs=1e-12)
+            tail = -1.0 / n[-1] if th == 0.0 else 0.0  # sum_{n > M} -1/n^2 at theta = 0
+            assert big_h[0, k] == pytest.approx(((a * a - n * n) * np.cos(n * th) / den).sum()
+                                                + tail, abs=1e-11)
+        assert f[0] == pytest.approx((n * n / den).sum() + 1.0 / n[-1], rel=1e-11)
 
 
 @pytest.mark.parametrize(("refine", "walls"), [(1, "boundary"), (2, "boundary"), (2, "centre")])
@@ -316,13 +421,17 @@ def test_mirror_symmetries(lx, ly, refine, walls):
         np.testing.assert_allclose(mirror_y(a), sign * b, atol=1e-15)
 
 
+@pytest.mark.parametrize("kernel", ["continuum", "lattice"])
 @pytest.mark.parametrize(("lx", "ly", "refine", "walls"),
-                         [(8, 6, 1, "boundary"), (8, 5, 2, "boundary"), (7, 6, 2, "centre")])
-def test_reciprocity_and_spectrum(lx, ly, refine, walls):
+                         [(8, 6, 1, "boundary"), (8, 5, 2, "boundary"), (8, 6, 2, "boundary"),
+                          (8, 4, 3, "boundary"), (7, 6, 2, "centre"), (6, 5, 4, "centre")])
+def test_reciprocity_and_spectrum(lx, ly, refine, walls, kernel):
     """G_ab(A <- B) = G_ba(B <- A) (area weighted for the half wall blocks of centre walls),
     and the eigenvalues lie in [-1, 0] (G = P - 1 with P a contraction onto compatible
-    strains); the subspace of strains left untouched (eigenvalue 0) is non-trivial."""
-    prop = ChannelPropagator(lx, ly, refine=refine, walls=walls)
+    strains; for the continuum kernel kept by the per-mode bound on its wall terms, without
+    which the lowest eigenvalue is -1.013 at refine 2 and -1.13 at refine 1); the subspace
+    of strains left untouched (eigenvalue 0) is non-trivial."""
+    prop = ChannelPropagator(lx, ly, refine=refine, walls=walls, wall_kernel=kernel)
     g = full_matrix(prop)
     w = np.tile(np.repeat(prop.row_area, lx), 2)
     sym = w[:, None] * g
@@ -332,11 +441,11 @@ def test_reciprocity_and_spectrum(lx, ly, refine, walls):
     assert np.sum(ev > -1e-12) > 0 and np.sum(ev < -1 + 1e-12) > 0
 
 
-def _central_diff(r, ly, lx=32):
+def _central_diff(r, ly, lx=32, kernel="continuum"):
     def fluct(a):  # the streamwise mean is exact and geometry-specific: compare the rest
         return a - a.mean(axis=-1, keepdims=True)
     per = PeriodicPropagator(lx, 1024, refine=r, mean_mode="stress")
-    ch = ChannelPropagator(lx, ly, refine=r)
+    ch = ChannelPropagator(lx, ly, refine=r, wall_kernel=kernel)
     j = ly // 2
     return max(np.abs(fluct(ch.response(c, j, 16))[:, j - 2:j + 3, 14:19]
                       - fluct(per.response(c, 512, 16))[:, 510:515, 14:19]).max()
@@ -348,23 +457,29 @@ def test_tends_to_the_periodic_response_far_from_the_walls():
     difference from the periodic lattice (lx x 1024) shrinks as the channel widens. With
     refine 2 it falls like exp(-2 pi d / lx) (continuum behaviour); with refine 1 like
     ly^-2 (the block lattice kernel has a kink at the Brillouin-zone edge, so its tails
-    along y are algebraic, and the image event sits ly away)."""
+    along y are algebraic, and the image event sits ly away). The lattice wall kernel gave
+    5.99e-3, 7.49e-4, 6.66e-6 and 1.419e-3, 1.683e-4, 4.19e-5."""
     d2 = [_central_diff(2, ly) for ly in (16, 32, 64)]
-    np.testing.assert_allclose(d2, [5.99e-3, 7.49e-4, 6.66e-6], rtol=0.03)
+    np.testing.assert_allclose(d2, [5.80e-3, 7.29e-4, 6.60e-6], rtol=0.03)
     d1 = [_central_diff(1, ly) for ly in (32, 64, 128)]
-    np.testing.assert_allclose(d1, [1.419e-3, 1.683e-4, 4.19e-5], rtol=0.03)
+    np.testing.assert_allclose(d1, [7.42e-4, 1.667e-4, 4.17e-5], rtol=0.03)
+    assert _central_diff(1, 32, kernel="lattice") == pytest.approx(1.419e-3, rel=0.03)
 
 
-@pytest.mark.parametrize(("refine", "ratios"), [
-    (1, (1.3176, 1.2065, 1.0538, 1.0255, 1.0154)),
-    (2, (1.3943, 1.1420, 1.0526, 1.0270, 1.0166)),
+@pytest.mark.parametrize(("refine", "kernel", "ratios"), [
+    (1, "continuum", (1.2811, 1.0996, 1.0387, 1.0217, 1.0130)),
+    (2, "continuum", (1.4276, 1.1190, 1.0478, 1.0253, 1.0158)),
+    (1, "lattice", (1.3176, 1.2065, 1.0538, 1.0255, 1.0154)),
+    (2, "lattice", (1.3943, 1.1420, 1.0526, 1.0270, 1.0166)),
 ])
-def test_self_response_is_larger_next_to_a_wall(refine, ratios):
+def test_self_response_is_larger_next_to_a_wall(refine, kernel, ratios):
     """|G_xy,xy(self)| per row / bulk (periodic 64 x 256), lx = 64, ly = 32 (paper Fig. 3; the
-    paper quotes about 1.35 at the wall for its discretisation): rows 0-4 pinned, mirror
-    symmetric, above the bulk everywhere and decreasing from the wall to the centre."""
+    paper quotes about 1.35 at the wall for its discretisation; both kernels tend to 1.42 at
+    the wall, the continuum one from above: 1.4243 and 1.4223 at refine 4 and 8): rows 0-4
+    pinned, mirror symmetric, above the bulk everywhere and decreasing from the wall to the
+    centre."""
     lx, ly = 64, 32
-    prop = ChannelPropagator(lx, ly, refine=refine)
+    prop = ChannelPropagator(lx, ly, refine=refine, wall_kernel=kernel)
     bulk = PeriodicPropagator(lx, 256, refine=refine, mean_mode="stress").response(
         "xy", 0, 0)[1, 0, 0]
     prof = np.array([prop.response("xy", j, 5)[1, j, 5] for j in range(ly)]) / bulk
@@ -397,10 +512,14 @@ def test_streamline_displacement_follows_appendix_b(refine, walls):
 
 def test_displacement_is_consistent_with_the_strain():
     """Refine 1: the spectral x-derivative of u_x is the total strain eps_xx = G s + s
-    (channel), and the symmetrised gradient of u the total strain (periodic, odd sizes, no
-    Nyquist ambiguity)."""
+    (channel, lattice wall kernel: the displacement solves the lattice wall constraints, so
+    it is that kernel's, whichever kernel the propagator uses), and the symmetrised gradient
+    of u the total strain (periodic, odd sizes, no Nyquist ambiguity)."""
     rng = np.random.default_rng(11)
-    prop = ChannelPropagator(9, 6, refine=1)
+    prop = ChannelPropagator(9, 6, refine=1, wall_kernel="lattice")
+    src = rng.standard_normal((2, 6, 9))
+    np.testing.assert_allclose(displacement(ChannelPropagator(9, 6, refine=1), src),
+                               displacement(prop, src), atol=1e-14)
     s = rng.standard_normal((2, 6, 9))
     u = displacement(prop, s)
     p = 2 * np.pi * np.fft.fftfreq(9)
@@ -432,6 +551,9 @@ def test_options_registry_and_backends():
         ChannelPropagator(8, 6, walls="top")
     with pytest.raises(ValueError, match="mean_mode"):
         ChannelPropagator(8, 6, mean_mode="both")
+    with pytest.raises(ValueError, match="wall_kernel"):
+        ChannelPropagator(8, 6, wall_kernel="paper")
+    assert ChannelPropagator(8, 6).wall_kernel == "continuum"
     # mean_mode does not change the operator: the walls fix the macroscopic strain
     src = np.random.default_rng(2).standard_normal((2, 6, 12))
     np.testing.assert_array_equal(prop.apply(src),

@@ -77,7 +77,10 @@ def test_wall_profile_dataset_pins_the_wall_enhancement():
     ds = wall_self_response_profile(lx=64, ly=32, refine=2)
     assert ds["ratio"].dims == ("y",) and ds["distance"].attrs["units"] == "a"
     np.testing.assert_allclose(ds["distance"][:3], [0.5, 1.5, 2.5])
-    np.testing.assert_allclose(ds["ratio"][:3], [1.3943, 1.1420, 1.0526], atol=2e-4)
+    np.testing.assert_allclose(ds["ratio"][:3], [1.4276, 1.1190, 1.0478], atol=2e-4)
+    old = wall_self_response_profile(lx=64, ly=32, refine=2, wall_kernel="lattice")
+    np.testing.assert_allclose(old["ratio"][:3], [1.3943, 1.1420, 1.0526], atol=2e-4)
+    assert old.attrs["wall_kernel"] == "lattice"
     assert ds.attrs["bulk"] == pytest.approx(-0.517925, abs=1e-6)
     np.testing.assert_allclose(ds["self_response"] / ds.attrs["bulk"], ds["ratio"])
     centre = wall_self_response_profile(lx=32, ly=17, refine=2, walls="centre")

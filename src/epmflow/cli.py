@@ -372,16 +372,19 @@ def response(geometry: Annotated[str, typer.Option(
              walls: Annotated[str, typer.Option(
                  help="Channel walls: boundary (lattice edges) or centre (wall rows).")
              ] = "boundary",
+             wall_kernel: Annotated[str, typer.Option(
+                 help="Channel wall terms: continuum (default) or lattice (the kernel "
+                      "before issue 11; docs/walls.md).")] = "continuum",
              output: OutOpt = None) -> None:
     """Elastic response to a single plastic event: strain change and displacement maps."""
     from .analysis.response import single_event_response
     from .io import write_dataset
     from .propagators import GEOMETRIES
-    from .propagators.channel import WALLS
+    from .propagators.channel import WALL_KERNELS, WALLS
 
     choices = {"geometry": (geometry, tuple(GEOMETRIES)),
                "component": (component, ("xy", "xx")),
-               "walls": (walls, WALLS)}
+               "walls": (walls, WALLS), "wall-kernel": (wall_kernel, WALL_KERNELS)}
     for name, (value, allowed) in choices.items():
         if value not in allowed:
             _fail(f"--{name}: must be one of {', '.join(allowed)} (got {value!r})")
@@ -389,7 +392,8 @@ def response(geometry: Annotated[str, typer.Option(
         if value is not None and not 0 <= value < size:
             _fail(f"--{name}: must be in 0..{size - 1} (got {value})")
     try:
-        ds = single_event_response(geometry, lx, ly, row, col, component, refine, walls)
+        ds = single_event_response(geometry, lx, ly, row, col, component, refine, walls,
+                                   wall_kernel)
     except ValueError as err:
         _fail(str(err))
     output = output or Path(f"response-{geometry}.nc")

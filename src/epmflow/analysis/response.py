@@ -29,18 +29,21 @@ def _coords(ly: int, lx: int) -> dict:
     }
 
 
-def _propagator(geometry: str, lx: int, ly: int, refine: int, walls: str):
+def _propagator(geometry: str, lx: int, ly: int, refine: int, walls: str,
+                wall_kernel: str = "continuum"):
     if geometry == "periodic":
         return build_propagator("periodic", lx, ly, refine=refine, mean_mode="strain")
     if geometry == "channel":
-        return build_propagator("channel", lx, ly, refine=refine, walls=walls)
+        return build_propagator("channel", lx, ly, refine=refine, walls=walls,
+                                wall_kernel=wall_kernel)
     raise ValueError(f"geometry must be 'periodic' or 'channel', not {geometry!r}")
 
 
 def single_event_response(geometry: str = "periodic", lx: int = 64, ly: int = 64,
                           row: int | None = None, col: int | None = None,
                           component: str = "xy", refine: int = 2,
-                          walls: str = "boundary") -> xr.Dataset:
+                          walls: str = "boundary",
+                          wall_kernel: str = "continuum") -> xr.Dataset:
     """Strain and displacement fields induced by a unit plastic strain of one block.
 
     Parameters
@@ -58,6 +61,8 @@ def single_event_response(geometry: str = "periodic", lx: int = 64, ly: int = 64
     walls
         Channel only: ``"boundary"`` or ``"centre"`` (see
         :class:`~epmflow.propagators.channel.ChannelPropagator`).
+    wall_kernel
+        Channel only: ``"continuum"`` or ``"lattice"`` (``[channel] wall_kernel``).
 
     Returns
     -------
@@ -75,7 +80,7 @@ def single_event_response(geometry: str = "periodic", lx: int = 64, ly: int = 64
     col = lx // 2 if col is None else int(col)
     if not (0 <= row < ly and 0 <= col < lx):
         raise ValueError("the event's block must lie on the lattice")
-    prop = _propagator(geometry, lx, ly, refine, walls)
+    prop = _propagator(geometry, lx, ly, refine, walls, wall_kernel)
     src = np.zeros((2, ly, lx))
     src[0 if component == "xx" else 1, row, col] = 1.0
     resp = prop.apply(src)
@@ -96,6 +101,7 @@ def single_event_response(geometry: str = "periodic", lx: int = 64, ly: int = 64
         "geometry": geometry, "lx": int(lx), "ly": int(ly), "row": row, "col": col,
         "component": component, "refine": int(refine),
         "walls": walls if geometry == "channel" else "none",
+        "wall_kernel": wall_kernel if geometry == "channel" else "none",
         "normalisation": "propagator column: elastic strain per unit plastic strain "
                          "(= elastic stress per unit plastic stress 2 mu eps_pl)",
     }
@@ -108,7 +114,8 @@ def single_event_response(geometry: str = "periodic", lx: int = 64, ly: int = 64
 
 def wall_self_response_profile(lx: int = 64, ly: int = 32, refine: int = 2,
                                walls: str = "boundary", component: str = "xy",
-                               bulk_ly: int | None = None) -> xr.Dataset:
+                               bulk_ly: int | None = None,
+                               wall_kernel: str = "continuum") -> xr.Dataset:
     """Block self-response across the channel, normalised by the bulk value (paper Fig. 3).
 
     For every row j the event sits on block ``(j, 0)`` (all columns are equivalent) and the
@@ -126,7 +133,7 @@ def wall_self_response_profile(lx: int = 64, ly: int = 32, refine: int = 2,
     """
     if component not in ("xx", "xy"):
         raise ValueError("component must be 'xx' or 'xy'")
-    prop = _propagator("channel", lx, ly, refine, walls)
+    prop = _propagator("channel", lx, ly, refine, walls, wall_kernel)
     c = 0 if component == "xx" else 1
     g = np.array([prop.response(component, j, 0)[c, j, 0] for j in range(ly)])
     bulk_ly = 8 * ly if bulk_ly is None else int(bulk_ly)
@@ -147,7 +154,8 @@ def wall_self_response_profile(lx: int = 64, ly: int = 32, refine: int = 2,
                   {"units": "1", "long_name": "|self-response| / |bulk self-response|"}),
     }
     attrs = {"kind": "wall_self_response_profile", "geometry": "channel", "lx": int(lx),
-             "ly": int(ly), "refine": int(refine), "walls": walls, "component": component,
+             "ly": int(ly), "refine": int(refine), "walls": walls, "wall_kernel": wall_kernel,
+             "component": component,
              "bulk": bulk, "bulk_ly": bulk_ly,
              "bulk_definition": "self-response of the periodic lattice lx x bulk_ly, "
                                 "G(0) = 0"}

@@ -82,7 +82,8 @@ try:  # pragma: no cover - import guard
 except ImportError:  # pragma: no cover
     pyfftw = None
 
-__all__ = ["ChannelPropagator", "WALLS", "WALL_KERNELS", "wall_grid", "sine_stiffness", "fine_x_aliases"]
+__all__ = ["ChannelPropagator", "WALLS", "WALL_KERNELS", "wall_grid", "sine_stiffness",
+           "fine_x_aliases"]
 
 WALLS = ("boundary", "centre")
 WALL_KERNELS = ("continuum", "lattice")
