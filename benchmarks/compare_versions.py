@@ -31,10 +31,15 @@ def shear(rate, n=24, **run):
                        run={"progress": False, **run}, **extra)
 
 
-def channel(ly, walls, **run):
+def channel(ly, walls, kernel=None, **run):
+    """``kernel``: ``[channel] wall_kernel`` (None: the default, so that older versions,
+    which lack the field, run the case too)."""
+    table = {"transient": 5.0, "walls": walls}
+    if kernel is not None:
+        table["wall_kernel"] = kernel
     return epmflow.default_config("channel").replace(
         lattice={"lx": 32, "ly": ly}, loading={"wall_stress": 0.4 if ly == 10 else 0.5},
-        run={"progress": False, **run}, channel={"transient": 5.0, "walls": walls})
+        run={"progress": False, **run}, channel=table)
 
 
 OFF = {"thinned_max_plastic": 0, "sparse_max_plastic": 0}
@@ -52,6 +57,8 @@ CASES = {
     "channel": (channel(10, "boundary"), 3000),
     "channel_dense": (channel(10, "boundary", sparse_max_plastic=0), 3000),
     "channel_centre": (channel(12, "centre"), 3000),
+    "channel_dense_lattice": (channel(10, "boundary", "lattice", sparse_max_plastic=0), 3000),
+    "channel_centre_lattice": (channel(12, "centre", "lattice"), 3000),
 }
 FIELDS = ("stress", "plastic", "clock", "totals", "strain", "cursor", "line_disp", "row_shift")
 

@@ -53,6 +53,14 @@ centres at half-integers). This is the paper's doubled system with the image eve
    ``-s_xx`` row by row. The walls fix the macroscopic strain, so ``mean_mode`` is accepted for
    interface compatibility only and does not change the operator.
 
+Wall kernels (``wall_kernel``; ``docs/walls.md`` section 12): ``"lattice"`` is item 2 as written,
+the wall compliance ``e`` and the vectors ``b`` cut at the lattice's N sine modes (first-order
+far-field error next to the walls). ``"continuum"`` (the default) takes ``e`` over all n and
+``b`` as the subrow means of the continuum wall-force strain, both in closed form
+(:func:`_continuum_wall_vectors`), then bounds the wall terms per coarse mode so that the
+eigenvalues stay in ``[-1, 0]`` (:meth:`ChannelPropagator._bounded_wall_terms`): second order,
+the same kernels and cost per step.
+
 Subblocks (``refine = r``): every block is ``r x r`` subblocks; an event spreads over its
 subblocks and a block's response is the mean over them. Along x this folds exactly into
 block-lattice multipliers (aliases ``p' = p + 2 pi a`` weighted by ``B(p')^2``); along y it
@@ -535,6 +543,8 @@ class ChannelPropagator(Propagator):
         ``"boundary"``: no slip at ``y = 0`` and ``y = ly``; ``"centre"``: at ``y = 1/2`` and
         ``y = ly - 1/2`` (rows 0 and ``ly - 1`` are wall rows; needs an even ``refine``; the
         y transforms then have length ``refine (ly - 1)``, fastest for ``ly = 2^k + 1``).
+    wall_kernel
+        ``"continuum"`` (default) or ``"lattice"``: the wall terms (module docstring).
     fft_backend, fft_threads
         See :class:`epmflow.propagators.fft.RealFFT`.
 
