@@ -113,3 +113,17 @@ def test_a_resumed_open_segment_is_complete_before_any_step(tmp_path):
     assert sim.advance(0) == 0
     np.testing.assert_array_equal(sim.state.stress, ck.snapshot.state.stress)
     np.testing.assert_array_equal(sim.state.clock, ck.snapshot.state.clock)
+
+
+def test_files_from_before_the_wall_kernel_keep_the_lattice_kernel():
+    """A file's configuration with a [channel] table lacking wall_kernel (files record every
+    field, so it predates the field) reads back with the kernel it ran with, "lattice"; a
+    file written now keeps its own kernel."""
+    from epmflow.io import dataset_config, standard_attrs
+
+    cfg = epmflow.default_config("channel")
+    attrs = standard_attrs(cfg, "test")
+    assert dataset_config(attrs) == cfg and cfg.channel.wall_kernel == "continuum"
+    old = attrs["config_toml"].replace('wall_kernel = "continuum"\n', "")
+    assert "wall_kernel" not in old
+    assert dataset_config({"config_toml": old}).channel.wall_kernel == "lattice"

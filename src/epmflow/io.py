@@ -313,10 +313,16 @@ def netcdf_bytes(ds: xr.Dataset, encoding: dict | None = None):
 
 def dataset_config(attrs) -> Config:
     """The configuration an epmflow file was made with, from its attributes (a Dataset's
-    ``attrs`` or the mapping of a file opened with h5netcdf)."""
+    ``attrs`` or the mapping of a file opened with h5netcdf). Files record every field; one
+    whose ``[channel]`` table has no ``wall_kernel`` was made before that field existed, with
+    the lattice wall kernel, which it keeps (a checkpoint resumes as it ran)."""
     import tomllib
 
-    return Config.model_validate(tomllib.loads(attrs["config_toml"]))
+    data = tomllib.loads(attrs["config_toml"])
+    channel = data.get("channel")
+    if isinstance(channel, dict) and "wall_kernel" not in channel:
+        channel["wall_kernel"] = "lattice"
+    return Config.model_validate(data)
 
 
 def file_attrs(path: str | Path) -> dict[str, Any]:
