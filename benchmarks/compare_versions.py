@@ -59,6 +59,9 @@ CASES = {
     "channel_centre": (channel(12, "centre"), 3000),
     "channel_dense_lattice": (channel(10, "boundary", "lattice", sparse_max_plastic=0), 3000),
     "channel_centre_lattice": (channel(12, "centre", "lattice"), 3000),
+    "channel_centre_dense": (channel(12, "centre", sparse_max_plastic=0), 3000),
+    "channel_centre_dense_lattice": (channel(12, "centre", "lattice", sparse_max_plastic=0),
+                                     3000),
 }
 FIELDS = ("stress", "plastic", "clock", "totals", "strain", "cursor", "line_disp", "row_shift")
 
