@@ -81,3 +81,14 @@ def test_convection_switch_accepts_true_false_auto_only():
         with pytest.raises(ConfigError, match=r'^convection.enabled: must be true, false or '
                                               r'"auto"'):
             load_config(None, [f"convection.enabled={value}"])
+
+
+def test_channel_refine_1_needs_the_lattice_kernel():
+    """refine 1 channels are refused with the continuum wall kernel (grid-scale near-wall far
+    field, docs/walls.md section 12) and kept with the lattice kernel (earlier runs)."""
+    with pytest.raises(ValueError, match="lattice.refine: a channel needs refine >= 2"):
+        load_config(None, ["loading.protocol=channel", "lattice.refine=1"])
+    cfg = load_config(None, ["loading.protocol=channel", "lattice.refine=1",
+                             'channel.wall_kernel="lattice"'])
+    assert cfg.lattice.refine == 1 and cfg.channel.wall_kernel == "lattice"
+    assert load_config(None, ["lattice.refine=1"]).lattice.refine == 1  # periodic: fine

@@ -415,6 +415,12 @@ class Config(_Table):
                 raise ValueError(f"channel.noise_fraction: {cc.noise_fraction:g} of "
                                  f"lattice.lx = {self.lattice.lx} blocks is no source")
         geometry = _PROTOCOL_REGISTRY[self.loading.protocol].geometry
+        if (geometry == "channel" and cc.walls == "boundary" and self.lattice.refine == 1
+                and cc.wall_kernel == "continuum"):
+            raise ValueError("lattice.refine: a channel needs refine >= 2 (got 1): at refine 1 "
+                             "the response next to a wall is grid-scale noise, up to 4 times "
+                             "the continuum one (docs/walls.md, section 12); channel."
+                             'wall_kernel = "lattice" keeps refine 1 to reproduce earlier runs')
         if geometry != "channel" or self.channel.walls != "centre":
             return self
         if self.lattice.refine % 2:
