@@ -210,8 +210,10 @@ def fig03(runs) -> FigureResult:
     excess = float(ds["ratio"].values[0]) - 1.0
     v = [compare("local relaxation next to a wall, excess over the bulk", 0.35,
                  "section 2.3 (\"around 35 % higher\")", excess, tol=0.15 * 0.35,
-                 why="a property of the discretisation of a block-sized event at a wall "
-                     "(refine 1: 32 %, refine 2: 39 %; docs/walls.md)",
+                 why="a property of the discretisation of a block-sized event at a wall: "
+                     "the continuum wall kernel gives 28 % at refine 1 and 43 % at refine 2, "
+                     "tending to 42 % (refine 8), the lattice kernel 32 % and 39 % "
+                     "(docs/walls.md, Fig. 3)",
                  paper_text="around 0.35")]
     return FigureResult(fig, {"wall_profile": ds}, v)
 
@@ -614,14 +616,18 @@ def fig15(runs) -> FigureResult:
 
 
 def _local_deviation(chans, fc, sd):
-    """Per run: ``stress / bulk stress at the local rate - 1`` of the wall rows."""
+    """Per run: ``stress / bulk stress at the local rate - 1`` of the medium's rows next to the
+    walls (the wall rows; with centre walls the first rows inside them, the inert wall rows'
+    rates not including their sources)."""
     lr, ls = np.log(fc["shear_rate"].values), np.log(fc["stress"].values)
     out = []
     for d in chans:
         rate = np.abs(d["shear_rate_mean"].values)
         stress = np.abs(d["line_stress_xy"].values)
-        medium = np.flatnonzero(d["fluidity"].notnull().values) if "fluidity" in d \
-            else np.arange(rate.size)
+        from ..analysis.cooperativity import _inert_rows
+
+        live = d["fluidity"].notnull().values if "fluidity" in d else np.ones(rate.size, bool)
+        medium = np.flatnonzero(live & ~_inert_rows(d))  # centre walls: not the wall rows
         rows = [medium[0], medium[-1]] if medium.size else []
         dev = [stress[j] / math.exp(np.interp(math.log(rate[j]), lr, ls)) - 1.0
                for j in rows if rate[j] > 0 and stress[j] > sd]
