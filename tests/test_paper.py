@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from epmflow.cli import app
-from epmflow.paper import FIGURES, make_runs, noise_available
+from epmflow.paper import FIGURES, make_runs
 
 pytest.importorskip("PIL")
 runner = CliRunner()
@@ -83,12 +83,16 @@ def test_verdicts_follow_the_runs(smoke):
     assert v8.verdict == "agrees" and v8b.verdict == "differs"
 
 
-@pytest.mark.skipif(noise_available(), reason="this build has wall noise")
-def test_wall_noise_pages_say_not_available(smoke):
-    md = (smoke[0] / "report.md").read_text()
+def test_wall_noise_pages_are_computed(smoke):
+    """Figs. 17-18 come from wall-noise runs (centre walls, a third of the wall blocks as
+    sources): their verdicts are computed, not 'not comparable'."""
+    out, _ = smoke
+    md = (out / "report.md").read_text()
     for key in ("fig17", "fig18"):
         part = md.split(f"<a id='{key}'>")[1].split("## Fig.")[0]
-        assert "not comparable: wall noise sources not available in this build" in part
+        assert "not comparable" not in part and ("agrees" in part or "differs" in part)
+    runs = sorted((out / "runs" / "smoke" / "noise").glob("*.nc"))
+    assert runs
 
 
 def test_animate_gif_frames_and_errors(smoke, tmp_path):

@@ -17,11 +17,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .cases import SIZES, PaperRuns, PaperSize, make_runs, noise_available, run_files
+from .cases import SIZES, PaperRuns, PaperSize, make_runs, run_files
 from .figures import FIGURES, FigureResult, PaperFigure, Verdict
 
 __all__ = ["build_paper", "PaperResult", "SIZES", "PaperSize", "PaperRuns", "FIGURES",
-           "PaperFigure", "FigureResult", "Verdict", "make_runs", "noise_available",
+           "PaperFigure", "FigureResult", "Verdict", "make_runs",
            "build_figures"]
 
 
@@ -120,8 +120,7 @@ def build_paper(directory: str | Path, size: str | PaperSize = "quick", client=N
             "command": command or f"build_paper({str(directory)!r}, {size.name!r})",
             "wall_seconds": wall, "runs_new": len(after - before),
             "runs_reused": len(after & before),
-            "versions": f"epmflow {__version__}"
-                        + ("" if noise_available() else ", no wall noise in this build")}
+            "versions": f"epmflow {__version__}"}
     html, md = write_report(directory, entries, meta, movie=movie)
     return PaperResult(directory, html, md, {e["key"]: e["png"] for e in entries},
                        {e["key"]: e["verdicts"] for e in entries}, meta["runs_new"],

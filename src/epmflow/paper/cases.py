@@ -20,7 +20,7 @@ from pathlib import Path
 import xarray as xr
 
 __all__ = ["PaperSize", "PaperRuns", "SIZES", "PAPER_CHANNELS", "NOISE_STRESSES",
-           "noise_available", "make_runs", "run_files"]
+           "make_runs", "run_files"]
 
 #: the wall stresses of the paper's channel figures, by width (Figs. 6-16, docs/cooperativity.md)
 PAPER_CHANNELS = {
@@ -94,14 +94,6 @@ SIZES: dict[str, PaperSize] = {
         fc_rates=_PAPER_RATES + (3.0,), fc_seeds=4, response_n=64, movie_width=16,
         movie_lx=128, movie_t_end=300.0, movie_interval=1.0),
 }
-
-
-def noise_available() -> bool:
-    """Whether this build has the wall noise sources of Figs. 17 and 18 (``[channel]
-    noise_fraction``)."""
-    from ..config import ChannelConfig
-
-    return "noise_fraction" in ChannelConfig.model_fields
 
 
 @dataclass
@@ -246,6 +238,5 @@ def make_runs(size: PaperSize | str, folder: str | Path, client=None,
                       folder=folder / "channels")
     channels = {(w, round(s, 6)): ds for (w, s), ds in zip(pts, done, strict=True)}
     movie = _movie(size, folder, client, progress)
-    noise, reference = _noise(size, folder, client, progress) if noise_available() \
-        else ({}, None)
+    noise, reference = _noise(size, folder, client, progress)
     return PaperRuns(size, channels, flowcurve, responses, movie, noise, reference)

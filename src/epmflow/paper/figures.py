@@ -659,18 +659,6 @@ def fig16(runs) -> FigureResult:
 
 
 # ------------------------------------------------------------------------------- Figs. 17-18
-_NOISE_MISSING = "not comparable: wall noise sources not available in this build"
-
-
-def _no_noise(runs, quantity: str, paper: str, source: str) -> FigureResult:
-    fig, axes = _figure(1, height=2.0)
-    axes[0].axis("off")
-    axes[0].text(0.5, 0.5, "wall noise sources not available in this build\n"
-                 "([channel] noise_fraction)", ha="center", va="center")
-    return FigureResult(fig, {}, [not_comparable(quantity, paper, source, _NOISE_MISSING.split(
-        ": ", 1)[1])], note=_NOISE_MISSING)
-
-
 @register("fig17", "Local flow curve with wall noise",
           "Local shear stress sigma(y) vs local shear rate gamma_dot(y) (averaged on "
           "streamlines y = cst) in the microchannel, when fictitious mechanical noise sources "
@@ -680,8 +668,6 @@ def _no_noise(runs, quantity: str, paper: str, source: str) -> FigureResult:
 def fig17(runs) -> FigureResult:
     quantity = "wall rows: local stress / bulk stress at the local rate - 1, with wall noise"
     paper = "deviations qualitatively similar to Goyon's at rough walls"
-    if not runs.noise:
-        return _no_noise(runs, quantity, paper, "section 5.3")
     from ..plotting.cooperativity import plot_local_flow_curve
 
     chans = [runs.noise[s] for s in sorted(runs.noise)]
@@ -711,8 +697,6 @@ def _medium_mean(ds, name: str) -> float:
 def fig18(runs) -> FigureResult:
     quantity = "mean shear-rate fluctuation with / without wall noise (sigma_w 0.48)"
     paper = "a global increase of the fluctuations"
-    if not runs.noise:
-        return _no_noise(runs, quantity, paper, "section 5.3")
     from ..plotting.channel import plot_shear_rate_fluctuation
 
     chans = [runs.noise[s] for s in sorted(runs.noise)]
