@@ -27,8 +27,12 @@ from epmflow.run import Simulation
 def shear(rate, n=24, **run):
     cfg = epmflow.default_config()
     extra = {"convection": {"enabled": False}} if "convection" in type(cfg).model_fields else {}
-    return cfg.replace(lattice={"lx": n, "ly": n}, loading={"shear_rate": rate},
-                       run={"progress": False, **run}, **extra)
+    return cfg.replace(
+        lattice={"lx": n, "ly": n},
+        loading={"shear_rate": rate},
+        run={"progress": False, **run},
+        **extra,
+    )
 
 
 def channel(ly, walls, kernel=None, **run):
@@ -38,42 +42,70 @@ def channel(ly, walls, kernel=None, **run):
     if kernel is not None:
         table["wall_kernel"] = kernel
     return epmflow.default_config("channel").replace(
-        lattice={"lx": 32, "ly": ly}, loading={"wall_stress": 0.4 if ly == 10 else 0.5},
-        run={"progress": False, **run}, channel=table)
+        lattice={"lx": 32, "ly": ly},
+        loading={"wall_stress": 0.4 if ly == 10 else 0.5},
+        run={"progress": False, **run},
+        channel=table,
+    )
 
 
 OFF = {"thinned_max_plastic": 0, "sparse_max_plastic": 0}
+#: name -> (configuration builder, steps); a builder an older version cannot run (a field
+#: it lacks) is skipped there
 CASES = {
-    "dense_1e-2": (shear(1e-2, **OFF), 3000),
-    "sparse_1e-2": (shear(1e-2, thinned_max_plastic=0, sparse_max_plastic=10**6), 3000),
-    "auto_1e-3": (shear(1e-3), 20000),
-    "auto_3e-3_rect": (shear(3e-3).replace(lattice={"lx": 24, "ly": 12, "refine": 1}), 20000),
-    "thin_all_1e-2": (shear(1e-2, thinned_max_plastic=10**6), 3000),
-    "jump_1e-3": (shear(1e-3, thinned_max_plastic=0, event_driven=True), 20000),
-    "creep_0.45": (shear(1e-2).replace(loading={"protocol": "shear_stress",
-                                                "shear_stress": 0.45}), 5000),
-    "creep_0.45_dense": (shear(1e-2, **OFF).replace(loading={"protocol": "shear_stress",
-                                                             "shear_stress": 0.45}), 5000),
-    "channel": (channel(10, "boundary"), 3000),
-    "channel_dense": (channel(10, "boundary", sparse_max_plastic=0), 3000),
-    "channel_centre": (channel(12, "centre"), 3000),
+    "dense_1e-2": (lambda: shear(1e-2, **OFF), 3000),
+    "sparse_1e-2": (lambda: shear(1e-2, thinned_max_plastic=0, sparse_max_plastic=10**6), 3000),
+    "auto_1e-3": (lambda: shear(1e-3), 20000),
+    "auto_3e-3_rect": (
+        lambda: shear(3e-3).replace(lattice={"lx": 24, "ly": 12, "refine": 1}),
+        20000,
+    ),
+    "thin_all_1e-2": (lambda: shear(1e-2, thinned_max_plastic=10**6), 3000),
+    "jump_1e-3": (lambda: shear(1e-3, thinned_max_plastic=0, event_driven=True), 20000),
+    "creep_0.45": (
+        lambda: shear(1e-2).replace(loading={"protocol": "shear_stress", "shear_stress": 0.45}),
+        5000,
+    ),
+    "creep_0.45_dense": (
+        lambda: shear(1e-2, **OFF).replace(
+            loading={"protocol": "shear_stress", "shear_stress": 0.45}
+        ),
+        5000,
+    ),
+    "channel": (lambda: channel(10, "boundary"), 3000),
+    "channel_dense": (lambda: channel(10, "boundary", sparse_max_plastic=0), 3000),
+    "channel_centre": (lambda: channel(12, "centre"), 3000),
     # a per-row material that repeats the scalars (the per-site kernels, same trajectory)
-    "dense_rows_1e-2": (shear(1e-2, **OFF).replace(material={"rows": {"sigma_y": [1.0] * 24}}),
-                        3000),
-    "dense_tau_rows_1e-2": (shear(1e-2, **OFF).replace(material={"rows": {"tau": [1.0] * 24}}),
-                            3000),
-    "channel_dense_lattice": (channel(10, "boundary", "lattice", sparse_max_plastic=0), 3000),
-    "channel_centre_lattice": (channel(12, "centre", "lattice"), 3000),
-    "channel_centre_dense": (channel(12, "centre", sparse_max_plastic=0), 3000),
-    "channel_centre_dense_lattice": (channel(12, "centre", "lattice", sparse_max_plastic=0),
-                                     3000),
+    "dense_rows_1e-2": (
+        lambda: shear(1e-2, **OFF).replace(material={"rows": {"sigma_y": [1.0] * 24}}),
+        3000,
+    ),
+    "dense_tau_rows_1e-2": (
+        lambda: shear(1e-2, **OFF).replace(material={"rows": {"tau": [1.0] * 24}}),
+        3000,
+    ),
+    "channel_dense_lattice": (
+        lambda: channel(10, "boundary", "lattice", sparse_max_plastic=0),
+        3000,
+    ),
+    "channel_centre_lattice": (lambda: channel(12, "centre", "lattice"), 3000),
+    "channel_centre_dense": (lambda: channel(12, "centre", sparse_max_plastic=0), 3000),
+    "channel_centre_dense_lattice": (
+        lambda: channel(12, "centre", "lattice", sparse_max_plastic=0),
+        3000,
+    ),
 }
 FIELDS = ("stress", "plastic", "clock", "totals", "strain", "cursor", "line_disp", "row_shift")
 
 
 def run_all(path: str) -> None:
     out = {}
-    for name, (cfg, steps) in CASES.items():
+    for name, (build, steps) in CASES.items():
+        try:
+            cfg = build()
+        except ValueError as err:  # pydantic's ValidationError is a ValueError
+            print(f"{name:16s} skipped: {str(err).splitlines()[-2].strip()}")
+            continue
         sim = Simulation(cfg)
         done, i = 0, 0
         while done < steps:
@@ -82,8 +114,16 @@ def run_all(path: str) -> None:
         sim.sync_host()
         st = sim.state
         totals = sim.totals if hasattr(sim, "totals") else sim.stats
-        values = (st.stress, st.plastic, st.clock, totals, np.array(st.strain),
-                  np.array(sim.pool.cursor[0]), st.line_displacement, st.row_shift)
+        values = (
+            st.stress,
+            st.plastic,
+            st.clock,
+            totals,
+            np.array(st.strain),
+            np.array(sim.pool.cursor[0]),
+            st.line_displacement,
+            st.row_shift,
+        )
         for field, value in zip(FIELDS, values, strict=True):
             out[f"{name}/{field}"] = np.array(value, copy=True)
         print(f"{name:16s} steps {sim.path_steps}")
@@ -93,13 +133,20 @@ def run_all(path: str) -> None:
 
 def compare(a_path: str, b_path: str) -> None:
     a, b = np.load(a_path), np.load(b_path)
+    names_b = {k.split("/")[0] for k in b.files}
     for name in dict.fromkeys(k.split("/")[0] for k in a.files):
+        if name not in names_b:
+            print(f"{name:16s} only in {a_path}")
+            continue
         diffs = []
         for field in FIELDS:
             x, y = a[f"{name}/{field}"], b[f"{name}/{field}"]
             if x.shape != y.shape or not np.array_equal(x, y):
-                d = np.abs(x.astype(float) - y.astype(float)).max() if x.shape == y.shape \
+                d = (
+                    np.abs(x.astype(float) - y.astype(float)).max()
+                    if x.shape == y.shape
                     else np.inf
+                )
                 diffs.append(f"{field} {d:.2g}")
         print(f"{name:16s} {'bitwise equal' if not diffs else 'differs: ' + ', '.join(diffs)}")
 
