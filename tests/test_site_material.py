@@ -164,11 +164,12 @@ def test_each_block_relaxes_at_its_own_rate():
 
 @pytest.mark.parametrize("kind", ["shear", "channel"])
 @pytest.mark.parametrize("tau", [1.0, 2.0])
-def test_a_uniform_tau_array_is_the_scalar_run_bit_for_bit(kind, tau):
+def test_a_uniform_tau_array_is_the_scalar_run(kind, tau):
     """``rows.tau = [tau] * ly`` with the reference scalar tau = 1 (the per-block kernels,
     with ratios tau_ref / tau_i = 1 or 1/2, exact in binary) gives the trajectory of the
-    scalar ``tau``, bit for bit, on the dense path: in simple shear, and in the channel, whose
-    hooks rebuild sources and measure local rates (a place that forgot tau_i would differ)."""
+    scalar ``tau`` on the dense path (to round-off in the lattice sums, see below): in simple
+    shear, and in the channel, whose hooks rebuild sources and measure local rates (a place
+    that forgot tau_i would differ)."""
     if kind == "shear":
         cfg = small().replace(run={"t_end": 100.0})
     else:
@@ -186,7 +187,14 @@ def test_a_uniform_tau_array_is_the_scalar_run_bit_for_bit(kind, tau):
     flowing = a.plastic if kind == "shear" else a.line_plastic_fraction
     assert float(flowing.values.mean()) > 0.01
     for name in a.data_vars:
-        np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
+        x, y = a[name].values, b[name].values
+        if x.dtype.kind == "f":
+            # lattice sums (strain, means) may differ in the last bit: the two compiled
+            # specialisations may fuse their multiply-adds differently (seen on a cold numba
+            # cache); every per-block value is the same to 1e-12, a missing tau_i is off by 2
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-15, err_msg=name)
+        else:
+            np.testing.assert_array_equal(x, y, err_msg=name)
 
 
 def test_the_measured_plastic_rate_is_the_mean_source_with_each_blocks_tau():
