@@ -640,20 +640,30 @@ def _local_deviation(chans, fc, sd):
           "pressures for a channel width of 24 blocks. The corresponding stresses at the walls "
           "are: sigma_w = 0.2, 0.2, ~0.4, ~0.5, 0.6.")
 def fig16(runs) -> FigureResult:
+    w = _nearest_width(runs, 24)
+    return _local_flow_curve_figure(
+        runs, _runs_at(runs, w), f"width {w}",
+        "wall rows: local stress / bulk stress at the local rate - 1",
+        "slight deviations, much weaker than at rough walls", "section 5.1", below=True)
+
+
+def _local_flow_curve_figure(runs, chans, title, quantity, paper, source,
+                             below: bool) -> FigureResult:
+    """Figs. 16-17: the local flow curve of ``chans`` against the bulk one, and the verdict
+    on the largest deviation next to the walls: below 5 % (``below``, plain walls) or above
+    (wall noise)."""
     from ..plotting.cooperativity import plot_local_flow_curve
 
-    w = _nearest_width(runs, 24)
-    chans = _runs_at(runs, w)
     fig, axes = _figure(1)
     plot_local_flow_curve(chans, runs.flowcurve, ax=axes[0])
-    _title(axes[0], f"width {w}")
+    if title:
+        _title(axes[0], title)
     dev = _local_deviation(chans, runs.flowcurve, _sigma_d(runs))
     worst = float(np.nanmax(np.abs(dev))) if np.isfinite(dev).any() else np.nan
-    v = [check("wall rows: local stress / bulk stress at the local rate - 1",
-               "slight deviations, much weaker than at rough walls", "section 5.1",
-               f"largest |mean| {_fmt(worst)}",
-               worst < 0.05 if np.isfinite(worst) else None,
-               "agrees when below 5 % at every wall stress")]
+    ok = None if not np.isfinite(worst) else (worst < 0.05 if below else worst > 0.05)
+    rule = ("agrees when below 5 % at every wall stress" if below else
+            "agrees when above 5 % (stronger than without noise, Fig. 16)")
+    v = [check(quantity, paper, source, f"largest |mean| {_fmt(worst)}", ok, rule)]
     data = _stack(chans, ["shear_rate_mean", "line_stress_xy"])
     return FigureResult(fig, {"local_flow_curve": data}, v)
 
@@ -666,20 +676,11 @@ def fig16(runs) -> FigureResult:
           "the wall lines. sigma_w = 0.36, 0.48, 0.8, 1.0, 1.1 in model units. Solid line: "
           "macroscopic flow curve.")
 def fig17(runs) -> FigureResult:
-    quantity = "wall rows: local stress / bulk stress at the local rate - 1, with wall noise"
-    paper = "deviations qualitatively similar to Goyon's at rough walls"
-    from ..plotting.cooperativity import plot_local_flow_curve
-
-    chans = [runs.noise[s] for s in sorted(runs.noise)]
-    fig, axes = _figure(1)
-    plot_local_flow_curve(chans, runs.flowcurve, ax=axes[0])
-    dev = _local_deviation(chans, runs.flowcurve, _sigma_d(runs))
-    worst = float(np.nanmax(np.abs(dev))) if np.isfinite(dev).any() else np.nan
-    v = [check(quantity, paper, "section 5.3", f"largest |mean| {_fmt(worst)}",
-               worst > 0.05 if np.isfinite(worst) else None,
-               "agrees when above 5 % (stronger than without noise, Fig. 16)")]
-    data = _stack(chans, ["shear_rate_mean", "line_stress_xy"])
-    return FigureResult(fig, {"local_flow_curve": data}, v)
+    return _local_flow_curve_figure(
+        runs, [runs.noise[s] for s in sorted(runs.noise)], None,
+        "wall rows: local stress / bulk stress at the local rate - 1, with wall noise",
+        "deviations qualitatively similar to Goyon's at rough walls", "section 5.3",
+        below=False)
 
 
 def _medium_mean(ds, name: str) -> float:

@@ -115,6 +115,13 @@ def _hazard(a, b, rate_b, t, sigma_y, sigma_uy, inv_x_loc, gl_x, gl_w):  # pragm
     return h
 
 
+@numba.njit(inline="always", **_JIT)
+def _block_law(law, inv_tau, k):  # pragma: no cover - compiled
+    """Block ``k``'s ``(sigma_y, sigma_uy, 1 / x_loc, 1 / tau_k)`` from a
+    :func:`~epmflow.dynamics.site_law` tuple (numbers or per-block arrays)."""
+    return at(law[0], k), at(law[1], k), at(law[2], k), inv_tau * ratio(law[4], k)
+
+
 @numba.njit(**_JIT)
 def event_jump(max_steps, lat, par, drive, gl_x, gl_w, hazard_out,
                sites):  # pragma: no cover - compiled
@@ -133,14 +140,13 @@ def event_jump(max_steps, lat, par, drive, gl_x, gl_w, hazard_out,
     clock = lat.clock
     ext_xy = drive.ext_xy
     dt = par.dt
-    sy_k, suy_k, ixl_k, _, tau_ratio = site_law(par, sites)  # numbers or per-block arrays
+    law = site_law(par, sites)  # numbers or per-block arrays
     n = clock.size
     horizon = max_steps * dt
     for k in range(n):
         if inert[k]:
             continue
-        sigma_y, sigma_uy, inv_x_loc = at(sy_k, k), at(suy_k, k), at(ixl_k, k)
-        inv_tau = par.inv_tau * ratio(tau_ratio, k)
+        sigma_y, sigma_uy, inv_x_loc, inv_tau = _block_law(law, par.inv_tau, k)
         f0 = _log_rate(sxx[k], sxy[k], ext_xy, 0.0, sigma_y, sigma_uy, inv_x_loc)
         if f0 > -700.0 and sxy[k] * ext_xy >= 0.0:  # |sigma| is not decreasing
             horizon = min(horizon, clock[k] / (inv_tau * vexp(f0)))
@@ -151,8 +157,7 @@ def event_jump(max_steps, lat, par, drive, gl_x, gl_w, hazard_out,
         if inert[k]:
             hazard_out[k] = 0.0
             continue
-        sigma_y, sigma_uy, inv_x_loc = at(sy_k, k), at(suy_k, k), at(ixl_k, k)
-        inv_tau = par.inv_tau * ratio(tau_ratio, k)
+        sigma_y, sigma_uy, inv_x_loc, inv_tau = _block_law(law, par.inv_tau, k)
         h = inv_tau * _hazard(sxx[k], sxy[k], ext_xy, t_max, sigma_y, sigma_uy, inv_x_loc,
                               gl_x, gl_w)
         hazard_out[k] = h
@@ -173,8 +178,7 @@ def event_jump(max_steps, lat, par, drive, gl_x, gl_w, hazard_out,
         for k in range(n):
             if inert[k]:
                 continue
-            sigma_y, sigma_uy, inv_x_loc = at(sy_k, k), at(suy_k, k), at(ixl_k, k)
-            inv_tau = par.inv_tau * ratio(tau_ratio, k)
+            sigma_y, sigma_uy, inv_x_loc, inv_tau = _block_law(law, par.inv_tau, k)
             hazard_out[k] = inv_tau * _hazard(sxx[k], sxy[k], ext_xy, t, sigma_y, sigma_uy,
                                               inv_x_loc, gl_x, gl_w)
     return best
