@@ -17,18 +17,16 @@ import timeit
 
 import numpy as np
 
+from epmflow.drive import Drive
 from epmflow.dynamics import (
-    NEVER,
-    TOTALS,
-    Drive,
     ExponentialPool,
     Lattice,
     Params,
-    Totals,
     Work,
     compiled,
     euler_update,
 )
+from epmflow.ledger import blank_ledger
 from epmflow.propagators import build_propagator
 
 
@@ -62,9 +60,8 @@ def _step_arguments(prop, plastic_fraction: float) -> tuple:
     work = Work(prop.buffer[0].reshape(-1), prop.buffer[1].reshape(-1),
                 np.zeros(ly, np.int64), *np.zeros((4, ly)))
     par = Params(1e-3, 1.0, 1.0, 1.0, 0.17, 0.249, 1.66)
-    acc = Totals.over(np.zeros(len(TOTALS)), np.zeros((3, ly)))
-    return (lat, work, par, Drive(0.0, 0.0, False, 0.0, NEVER), pool.draws, acc,
-            int(plastic.sum()))
+    ledger = blank_ledger(ly, n_plastic=int(plastic.sum()))
+    return (lat, work, par, Drive.rest(), pool.draws, ledger)
 
 
 def time_step(prop, repeat: int, number: int, plastic_fraction: float = 0.05) -> float:

@@ -29,7 +29,7 @@ import numpy as np
 
 import epmflow
 from epmflow.dynamics import State
-from epmflow.run import Simulation
+from epmflow.simulation import Simulation
 from epmflow.steppers.gpu import GpuEngine, array_module
 
 

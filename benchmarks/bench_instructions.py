@@ -28,7 +28,7 @@ import time
 
 from compare_versions import CASES
 
-from epmflow.run import Simulation
+from epmflow import Simulation
 
 WARMUP = 3000
 ENV = {"PYTHONHASHSEED": "0", "OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1",
@@ -36,7 +36,8 @@ ENV = {"PYTHONHASHSEED": "0", "OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1",
 
 
 def child(case: str, steps: int) -> None:
-    cfg, _ = CASES[case]
+    build, _ = CASES[case]
+    cfg = build()  # (the cases are builders, so that an older version skips what it lacks)
     sim = Simulation(cfg.replace(run={"fft_backend": "scipy", "fft_threads": 1}))
     for n in (WARMUP, steps):
         done = 0

@@ -28,7 +28,7 @@ import time
 import numpy as np
 
 import epmflow
-from epmflow.run import Simulation
+from epmflow.simulation import Simulation
 
 OFF = {"thinned_max_plastic": 0, "sparse_max_plastic": 0, "event_driven": False}
 

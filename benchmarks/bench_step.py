@@ -21,7 +21,7 @@ import numpy as np
 
 import epmflow
 from epmflow.dynamics import State
-from epmflow.run import Simulation
+from epmflow.simulation import Simulation
 
 
 def flowing_simulation(n: int, refine: int, threads: int) -> Simulation:

@@ -21,7 +21,8 @@ import argparse
 import numpy as np
 
 import epmflow
-from epmflow.run import Simulation
+
+Simulation = epmflow.Simulation
 
 
 def shear(rate, n=24, **run):
@@ -94,8 +95,25 @@ CASES = {
         lambda: channel(12, "centre", "lattice", sparse_max_plastic=0),
         3000,
     ),
+    # convection in simple shear (the hook's kernels: dense, and inside thinned segments)
+    "conv_dense_1e-2": (
+        lambda: shear(1e-2, **OFF).replace(convection={"enabled": True}),
+        3000,
+    ),
+    "conv_auto_1e-3": (lambda: shear(1e-3).replace(convection={"enabled": True}), 20000),
+    # time-dependent drives
+    "osc_auto": (
+        lambda: shear(1e-2).replace(loading={"protocol": "oscillatory",
+                                             "strain_amplitude": 0.2}),
+        3000,
+    ),
+    "startup_auto": (
+        lambda: shear(1e-3).replace(loading={"protocol": "startup"}),
+        20000,
+    ),
 }
-FIELDS = ("stress", "plastic", "clock", "totals", "strain", "cursor", "line_disp", "row_shift")
+FIELDS = ("stress", "plastic", "clock", "totals", "strain", "cursor", "line_disp", "row_shift",
+          "step", "offset")
 
 
 def run_all(path: str) -> None:
@@ -123,6 +141,8 @@ def run_all(path: str) -> None:
             np.array(sim.pool.cursor[0]),
             st.line_displacement,
             st.row_shift,
+            np.array(st.step),
+            np.array(st.convection_offset),
         )
         for field, value in zip(FIELDS, values, strict=True):
             out[f"{name}/{field}"] = np.array(value, copy=True)
@@ -140,7 +160,12 @@ def compare(a_path: str, b_path: str) -> None:
             continue
         diffs = []
         for field in FIELDS:
+            if f"{name}/{field}" not in a.files or f"{name}/{field}" not in b.files:
+                continue
             x, y = a[f"{name}/{field}"], b[f"{name}/{field}"]
+            if field == "totals":  # the sums both versions keep (a newer one adds sums)
+                n = min(x.size, y.size)
+                x, y = x[:n], y[:n]
             if x.shape != y.shape or not np.array_equal(x, y):
                 d = (
                     np.abs(x.astype(float) - y.astype(float)).max()

@@ -32,7 +32,7 @@ from epmflow.config import Config  # noqa: E402
 from epmflow.io import open_dataset, write_dataset  # noqa: E402
 from epmflow.plotting import channel as chplot  # noqa: E402
 from epmflow.plotting import cooperativity as cplot  # noqa: E402
-from epmflow.run import Simulation  # noqa: E402
+from epmflow.simulation import Simulation  # noqa: E402
 from epmflow.sweep import local_client, run_points  # noqa: E402
 
 PHI, AMPLITUDE, RESHUFFLE = 1 / 3, 4.5, 100.0  # the paper's fraction and intensity

@@ -20,7 +20,7 @@ import pytest
 
 import epmflow
 from epmflow.dynamics import State, plastic_source
-from epmflow.run import Simulation
+from epmflow.simulation import Simulation
 from epmflow.steppers.gpu import XP_ENV, ArrayEngine, GpuEngine, array_module
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -171,12 +171,11 @@ def test_host_changes_are_picked_up():
     arr.advance(50)
     arr.sync_host()
     for sim in (cpu, arr):
-        sim.totals[:] = [1.0, 2.0, 3.0, 4.0, 5.0]
+        sim.totals[:] = np.arange(1.0, sim.totals.size + 1.0)
         sim.state.strain = 0.25
         sim.state.stress[1, 3, 4] += 0.7  # kick one block
         sim.state.plastic[0, :4] = 1
-        sim.n_plastic = plastic_source(sim.state.stress, sim.state.plastic, 1.0,
-                                       sim.propagator.buffer)
+        sim.refresh_source()
     arr.stepper("gpu").upload()
     cpu.advance(150)
     arr.advance(150)

@@ -81,7 +81,7 @@ def test_homogeneity_correction_removes_an_injected_violation(restore):
     correction that is not applied, of the wrong sign or on the wrong rows, recorded after it
     was applied (0), a non-uniform streamwise-mean response, or a recorded profile that is
     the target instead of the measured row means."""
-    from epmflow.run import Simulation
+    from epmflow.simulation import Simulation
 
     cfg = channel(width=10, wall_stress=0.6, lx=32, t_end=20.0, transient=0.0,
                   restore_homogeneity=restore)
@@ -171,7 +171,7 @@ def test_flow_stops_below_dynamic_yield_stress():
     change is the change of the linear stress profile) and the flow decays away, down to rare
     activated events."""
     from epmflow.api import build_trackers, run_dataset
-    from epmflow.run import Simulation, run
+    from epmflow.simulation import Simulation, run
 
     sim = Simulation(channel(width=10, wall_stress=0.6, t_end=100.0, transient=0.0))
     run(sim, build_trackers(sim, progress=False))
@@ -312,7 +312,8 @@ def test_axial_statistics_of_yield_angles():
     folding boundary +-45 have a circular mean near 45 and a small spread, where the linear
     statistics of the folded angle say 0 and ~45; a sum of record_yield matches the closed
     forms of cos 4 theta and sin 4 theta."""
-    from epmflow.dynamics import axial_statistics, record_yield
+    from epmflow.dynamics import axial_statistics
+    from epmflow.ledger import record_yield
 
     rng = np.random.default_rng(2)
     theta = np.radians(44.0 + 2.0 * rng.standard_normal(2000))  # around the boundary

@@ -5,15 +5,11 @@ import pytest
 from scipy import stats
 
 import epmflow
+from epmflow.drive import Drive
 from epmflow.dynamics import (
-    NEVER,
-    TOTALS,
-    Drive,
     ExponentialPool,
     Lattice,
-    Material,
     Params,
-    Totals,
     Work,
     euler_update,
     recovery_rate,
@@ -21,7 +17,9 @@ from epmflow.dynamics import (
     vexp,
     yield_rate,
 )
-from epmflow.run import Simulation
+from epmflow.ledger import blank_ledger
+from epmflow.material import Material
+from epmflow.simulation import Simulation
 
 PAPER = Material()
 
@@ -80,9 +78,8 @@ def test_clock_switching_is_the_bernoulli_chain():
     clock = rng.standard_exponential(n)
     rows = np.zeros(ly, np.int64)
     pool = ExponentialPool(rng, n)
-    stats_acc = np.zeros(len(TOTALS))
     params = Params(dt, 1.0, 1.0, PAPER.sigma_y, PAPER.sigma_uy, PAPER.x_loc, PAPER.x_res)
-    no_drive = Drive(0.0, 0.0, False, 0.0, NEVER)
+    no_drive = Drive.rest()
     first = np.zeros(n, dtype=int)
     for step in range(1, 3000):
         wxx = np.zeros(n)
@@ -91,7 +88,7 @@ def test_clock_switching_is_the_bernoulli_chain():
         pool.ensure()
         euler_update(Lattice(sxx, sxy, plastic, inert, clock),
                      Work(wxx, wxy, rows, *np.zeros((4, ly))), params, no_drive, pool.draws,
-                     Totals.over(stats_acc, np.zeros((3, ly))), 0)
+                     blank_ledger(ly))
         new = (plastic == 1) & (first == 0)
         first[new] = step
         plastic[:] = 0  # keep every block elastic: we only time the first switch

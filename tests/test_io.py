@@ -106,7 +106,7 @@ def test_a_resumed_open_segment_is_complete_before_any_step(tmp_path):
     cfg = small(t_end=17.37, thinned_max_plastic=10**6).replace(
         loading={"protocol": "shear_rate", "shear_rate": 0.05})
     epmflow.simulate(cfg, checkpoint=tmp_path / "p.ckpt.nc")
-    ck = epmflow.io.load_checkpoint(tmp_path / "p.ckpt.nc")
+    ck = epmflow.checkpoints.load_checkpoint(tmp_path / "p.ckpt.nc")
     assert "stepper.thinned" in ck.snapshot.parts
     sim = epmflow.Simulation(ck.config, snapshot=ck.snapshot)
     assert sim.stepper("thinned").open

@@ -25,21 +25,19 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from epmflow.drive import Drive
 from epmflow.dynamics import (
-    NEVER,
-    TOTALS,
-    Drive,
     ExponentialPool,
     Lattice,
-    Material,
     Params,
-    Totals,
     Work,
     euler_update,
     recovery_rate,
     switch_probability,
     yield_rate,
 )
+from epmflow.ledger import SUMS, blank_ledger
+from epmflow.material import Material
 
 MAT = Material(mu=0.5, tau=2.0, sigma_y=1.3, sigma_uy=0.3, x_loc=0.25, x_res=1.0)
 PAPER = Material()
@@ -68,13 +66,13 @@ def step(sxx, sxy, plastic, clock, mat, dt, *, wxx=None, wxy=None, inert=None,
     pool = ExponentialPool(np.random.default_rng(seed), n)
     pool.ensure()
     c0 = int(pool.cursor[0])
-    totals = np.zeros(len(TOTALS))
+    ledger = blank_ledger(rows, n_plastic=int(plastic.sum()))
     lat = Lattice(sxx, sxy, plastic, inert, clock)
     work = Work(wxx, wxy, np.zeros(rows, np.int64), *np.zeros((4, rows)))
-    n_pl, rate = euler_update(lat, work, params(mat, dt), Drive(*ext, False, 0.0, NEVER),
-                              pool.draws, Totals.over(totals, np.zeros((3, rows))),
-                              int(plastic.sum()))
-    return n_pl, rate, totals, int(pool.cursor[0]) - c0
+    drive = Drive(ext_xx=ext[0], ext_xy=ext[1], imposed=False, imposed_rate=0.0, steps=1)
+    rate = euler_update(lat, work, params(mat, dt), drive, pool.draws, ledger)
+    totals = np.array([v[0] for v in ledger.sums])
+    return int(ledger.n_plastic[0]), rate, totals, int(pool.cursor[0]) - c0
 
 
 def measured_rate(norm, plastic_state, mat, dt, seed):
@@ -225,7 +223,7 @@ def test_euler_stress_update_and_source_in_step_order():
     np.testing.assert_allclose(wxy, plastic * sxy / mat.tau, atol=1e-15)
     assert used == 0 and n_pl == old[2].sum()
     assert rate == pytest.approx((old[2] * old[1]).mean() / (mat.mu * mat.tau), rel=1e-12)
-    dict_t = dict(zip(TOTALS, totals, strict=True))
+    dict_t = dict(zip(SUMS, totals, strict=True))
     assert dict_t["steps"] == 1.0
     assert dict_t["stress_xy"] == pytest.approx(sxy.mean(), rel=1e-12)
     assert dict_t["stress_xx"] == pytest.approx(sxx.mean(), rel=1e-12)

@@ -6,7 +6,7 @@ import pytest
 
 import epmflow
 from epmflow.analysis.oscillatory import harmonic_basis
-from epmflow.run import Simulation
+from epmflow.simulation import Simulation
 
 
 def base(**tables):
@@ -79,7 +79,7 @@ def test_startup_schedule_and_overshoot():
 def test_startup_from_a_checkpoint_takes_its_stresses_not_its_clocks(tmp_path):
     flow = base(loading={"shear_rate": 0.05}, run={"t_end": 30.0})
     epmflow.simulate(flow, checkpoint=tmp_path / "flow.ckpt.nc")
-    ck = epmflow.io.load_checkpoint(tmp_path / "flow.ckpt.nc").snapshot.state
+    ck = epmflow.checkpoints.load_checkpoint(tmp_path / "flow.ckpt.nc").snapshot.state
     cfg = base(loading={"protocol": "startup", "shear_rate": 0.05},
                startup={"initial_state": str(tmp_path / "flow.ckpt.nc"), "waiting_time": 5.0})
     sim = Simulation(cfg)

@@ -23,7 +23,7 @@ from epmflow.checkpoints import CheckpointError, data_dir, load_checkpoint
 from epmflow.cli import app
 from epmflow.config import Config, ConfigError
 from epmflow.io import OutputWriteError, open_dataset, write_dataset
-from epmflow.run import run
+from epmflow.simulation import run
 
 runner = CliRunner()
 

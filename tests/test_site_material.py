@@ -7,19 +7,17 @@ import xarray as xr
 
 import epmflow
 from epmflow.config import ConfigError, load_config
+from epmflow.drive import Drive
 from epmflow.dynamics import (
-    NEVER,
-    TOTALS,
-    Drive,
     ExponentialPool,
     Lattice,
     Params,
-    Sites,
-    Totals,
     Work,
     euler_update_sites,
 )
-from epmflow.run import Simulation
+from epmflow.ledger import SUMS, blank_ledger
+from epmflow.material import Sites
+from epmflow.simulation import Simulation
 
 
 @pytest.mark.parametrize("own_tau", [False, True], ids=["tau", "tau_i"])
@@ -48,8 +46,8 @@ def test_each_block_runs_its_clock_with_its_own_thresholds_and_temperatures(own_
     lat = Lattice(sxx.copy(), sxy.copy(), plastic, np.zeros(n, np.uint8), clock)
     work = Work(np.zeros(n), np.zeros(n), np.zeros(1, np.int64), *np.zeros((4, 1)))
     par = Params(dt, 1.0 / tau0, 1.0, 99.0, 99.0, 99.0, 99.0)  # scalars that must not be used
-    euler_update_sites(lat, work, par, Drive(0.0, 0.0, False, 0.0, NEVER), pool.draws,
-                       Totals.over(np.zeros(len(TOTALS)), np.zeros((3, 1))), int(plastic.sum()),
+    euler_update_sites(lat, work, par, Drive.rest(), pool.draws,
+                       blank_ledger(1, n_plastic=int(plastic.sum())),
                        Sites(sy, suy, 1.0 / xl, 1.0 / xr_, tau0 / tau if own_tau else None))
     np.testing.assert_allclose(clock0 - clock, rate * dt, rtol=1e-9, atol=1e-16)
     assert (rate == 0).any() and (plastic == 1).any()
@@ -143,14 +141,14 @@ def test_each_block_relaxes_at_its_own_rate():
     work = Work(-sxx / tau, -sxy / tau, np.zeros(ly, np.int64), *np.zeros((4, ly)))
     pool = ExponentialPool(np.random.default_rng(0), n)
     pool.ensure()
-    acc = Totals.over(np.zeros(len(TOTALS)), np.zeros((3, ly)))
+    ledger = blank_ledger(ly, n_plastic=n)
     sites = Sites(np.ones(n), np.full(n, 0.17), np.full(n, 1 / 0.249), np.full(n, 1 / 1.66),
                   tau0 / tau)
     par = Params(dt, 1.0 / tau0, 1.0, 1.0, 0.17, 0.249, 1.66)
-    drive = Drive(0.0, 0.0, False, 0.0, NEVER)
+    drive = Drive.rest()
     for _ in range(steps):
         start = sxy.copy()
-        _, rate = euler_update_sites(lat, work, par, drive, pool.draws, acc, n, sites)
+        rate = euler_update_sites(lat, work, par, drive, pool.draws, ledger, sites)
         work.wxx[:] *= -1.0  # the next step's response -s
         work.wxy[:] *= -1.0
     exact = s0 * (1.0 - dt / tau) ** steps
@@ -209,7 +207,7 @@ def test_the_measured_plastic_rate_is_the_mean_source_with_each_blocks_tau():
     sim = Simulation(cfg)
     sim.advance(2000)
     s0 = float(sim.state.stress[1].mean())
-    k = TOTALS.index("plastic_rate")
+    k = SUMS.index("plastic_rate")
     r0 = sim.totals[k]
     n = 8000
     sim.advance(n)

@@ -12,7 +12,7 @@ import pytest
 import epmflow
 from epmflow.analysis.flowcurve import batch_sem
 from epmflow.dynamics import NEVER
-from epmflow.run import Simulation
+from epmflow.simulation import Simulation
 from epmflow.steppers import STEPPERS, Stepper
 from epmflow.steppers.gpu import XP_ENV
 

@@ -6,7 +6,7 @@ import pytest
 from scipy import stats
 
 import epmflow
-from epmflow.run import Simulation
+from epmflow.simulation import Simulation
 
 
 def shear(rate=1e-3, n=24, **run):

@@ -8,7 +8,7 @@ from scipy import stats
 
 import epmflow
 from epmflow.analysis.flowcurve import batch_sem
-from epmflow.run import Simulation
+from epmflow.simulation import Simulation
 
 DENSE = {"thinned_max_plastic": 0, "sparse_max_plastic": 0, "event_driven": False}
 THINNED = {"thinned_max_plastic": 10**6}

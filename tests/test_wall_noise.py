@@ -8,7 +8,7 @@ import pytest
 import epmflow
 from epmflow.config import ConfigError, load_config
 from epmflow.hooks.wallnoise import WallNoise, source_pattern
-from epmflow.run import Simulation
+from epmflow.simulation import Simulation
 
 LX, LY, A = 30, 11, 4.5
 

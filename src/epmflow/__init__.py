@@ -9,15 +9,13 @@ Quick start::
 """
 
 import importlib
-import sys as _sys
-from types import ModuleType as _ModuleType
 
 __version__ = "0.1.0"
 
 _EXPORTS = {"resume": "api", "simulate": "api", "Config": "config", "ConfigError": "config",
-            "default_config": "config", "load_config": "config", "Material": "dynamics",
-            "State": "dynamics", "open_dataset": "io", "write_dataset": "io",
-            "Simulation": "run", "run": "run"}
+            "default_config": "config", "load_config": "config", "Material": "material",
+            "State": "dynamics", "Drive": "drive", "open_dataset": "io",
+            "write_dataset": "io", "Simulation": "simulation", "run": "simulation"}
 
 
 def __getattr__(name):
@@ -26,8 +24,7 @@ def __getattr__(name):
     # (epmflow.plotting) is imported only when the plots are used.
     if name in _EXPORTS:
         value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
-        if name != "run":
-            globals()[name] = value
+        globals()[name] = value
         return value
     try:
         return importlib.import_module(f".{name}", __name__)
@@ -37,23 +34,11 @@ def __getattr__(name):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-class _Package(_ModuleType):
-    """``epmflow.run`` is the function :func:`epmflow.run.run`, as it always was: the import
-    system binds each submodule on its package, which must not replace it."""
-
-    def __setattr__(self, name, value):
-        if name == "run" and isinstance(value, _ModuleType):
-            return
-        super().__setattr__(name, value)
-
-
-_sys.modules[__name__].__class__ = _Package
-
-
 __all__ = [
     "plotting",
     "Config",
     "ConfigError",
+    "Drive",
     "Material",
     "Simulation",
     "State",

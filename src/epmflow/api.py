@@ -14,17 +14,17 @@ from typing import Any
 
 import xarray as xr
 
+from .checkpoints import load_checkpoint
 from .config import Config, default_config
 from .io import (
     check_free_space,
     check_output_paths,
     check_replace,
-    load_checkpoint,
     standard_attrs,
     write_dataset,
 )
-from .run import RunOutcome, Simulation, run
-from .trackers import Checkpointer, DivergenceGuard, ProgressBar, Recorder
+from .simulation import RunOutcome, Simulation, run
+from .trackers import Checkpointer, DivergenceGuard, ProgressBar, Recorder, recorder_state
 
 __all__ = ["simulate", "resume", "build_trackers", "run_dataset", "DivergenceError",
            "EmptyRunError"]
@@ -219,8 +219,11 @@ def resume(checkpoint: str | Path, output: str | Path | None = None,
     sim = Simulation(config, snapshot=ck.snapshot)
     trackers = build_trackers(sim, progress)
     recs = [t for t in trackers if hasattr(t, "to_dataset")]
+    names = [r.name for r in recs]
+    if len(set(names)) != len(names):  # pragma: no cover - a guard for new recorders
+        raise RuntimeError(f"recorders must have distinct names: {names}")
     for i, r in enumerate(recs):  # (recorders without state may be newer than the file)
-        r.set_state(ck.tracker_state.get(f"recorder_{i}", {}), ck.recorder_data(i))
+        r.set_state(recorder_state(ck.tracker_state, r, i), ck.recorder_data(i))
     target = Path(new_checkpoint or checkpoint)
     same = target.resolve() == Path(checkpoint).resolve()
     return _execute(sim, trackers, output, target, t_end, checkpoint_at_end,

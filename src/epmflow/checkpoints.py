@@ -2,7 +2,7 @@
 
 A checkpoint is two things beside each other:
 
-* ``NAME.ckpt.nc``: the :class:`~epmflow.run.Snapshot` (``state_*`` and ``part_*``
+* ``NAME.ckpt.nc``: the :class:`~epmflow.simulation.Snapshot` (``state_*`` and ``part_*``
   variables), the recorders' partial state, the configuration, the FFT plans' wisdom and the
   list of the data segments below, with a format version, the package versions and a SHA-256
   checksum of all of it. Its size is the lattice's, whatever the run's length; it is replaced
@@ -39,8 +39,9 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from .dynamics import TOTALS, State
+from .dynamics import State
 from .io import first_line
+from .ledger import SUMS
 
 __all__ = ["CHECKPOINT_FORMAT", "Checkpoint", "CheckpointError", "Journal",
            "save_checkpoint", "load_checkpoint", "data_dir", "remove_checkpoint"]
@@ -240,7 +241,7 @@ def _part_var(key: str, name: str) -> str:
 
 def save_checkpoint(path: str | Path, sim, tracker_state: dict[str, Any],
                     journal: Journal | None = None, snapshot=None) -> Path:
-    """Write the checkpoint file: ``sim``'s :class:`~epmflow.run.Snapshot` (or the one
+    """Write the checkpoint file: ``sim``'s :class:`~epmflow.simulation.Snapshot` (or the one
     given), the recorders' partial state and the journal's segment list (the segments must
     be written already)."""
     from .io import lattice_coords, standard_attrs, write_dataset
@@ -264,7 +265,7 @@ def save_checkpoint(path: str | Path, sim, tracker_state: dict[str, Any],
         "state_pool": (("pool",), snap.pool, {**one, "long_name": "unused Exp(1) thresholds "
                                               "drawn from the generator"}),
         "state_totals": (("total",), snap.totals, {**one, "long_name": "running sums over "
-                                                   "the steps: " + ", ".join(TOTALS)}),
+                                                   "the steps: " + ", ".join(SUMS)}),
         "state_yields": (("yield_sum", "y"), snap.yields, {
             **one, "long_name": "per-row yield-angle sums: count, cos 4 theta, sin 4 theta"}),
     }
@@ -303,12 +304,12 @@ def save_checkpoint(path: str | Path, sim, tracker_state: dict[str, Any],
 
 @dataclass
 class Checkpoint:
-    """What a checkpoint holds: the configuration, the :class:`~epmflow.run.Snapshot` to
+    """What a checkpoint holds: the configuration, the :class:`~epmflow.simulation.Snapshot` to
     continue from, the recorders' partial state and the data recorded so far: ``samples``,
     one Dataset per recorder (format 3), or ``data``, the merged Dataset (formats 1, 2)."""
 
     config: Any  # epmflow.config.Config
-    snapshot: Any  # epmflow.run.Snapshot
+    snapshot: Any  # epmflow.simulation.Snapshot
     data: xr.Dataset
     tracker_state: dict[str, Any]
     samples: list[xr.Dataset] | None = None
@@ -360,7 +361,7 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     from .config import ConfigError, format_validation_error
     from .io import dataset_config
     from .propagators.fft import import_wisdom
-    from .run import Snapshot
+    from .simulation import Snapshot
 
     path = Path(path)
     arrays, _, attrs = _read_raw(path)

@@ -41,6 +41,7 @@ from pydantic import (
     model_validator,
 )
 
+from .material import SITE_FIELDS
 from .propagators.channel import WALL_KERNELS, WALLS
 from .protocols import PROTOCOLS as _PROTOCOL_REGISTRY
 
@@ -124,10 +125,6 @@ class MaterialConfig(_Table):
         return value
 
 
-SITE_FIELDS = ("sigma_y", "sigma_uy", "x_loc", "x_res", "tau")
-"""Material parameters that may vary from block to block (``[material] rows``, ``sites``)."""
-
-
 class LoadingConfig(_Table):
     """``[loading]``: the protocol and its drive."""
 
@@ -150,6 +147,12 @@ class LoadingConfig(_Table):
                                                           "(blocks/tau; the lower one at "
                                                           "rest; mean shear rate "
                                                           "wall_velocity / width)")
+    stress_rate: float = Field(1e-3, gt=0, description="stress_ramp: rate at which the imposed "
+                                                        "shear stress rises from the initial "
+                                                        "state's (sigma_y/tau)")
+    stress_max: float | None = Field(None, gt=0, description="stress_ramp: the shear stress "
+                                                              "held once reached (none: it "
+                                                              "rises until the run ends)")
 
 
 class RunConfig(_Table):
@@ -435,7 +438,8 @@ class Config(_Table):
     def revalidated(self) -> Config:
         """This configuration validated again as a whole (:class:`ConfigError` if it is
         invalid): fields assigned from Python (``cfg.run.dt = 5.0``) are checked alone, not
-        against each other; a :class:`~epmflow.run.Simulation` calls this before it starts."""
+        against each other; a :class:`~epmflow.simulation.Simulation` calls this before it
+        starts."""
         try:
             return Config.model_validate(self.model_dump())
         except ValidationError as err:
@@ -500,7 +504,7 @@ def _allowed_keys(table: str) -> list[str]:
     return list(model.model_fields)
 
 
-def _validate(data: dict[str, Any]) -> Config:
+def validate_config(data: dict[str, Any]) -> Config:
     try:
         return Config.model_validate(data)
     except ValidationError as err:
@@ -511,7 +515,7 @@ def default_config(name: str = "default") -> Config:
     """An embedded configuration: ``"default"`` (simple shear at the paper's parameters,
     about a minute) or ``"channel"`` (pressure-driven channel flow)."""
     text = resources.files("epmflow").joinpath(f"data/{name}.toml").read_text()
-    return _validate(tomllib.loads(text))
+    return validate_config(tomllib.loads(text))
 
 
 def _parse_value(text: str) -> Any:
@@ -574,7 +578,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     given = apply_overrides({}, overrides)  # what the user set: the file, then --set
     for table, fields in (file_data or {}).items():
         given.setdefault(table, {}).update(fields if isinstance(fields, dict) else {})
-    config = _validate(apply_overrides(data, overrides))
+    config = validate_config(apply_overrides(data, overrides))
     check_protocol_fields(config, given)
     return config
 

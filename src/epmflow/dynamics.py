@@ -19,8 +19,8 @@ plastic event":
     \quad (0 \to 1), \qquad
     e(\sigma) = e^{(\sigma_{uy} - |\sigma|)/x_{res}} / \tau \quad (1 \to 0).
 
-A material that varies in space (:class:`Sites`) gives each block its own ``sigma_y``,
-``sigma_uy``, ``x_loc``, ``x_res`` and ``tau_i``; ``tau_i`` is the block's time unit
+A material that varies in space (:class:`~epmflow.material.Sites`) gives each block its own
+``sigma_y``, ``sigma_uy``, ``x_loc``, ``x_res`` and ``tau_i``; ``tau_i`` is the block's time unit
 everywhere tau appears above: ``s = n sigma / tau_i`` and both rates ``/ tau_i``.
 
 One step of length ``dt`` (the order is part of the model's definition)
@@ -44,7 +44,6 @@ The step function is a pure function of arrays and the generator: no I/O, no glo
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numba
@@ -52,8 +51,10 @@ import numpy as np
 from numba import types
 from numba.extending import intrinsic, overload
 
+from .drive import NEVER, Drive
+from .ledger import SUMS, close_step, record_yield
+
 __all__ = [
-    "Material",
     "State",
     "yield_rate",
     "recovery_rate",
@@ -61,18 +62,15 @@ __all__ = [
     "initial_state",
     "euler_update",
     "euler_update_sites",
-    "Sites",
-    "site_material",
     "plastic_source",
     "ExponentialPool",
     "Lattice",
     "Work",
     "Params",
     "Draws",
-    "Totals",
     "Drive",
-    "TOTALS",
     "NEVER",
+    "SUMS",
     "compiled",
     "axial_statistics",
 ]
@@ -116,70 +114,6 @@ class Params(NamedTuple):
     x_res: float
 
 
-class Sites(NamedTuple):
-    """Material parameters that vary from block to block (flat, (N,) each), for
-    :func:`euler_update_sites`; the other parameters stay in :class:`Params`.
-
-    ``tau_ratio``: ``tau / tau_i``, the reference duration ``tau`` (``Params.inv_tau = 1 /
-    tau``) over the block's own; ``None`` when tau is uniform (then the kernels are those of
-    the scalar ``tau``). A block's plastic stress rate is ``n sigma / tau_i = n sigma inv_tau
-    tau_ratio`` and its rates ``l, e`` carry ``1 / tau_i`` (module docstring)."""
-
-    sigma_y: np.ndarray
-    sigma_uy: np.ndarray
-    inv_x_loc: np.ndarray
-    inv_x_res: np.ndarray
-    tau_ratio: np.ndarray | None = None
-
-
-def site_material(config, ly: int, lx: int) -> Sites | None:
-    """The per-block material of ``config`` (``[material] rows`` and ``sites``), or ``None``
-    when it is uniform (then the kernels take the scalars, unchanged). ``tau_ratio`` is
-    ``None`` unless ``tau`` is given per row or per block. Raises ``ValueError`` (one line,
-    naming the field) for a file of the wrong shape, a non-positive value, or a ``tau`` of
-    the file below ``10 run.dt``."""
-    from .config import SITE_FIELDS
-
-    m = config.material
-    if not m.rows and not m.sites:
-        return None
-    fields = {name: np.full((ly, lx), float(getattr(m, name))) for name in SITE_FIELDS}
-    given = set(m.rows)
-    for name, values in m.rows.items():
-        fields[name][...] = np.asarray(values, dtype=float)[:, None]
-    if m.sites:
-        import xarray as xr
-
-        try:
-            with xr.open_dataset(m.sites, engine="h5netcdf") as ds:
-                found = [name for name in fields if name in ds]
-                given.update(found)
-                for name in found:
-                    arr = np.asarray(ds[name].values, dtype=float)
-                    if arr.shape != (ly, lx):
-                        raise ValueError(f"material.sites: {m.sites}: {name} has shape "
-                                         f"{arr.shape}, the lattice (ly, lx) = ({ly}, {lx})")
-                    fields[name][...] = arr
-        except OSError as err:
-            raise ValueError(f"material.sites: {m.sites}: not a readable netCDF file "
-                             f"({err})") from None
-        if not found:
-            raise ValueError(f"material.sites: {m.sites} holds none of "
-                             f"{', '.join(SITE_FIELDS)}")
-    for name, arr in fields.items():
-        bad = ~np.isfinite(arr) | ((arr < 0) if name == "sigma_uy" else (arr <= 0))
-        if bad.any():
-            raise ValueError(f"material.sites: {name} must be finite and "
-                             f"{'>= 0' if name == 'sigma_uy' else '> 0'} on every block")
-    tau_min = float(fields["tau"].min())
-    if config.run.dt > 0.1 * tau_min:
-        raise ValueError(f"run.dt must be <= 0.1 tau = {0.1 * tau_min:g} on every block "
-                         f"(the smallest tau of material.sites; got {config.run.dt:g})")
-    flat = {name: np.ascontiguousarray(arr.ravel()) for name, arr in fields.items()}
-    return Sites(flat["sigma_y"], flat["sigma_uy"], 1.0 / flat["x_loc"], 1.0 / flat["x_res"],
-                 float(m.tau) / flat["tau"] if "tau" in given else None)
-
-
 class Draws(NamedTuple):
     """An :class:`ExponentialPool` as the kernels see it: Exp(1) values used in order from
     ``values[cursor[0]:]``; a kernel that may take many steps stops before fewer than
@@ -190,52 +124,6 @@ class Draws(NamedTuple):
     reserve: int
 
 
-# Running sums over the steps of a run (lattice means of each step): the order of the
-# backing vector ``Simulation.totals`` that :class:`Totals` views.
-TOTALS = ("steps", "stress_xx", "stress_xy", "plastic_fraction", "plastic_rate")
-
-
-class Totals(NamedTuple):
-    """Running sums accumulated by every step (each a (1,) view of the backing vector, whose
-    order is :data:`TOTALS`), and the yield angles of each row (see :func:`record_yield`)."""
-
-    steps: np.ndarray  # number of steps
-    stress_xx: np.ndarray  # sum of <sigma_xx> after each step
-    stress_xy: np.ndarray  # sum of <sigma_xy> after each step
-    plastic_fraction: np.ndarray  # sum of the plastic fraction after each step
-    plastic_rate: np.ndarray  # sum of <n sigma_xy> / (mu tau) at the start of each step
-    yield_count: np.ndarray  # (ly,) blocks that yielded on each row
-    yield_cos: np.ndarray  # (ly,) sum of cos(4 theta), theta their principal directions
-    yield_sin: np.ndarray  # (ly,) sum of sin(4 theta)
-
-    @classmethod
-    def over(cls, vector: np.ndarray, yields: np.ndarray) -> Totals:
-        """Views of ``vector`` (len(TOTALS),) and of ``yields`` (3, ly)."""
-        return cls(*(vector[k:k + 1] for k in range(len(TOTALS))), yields[0], yields[1],
-                   yields[2])
-
-
-NEVER = 1 << 62  # a number of steps that never runs out (a drive that stays constant)
-
-
-class Drive(NamedTuple):
-    """What drives the lattice during a step (eq. Master_eq): the external stress rate
-    ``Sigma_ext_dot = (ext_xx, ext_xy)`` and the macroscopic shear rate when it is imposed
-    (``imposed``; else it is the measured plastic rate). ``steps``: for how many steps from
-    the current one the drive stays exactly this (:data:`NEVER` for a constant drive); the
-    steppers that assume a constant drive take at most that many steps."""
-
-    ext_xx: float
-    ext_xy: float
-    imposed: bool
-    imposed_rate: float
-    steps: int
-
-    @property
-    def constant(self) -> bool:
-        return self.steps >= NEVER
-
-
 def compiled(kernel, *args):
     """The compiled overload of the numba ``kernel`` for the types of ``args``, callable
     without numba's per-call type dispatch (which costs ~1.5 us for named tuples: a dense
@@ -243,36 +131,14 @@ def compiled(kernel, *args):
     return kernel.compile(tuple(kernel.typeof_pyval(a) for a in args))
 
 
-@dataclass(frozen=True)
-class Material:
-    """Material parameters in model units (defaults: the paper's emulsion fit).
-
-    Attributes
-    ----------
-    mu : shear modulus
-    tau : duration of a plastic event (relaxation time)
-    sigma_y : yield stress (scale of the activation rate)
-    sigma_uy : threshold below which no block yields; also the recovery scale
-    x_loc : activation "temperature" of yielding
-    x_res : activation "temperature" of recovery
-    """
-
-    mu: float = 1.0
-    tau: float = 1.0
-    sigma_y: float = 1.0
-    sigma_uy: float = 0.17
-    x_loc: float = 0.249
-    x_res: float = 1.66
-
-
-def yield_rate(stress_norm, material: Material):
+def yield_rate(stress_norm, material):
     """``l(sigma)``: elastic-to-plastic rate at von Mises stress ``stress_norm``."""
     s = np.asarray(stress_norm, dtype=float)
     m = material
     return np.where(s > m.sigma_uy, np.exp((s - m.sigma_y) / m.x_loc) / m.tau, 0.0)
 
 
-def recovery_rate(stress_norm, material: Material):
+def recovery_rate(stress_norm, material):
     """``e(sigma)``: plastic-to-elastic rate at von Mises stress ``stress_norm``."""
     s = np.asarray(stress_norm, dtype=float)
     m = material
@@ -284,7 +150,6 @@ def switch_probability(rate, dt: float):
     return -np.expm1(-np.asarray(rate, dtype=float) * dt)
 
 
-@dataclass
 class State:
     """The full dynamical state of a lattice (the generator's state travels beside it).
 
@@ -300,28 +165,68 @@ class State:
     step : int
         Steps taken since t = 0; time is ``step * dt``.
     strain : float
-        Macroscopic shear strain ``gamma`` (imposed, or integrated from the measured rate).
+        Macroscopic shear strain ``gamma`` (the drive's law, :mod:`epmflow.drive`).
     line_displacement : ndarray, shape (ly,)
         Streamline displacements along x since t = 0 (channel convection; zero elsewhere).
     row_shift : ndarray, shape (ly,), int64
         Whole blocks by which each row has been shifted (convection).
     convection_offset : float
         The random displacement offset common to all streamlines (convection).
+
+    ``step``, ``strain`` and ``convection_offset`` are held in one-element arrays
+    (``counters``, ``strain_cell``, ``offset_cell``) that the compiled kernels write in place
+    (the run's :class:`~epmflow.ledger.Ledger` views the first two).
     """
 
-    stress: np.ndarray
-    plastic: np.ndarray
-    clock: np.ndarray
-    step: int = 0
-    strain: float = 0.0
-    line_displacement: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    row_shift: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    convection_offset: float = 0.0
+    __slots__ = ("stress", "plastic", "clock", "counters", "strain_cell", "line_displacement",
+                 "row_shift", "offset_cell")
+
+    def __init__(self, stress: np.ndarray, plastic: np.ndarray, clock: np.ndarray,
+                 step: int = 0, strain: float = 0.0,
+                 line_displacement: np.ndarray | None = None,
+                 row_shift: np.ndarray | None = None, convection_offset: float = 0.0):
+        self.stress = stress
+        self.plastic = plastic
+        self.clock = clock
+        self.counters = np.array([int(step)], dtype=np.int64)
+        self.strain_cell = np.array([float(strain)])
+        self.line_displacement = np.zeros(0) if line_displacement is None else \
+            line_displacement
+        self.row_shift = np.zeros(0, dtype=np.int64) if row_shift is None else row_shift
+        self.offset_cell = np.array([float(convection_offset)])
+
+    @property
+    def step(self) -> int:
+        return int(self.counters[0])
+
+    @step.setter
+    def step(self, value: int) -> None:
+        self.counters[0] = value
+
+    @property
+    def strain(self) -> float:
+        return float(self.strain_cell[0])
+
+    @strain.setter
+    def strain(self, value: float) -> None:
+        self.strain_cell[0] = value
+
+    @property
+    def convection_offset(self) -> float:
+        return float(self.offset_cell[0])
+
+    @convection_offset.setter
+    def convection_offset(self, value: float) -> None:
+        self.offset_cell[0] = value
 
     def copy(self) -> State:
         return State(self.stress.copy(), self.plastic.copy(), self.clock.copy(), self.step,
                      self.strain, self.line_displacement.copy(), self.row_shift.copy(),
                      self.convection_offset)
+
+    def __repr__(self) -> str:
+        ly, lx = self.plastic.shape
+        return f"State({lx} x {ly}, step={self.step}, strain={self.strain:g})"
 
 
 def initial_state(stress: np.ndarray, rng: np.random.Generator) -> State:
@@ -390,9 +295,9 @@ class ExponentialPool:
 # not vectorised, and numba's math.exp is a scalar libm call: together ~19 ns per block
 # instead of ~3 ns). ``error_model="numpy"`` removes division checks that block vectorisation.
 
-_FAST = {"contract", "reassoc", "nsz", "arcp"}
+FAST_MATH = {"contract", "reassoc", "nsz", "arcp"}  # the elementwise passes' fast-math flags
 BLOCK_SITES = 8192  # blocks per cache block of the elementwise passes (64 KiB per array)
-_JIT = dict(cache=True, nogil=True, error_model="numpy")
+JIT_OPTIONS = dict(cache=True, nogil=True, error_model="numpy")
 
 
 @intrinsic
@@ -410,7 +315,7 @@ _LN2_HI = 6.93147180369123816490e-01
 _LN2_LO = 1.90821492927058770002e-10
 
 
-@numba.njit(inline="always", fastmath={"contract"}, **_JIT)
+@numba.njit(inline="always", fastmath={"contract"}, **JIT_OPTIONS)
 def vexp(x):  # pragma: no cover - compiled
     """``exp(x)`` for x in [-708, 709] (clamped outside), within 1 ulp of libm, vectorisable.
 
@@ -494,18 +399,17 @@ def _site_law(par, sites):  # pragma: no cover - compiled
                                sites.inv_x_res, sites.tau_ratio)
 
 
-@numba.njit(fastmath=_FAST, **_JIT)
+@numba.njit(fastmath=FAST_MATH, **JIT_OPTIONS)
 def run_clocks(sxx_a, sxy_a, plastic, inert, clock, row_switches, dt_over_tau, sigma_y,
                sigma_uy, inv_x_loc, inv_x_res, tau_ratio):  # pragma: no cover - compiled
     """``clock -= rate * dt`` with the rate ``l`` or ``e`` at the current stress (flat arrays).
 
-    ``sigma_y``, ``sigma_uy``, ``inv_x_loc``, ``inv_x_res``: numbers, or per-block arrays
-    (a material that varies in space, :class:`Sites`); ``tau_ratio``: ``None`` or the
-    per-block ``tau / tau_i`` (the rate of block ``i`` is ``l tau / tau_i``, its local time
-    unit). ``row_switches[j]`` (one entry per
-    lattice row) receives the number of blocks of row ``j`` whose clock ran out; returns the
-    total. (The inner loop's fixed length lets it vectorise; a ``min()`` bound or a call in
-    the loop body that is not inlined does not.)"""
+    ``sigma_y``, ``sigma_uy``, ``inv_x_loc``, ``inv_x_res``: numbers, or per-block arrays (a
+    material that varies in space, :class:`~epmflow.material.Sites`); ``tau_ratio``: ``None`` or
+    the per-block ``tau / tau_i`` (the rate of block ``i`` is ``l tau / tau_i``, its local time
+    unit). ``row_switches[j]`` (one entry per lattice row) receives the number of blocks of row
+    ``j`` whose clock ran out; returns the total. (The inner loop's fixed length lets it
+    vectorise; a ``min()`` bound or a call in the loop body that is not inlined does not.)"""
     ly = row_switches.size
     lx = clock.size // ly
     total = 0
@@ -531,7 +435,7 @@ def run_clocks(sxx_a, sxy_a, plastic, inert, clock, row_switches, dt_over_tau, s
     return total
 
 
-@numba.njit(fastmath=_FAST, **_JIT)
+@numba.njit(fastmath=FAST_MATH, **JIT_OPTIONS)
 def euler_component(s, work, plastic, ext, dt, inv_tau, tau_ratio, row_new,
                     row_plastic):  # pragma: no cover - compiled
     """One stress component (flat): ``s += dt (ext + work)``, then ``work <- n s / tau_i``.
@@ -540,14 +444,16 @@ def euler_component(s, work, plastic, ext, dt, inv_tau, tau_ratio, row_new,
     sum of ``n * s * tau / tau_i`` at the start of the step (one entry per row; times
     ``inv_tau`` it is the row's summed plastic stress rate). ``tau_ratio``: ``None`` (uniform
     tau) or the per-block ``tau / tau_i``. Returns the lattice sums ``(sum of the new s, sum
-    of n * old s * tau / tau_i)``."""
+    of n * old s * tau / tau_i, sum of the new s^2)``."""
     ly = row_new.size
     lx = s.size // ly
     tot_s = 0.0
     tot_p = 0.0
+    tot_q = 0.0
     for j in range(ly):
         acc_s = 0.0
         acc_p = 0.0
+        acc_q = 0.0
         base = j * lx
         for i in range(lx):
             k = base + i
@@ -559,26 +465,13 @@ def euler_component(s, work, plastic, ext, dt, inv_tau, tau_ratio, row_new,
             s[k] = v
             work[k] = v * inv_tau * r if n else 0.0
             acc_s += v
+            acc_q += v * v
         row_new[j] = acc_s
         row_plastic[j] = acc_p
         tot_s += acc_s
         tot_p += acc_p
-    return tot_s, tot_p
-
-
-@numba.njit(inline="always", **_JIT)
-def record_yield(count, csum, ssum, j, sxx, sxy):  # pragma: no cover - compiled
-    """Add a yielding block of row ``j`` with stress ``(sxx, sxy)``: ``count[j] += 1``,
-    ``csum[j] += cos(4 theta)``, ``ssum[j] += sin(4 theta)``, ``theta = atan2(sxx, sxy) / 2``
-    the principal direction of the stress (0 for a pure shear stress of either sign). theta is
-    axial with period 90 degrees (folded into [-45, 45)), so its circular statistics are those
-    of ``4 theta = 2 atan2(sxx, sxy)``: ``cos = (sxy^2 - sxx^2) / |sigma|^2``,
-    ``sin = 2 sxx sxy / |sigma|^2`` (see :func:`axial_statistics`)."""
-    r2 = sxx * sxx + sxy * sxy
-    if r2 > 0.0:
-        count[j] += 1.0
-        csum[j] += (sxy * sxy - sxx * sxx) / r2
-        ssum[j] += 2.0 * sxx * sxy / r2
+        tot_q += acc_q
+    return tot_s, tot_p, tot_q
 
 
 def axial_statistics(count, csum, ssum):
@@ -602,7 +495,7 @@ def axial_statistics(count, csum, ssum):
     return mean, std, resultant
 
 
-@numba.njit(**_JIT)
+@numba.njit(**JIT_OPTIONS)
 def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau, tau_ratio,
                    pool, cursor, count, csum, ssum):  # pragma: no cover - compiled
     """Switch every block whose clock ran out, in raster order (only rows that have one);
@@ -637,27 +530,29 @@ def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau
     return dn
 
 
-@numba.njit(**_JIT)
-def euler_update(lat, work, par, drive, draws, acc, n_plastic):  # pragma: no cover - compiled
+@numba.njit(**JIT_OPTIONS)
+def euler_update(lat, work, par, drive, draws, ledger):  # pragma: no cover - compiled
     """One explicit Euler step with the material of ``par`` everywhere (see
     :func:`euler_update_sites`, which this is with ``sites = None``: the branch is removed
     when numba compiles it, so the uniform step is the same code as before)."""
-    return euler_update_sites(lat, work, par, drive, draws, acc, n_plastic, None)
+    return euler_update_sites(lat, work, par, drive, draws, ledger, None)
 
 
-@numba.njit(**_JIT)
-def euler_update_sites(lat, work, par, drive, draws, acc, n_plastic,
+@numba.njit(**JIT_OPTIONS)
+def euler_update_sites(lat, work, par, drive, draws, ledger,
                        sites):  # pragma: no cover - compiled
     """One explicit Euler step over the lattice, in place (groups: :class:`Lattice`,
-    :class:`Work`, :class:`Params`, :class:`Drive`, :class:`Draws`, :class:`Totals`).
+    :class:`Work`, :class:`Params`, :class:`~epmflow.drive.Drive`, :class:`Draws`,
+    :class:`~epmflow.ledger.Ledger`), closed by :func:`~epmflow.ledger.close_step`.
 
-    On entry ``work.wxx, work.wxy`` hold ``G * s`` of the start-of-step state; on exit they
-    hold the plastic stress rate ``s = n sigma / tau`` of the new state (the next step's
-    source). Inert blocks never switch. ``acc`` accumulates the lattice means and the yield
-    angles; ``work``'s row sums receive the step's per-row sums. ``n_plastic`` is the number
-    of plastic blocks on entry; returns ``(n_plastic after the step, plastic shear rate
-    <n sigma_xy / tau_i>/mu of the step)``. ``sites``: a :class:`Sites` of per-block
-    thresholds, temperatures and durations that replace ``par``'s, or ``None``.
+    On entry ``work.wxx, work.wxy`` hold ``G * s`` of the start-of-step state and
+    ``ledger.n_plastic`` the number of plastic blocks; on exit the work arrays hold the
+    plastic stress rate ``s = n sigma / tau`` of the new state (the next step's source).
+    Inert blocks never switch. The ledger receives the step count, the strain (the drive's
+    law), the plastic count, the running sums and the yield angles; ``work``'s row sums the
+    step's per-row sums. Returns the plastic shear rate ``<n sigma_xy / tau_i> / mu`` of the
+    step. ``sites``: a :class:`~epmflow.material.Sites` of per-block thresholds, temperatures
+    and durations that replace ``par``'s, or ``None``.
     """
     # Work on blocks of whole rows (~BLOCK_SITES blocks) so that the passes of a block stay in
     # cache: one trip through memory per step for large lattices. Blocks are visited in
@@ -676,9 +571,11 @@ def euler_update_sites(lat, work, par, drive, draws, acc, n_plastic,
     lx = sxx.size // ly
     rb = max(1, BLOCK_SITES // lx)
     sigma_y, sigma_uy, inv_x_loc, inv_x_res, tau_ratio = site_law(par, sites)
+    n_plastic = ledger.n_plastic[0]
     sum_xx = 0.0
     sum_xy = 0.0
     sum_pl = 0.0
+    sum_q = 0.0
     for j0 in range(0, ly, rb):
         j1 = min(ly, j0 + rb)
         a = j0 * lx
@@ -689,34 +586,33 @@ def euler_update_sites(lat, work, par, drive, draws, acc, n_plastic,
                                row_switches[j0:j1], dt * inv_tau, part(sigma_y, a, b),
                                part(sigma_uy, a, b), part(inv_x_loc, a, b),
                                part(inv_x_res, a, b), r)
-        s_xx, _ = euler_component(sxx[a:b], wxx[a:b], plastic[a:b], drive.ext_xx, dt, inv_tau,
-                                  r, work.row_xx[j0:j1], work.row_plastic_xx[j0:j1])
-        s_xy, s_pl = euler_component(sxy[a:b], wxy[a:b], plastic[a:b], drive.ext_xy, dt,
-                                     inv_tau, r, work.row_xy[j0:j1],
-                                     work.row_plastic_xy[j0:j1])
+        s_xx, _, q_xx = euler_component(sxx[a:b], wxx[a:b], plastic[a:b], drive.ext_xx, dt,
+                                        inv_tau, r, work.row_xx[j0:j1],
+                                        work.row_plastic_xx[j0:j1])
+        s_xy, s_pl, q_xy = euler_component(sxy[a:b], wxy[a:b], plastic[a:b], drive.ext_xy, dt,
+                                           inv_tau, r, work.row_xy[j0:j1],
+                                           work.row_plastic_xy[j0:j1])
         sum_xx += s_xx
         sum_xy += s_xy
         sum_pl += s_pl
+        sum_q += q_xx + q_xy
         if switching:
             n_plastic += apply_switches(sxx[a:b], sxy[a:b], plastic[a:b], clock[a:b],
                                         row_switches[j0:j1], wxx[a:b], wxy[a:b], inv_tau, r,
-                                        draws.values, draws.cursor, acc.yield_count[j0:j1],
-                                        acc.yield_cos[j0:j1], acc.yield_sin[j0:j1])
+                                        draws.values, draws.cursor, ledger.yield_count[j0:j1],
+                                        ledger.yield_cos[j0:j1], ledger.yield_sin[j0:j1])
     inv_n = 1.0 / sxx.size
     pl_rate = sum_pl * inv_n * inv_tau * par.inv_mu
-    acc.steps[0] += 1.0
-    acc.stress_xx[0] += sum_xx * inv_n
-    acc.stress_xy[0] += sum_xy * inv_n
-    acc.plastic_fraction[0] += n_plastic * inv_n
-    acc.plastic_rate[0] += pl_rate
-    return n_plastic, pl_rate
+    close_step(ledger, drive, dt, n_plastic, inv_n, sum_xx * inv_n, sum_xy * inv_n, pl_rate,
+               sum_q * inv_n * 0.5 * par.inv_mu)
+    return pl_rate
 
 
-@numba.njit(**_JIT)
+@numba.njit(**JIT_OPTIONS)
 def plastic_source(stress, plastic, inv_tau, work, tau_ratio=None):  # pragma: no cover
     """``work <- n sigma / tau_i`` (arrays (2, ly, lx); ``tau_ratio``: ``None``, uniform tau,
-    or the flat (ly * lx,) ``tau / tau_i`` of :class:`Sites`); returns the number of plastic
-    blocks."""
+    or the flat (ly * lx,) ``tau / tau_i`` of :class:`~epmflow.material.Sites`); returns the
+    number of plastic blocks."""
     ly, lx = plastic.shape
     count = 0
     for j in range(ly):

@@ -28,8 +28,6 @@ __all__ = [
     "standard_attrs",
     "write_dataset",
     "open_dataset",
-    "save_checkpoint",
-    "load_checkpoint",
     "lattice_coords",
     "atomic_path",
     "write_bytes",
@@ -337,19 +335,3 @@ def open_dataset(path: str | Path) -> xr.Dataset:
     """Open an epmflow netCDF file fully into memory (the file is closed afterwards)."""
     with xr.open_dataset(path, engine="h5netcdf") as ds:
         return ds.load()
-
-
-# -- checkpoints (epmflow.checkpoints) ----------------------------------------------------
-
-def save_checkpoint(path, sim, tracker_state, journal=None, snapshot=None):
-    """See :func:`epmflow.checkpoints.save_checkpoint`."""
-    from .checkpoints import save_checkpoint as save
-
-    return save(path, sim, tracker_state, journal, snapshot)
-
-
-def load_checkpoint(path):
-    """See :func:`epmflow.checkpoints.load_checkpoint`."""
-    from .checkpoints import load_checkpoint as load
-
-    return load(path)

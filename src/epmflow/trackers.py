@@ -18,14 +18,16 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from .dynamics import TOTALS
+from .ledger import SERIES, SUMS
 
 __all__ = ["Tracker", "ProgressBar", "Recorder", "Checkpointer", "DivergenceGuard"]
 
 
 class Tracker:
-    """Base tracker; ``interval`` in simulated time (None: start and end only)."""
+    """Base tracker; ``interval`` in simulated time (None: start and end only); ``name``
+    keys a recorder's state in checkpoints."""
 
+    name = "tracker"
     interval: float | None = None
     every_chunk = False
 
@@ -82,25 +84,32 @@ class ProgressBar(Tracker):
 
 _SERIES_META = {
     "strain": ("1", "macroscopic shear strain gamma at the end of the sample interval"),
-    "mean_stress_xx": ("sigma_y", "lattice mean of sigma_xx over the sample interval"),
-    "mean_stress_xy": ("sigma_y", "lattice mean of sigma_xy (macroscopic shear stress) over "
-                                  "the sample interval"),
-    "plastic_fraction": ("1", "fraction of plastic blocks, mean over the sample interval"),
-    "shear_rate": ("1/tau", "macroscopic shear rate over the sample interval (imposed, or "
-                            "measured as <n sigma_xy>/(mu tau))"),
-    "plastic_shear_rate": ("1/tau", "mean plastic shear rate <n sigma_xy>/(mu tau) over the "
-                                    "sample interval"),
+    **{series: (units, long_name) for series, units, long_name in SERIES.values()},
+    "shear_rate": ("1/tau", "macroscopic shear rate over the sample interval (the drive's "
+                            "law: imposed, or <n sigma_xy/tau_i>/mu + Sigma_dot/mu)"),
 }
+"""Every recorded series: the strain, the interval mean of each running sum of the ledger
+(:data:`epmflow.ledger.SERIES`), and the macroscopic shear rate."""
 
 
 class Recorder(Tracker):
     """Macroscopic time series (interval means) and, optionally, field snapshots.
 
-    Each sample covers one ``interval`` and is stamped with the time at its end. Series:
-    ``strain``, ``mean_stress_xx``, ``mean_stress_xy``, ``plastic_fraction``, ``shear_rate``,
-    ``plastic_shear_rate`` (dim ``time``). Snapshots (``snapshots=True``): ``stress_xx``,
-    ``stress_xy``, ``plastic`` at the sample times (dims ``time, y, x``).
+    Each sample covers one ``interval`` and is stamped with the time at its end. Series
+    (dim ``time``): ``strain``, the interval mean of every running sum of the run's ledger
+    (:data:`epmflow.ledger.SERIES`: ``mean_stress_xx``, ``mean_stress_xy``,
+    ``plastic_fraction``, ``plastic_shear_rate``, ``mean_elastic_energy``), and
+    ``shear_rate``: the imposed rate where it is constant, the mean plastic rate where the
+    strain rate is the plastic rate alone (creep, the channel), and the strain's increment
+    over the interval's duration otherwise. Snapshots (``snapshots=True``): ``stress_xx``,
+    ``stress_xy``, ``plastic`` at the sample times (dims ``time, y, x``). Checkpointed under
+    its ``name``.
+
+    A resume from a checkpoint of a version that kept fewer running sums records the missing
+    series as NaN for the interval across the resume (their sums before it are unknown).
     """
+
+    name = "series"
 
     def __init__(self, interval: float, snapshots: bool = False):
         self.interval = float(interval)
@@ -124,24 +133,23 @@ class Recorder(Tracker):
         steps = sim.state.step - self._last_step
         if steps <= 0:
             return
-        mean = dict(zip(TOTALS, (sim.totals - self._last_stats) / steps, strict=True))
+        mean = dict(zip(SUMS, (sim.totals - self._last_stats) / steps, strict=True))
         strain = sim.state.strain
         dstrain = strain - self._last_strain
         self._last_stats = sim.totals.copy()
         self._last_step = sim.state.step
         self._last_strain = strain
         protocol = sim.protocol
-        imposed = protocol.imposed_rate
-        if imposed is None and protocol.strain_controlled:  # imposed, time-dependent
-            imposed = dstrain / (steps * sim.dt)
+        rate = protocol.imposed_rate
+        if rate is None:
+            rate = mean["plastic_rate"] if protocol.strain_is_plastic else \
+                dstrain / (steps * sim.dt)
         self.times.append(sim.time)
         s = self.series
         s["strain"].append(strain)
-        s["mean_stress_xx"].append(mean["stress_xx"])
-        s["mean_stress_xy"].append(mean["stress_xy"])
-        s["plastic_fraction"].append(mean["plastic_fraction"])
-        s["plastic_shear_rate"].append(mean["plastic_rate"])
-        s["shear_rate"].append(imposed if imposed is not None else mean["plastic_rate"])
+        for name, (series, _, _) in SERIES.items():
+            s[series].append(mean[name])
+        s["shear_rate"].append(rate)
         if self.snapshots:
             sim.sync_host()
             self.fields["stress_xx"].append(sim.state.stress[0].copy())
@@ -197,13 +205,16 @@ class Recorder(Tracker):
 
     def set_state(self, state: dict[str, Any], data: xr.Dataset) -> None:
         self._last_step = int(state["last_step"])
-        self._last_stats = np.asarray(state["last_stats"], dtype=float)
+        saved = np.asarray(state["last_stats"], dtype=float)
+        self._last_stats = np.full(len(SUMS), np.nan)  # (sums an older version lacked)
+        self._last_stats[:saved.size] = saved
         self._last_strain = float(state.get("last_strain", data["strain"].values[-1]
                                             if data.sizes.get("time") else 0.0))
         if "time" in data.dims:
             self.times = data["time"].values.tolist()
             for name in _SERIES_META:
-                self.series[name] = data[name].values.tolist()
+                self.series[name] = (data[name].values.tolist() if name in data
+                                     else [np.nan] * len(self.times))
             if self.snapshots and "stress_xx" in data:
                 for name in self.fields:
                     self.fields[name] = list(data[name].values)
@@ -281,6 +292,15 @@ class DivergenceGuard(Tracker):
         elif ck.write(sim, *kept):
             sim.diverged += (f"; the last good state (step {kept[0].state.step}) is in "
                              f"{ck.path}")
+
+
+def recorder_state(saved: dict[str, Any], recorder, index: int) -> dict[str, Any]:
+    """A recorder's partial state from a checkpoint's tracker state: under its name, or (a
+    checkpoint of a version before the names) under its position ``recorder_<index>``; empty
+    for a recorder newer than the checkpoint."""
+    if recorder.name in saved:
+        return saved[recorder.name]
+    return saved.get(f"recorder_{index}", {})
 
 
 def sample_block(times: list[float], start: int, stop: int | None, *groups) -> xr.Dataset:
@@ -376,7 +396,9 @@ class Checkpointer(Tracker):
         return block if block.sizes["time"] else xr.Dataset()
 
     def tracker_state(self) -> dict[str, Any]:
-        return {f"recorder_{i}": r.get_state() for i, r in enumerate(self.recorders)}
+        """Each recorder's partial state under its ``name`` (what :func:`recorder_state`
+        reads back)."""
+        return {r.name: r.get_state() for r in self.recorders}
 
     def write(self, sim, snapshot=None, tracker_state=None, counts=None) -> bool:
         """Write a checkpoint of ``sim`` now (or of a kept ``snapshot`` with the recorders'

@@ -195,7 +195,7 @@ def bulk_plateau(flowcurve_ds: xr.Dataset, method: str = "interpolate",
 # --------------------------------------------------------------------------------------------
 # bulk prediction of a channel run
 # --------------------------------------------------------------------------------------------
-def _inert_rows(channel_ds: xr.Dataset) -> np.ndarray:
+def inert_rows(channel_ds: xr.Dataset) -> np.ndarray:
     """Rows that are not bulk material: the wall rows with ``walls = "centre"``."""
     n = channel_ds.sizes["y"]
     inert = np.zeros(n, dtype=bool)
@@ -285,7 +285,7 @@ def bulk_prediction(channel_ds: xr.Dataset, flowcurve_ds: xr.Dataset,
     walls = channel_ds.attrs.get("walls", "boundary")
     y = np.asarray(channel_ds["y"].values, dtype=float)
     stress = np.asarray(channel_ds["line_stress_xy"].values, dtype=float)
-    inert = _inert_rows(channel_ds)
+    inert = inert_rows(channel_ds)
     from ..hooks.convection import streamline_coefficients
 
     seg = streamline_coefficients(y.size, walls).seg
@@ -757,7 +757,7 @@ def collect_babel(channel_datasets: Sequence[xr.Dataset] | xr.Dataset, flowcurve
             fb = bulk_shear_rate(flowcurve_ds, sigma, method) / sigma
         xi = xi0 if form == "constant" else power_law_xi(xi0, sigma)(f)
         ba = babel_number(y, sigma, xi, sigma_d)
-        keep = (np.abs(sigma) > sigma_d) & ~_inert_rows(ds)
+        keep = (np.abs(sigma) > sigma_d) & ~inert_rows(ds)
         n = int(keep.sum())
         cols["babel"].append(ba[keep])
         cols["relative_deviation"].append(relative_deviation(f, fb)[keep])
@@ -823,7 +823,7 @@ def plastic_fraction_vs_fluidity(
     for k, ds in enumerate(_many(channel_datasets)):
         f = np.asarray(ds["fluidity"].values, dtype=float)
         pf = np.asarray(ds["line_plastic_fraction"].values, dtype=float)
-        keep = np.isfinite(f) & np.isfinite(pf) & ~_inert_rows(ds)
+        keep = np.isfinite(f) & np.isfinite(pf) & ~inert_rows(ds)
         n = int(keep.sum())
         cols["fluidity"].append(f[keep])
         cols["plastic_fraction"].append(pf[keep])
@@ -883,7 +883,7 @@ def fit_channel_xi0(channel_datasets: Sequence[xr.Dataset] | xr.Dataset,
     ys, fs, fbs, sigmas = [], [], [], []
     for ds in runs:
         pred = bulk_prediction(ds, flowcurve_ds, method=method)
-        keep = ~_inert_rows(ds)
+        keep = ~inert_rows(ds)
         y = ds["y"].values[keep]
         f = np.asarray(ds["fluidity"].values, dtype=float)[keep]
         fb = np.asarray(pred["fluidity_bulk"].values, dtype=float)[keep]

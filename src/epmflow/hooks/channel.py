@@ -44,9 +44,10 @@ import numba
 import numpy as np
 import xarray as xr
 
-from ..dynamics import _JIT, Drive, axial_statistics, compiled, ratio
-from .base import StepHook, draw_uniform
-from .convection import convect_rows, line_velocity, streamline_coefficients
+from ..drive import Drive
+from ..dynamics import JIT_OPTIONS, axial_statistics, compiled, ratio
+from .base import StepHook
+from .convection import convect_rows, line_velocity, redraw_offset, streamline_coefficients
 
 __all__ = ["ChannelHook", "ChannelSums", "CHANNEL_STATE"]
 
@@ -95,7 +96,7 @@ class ChannelOptions(NamedTuple):
     tau_ratio: np.ndarray | None = None  # tau / tau_i per block (flat), None: uniform tau
 
 
-@numba.njit(fastmath={"contract", "reassoc", "nsz", "arcp"}, **_JIT)
+@numba.njit(fastmath={"contract", "reassoc", "nsz", "arcp"}, **JIT_OPTIONS)
 def _accumulate_local_rate(sxy, plastic, wxy, inv_tau, tau_ratio, inv_mu, ext,
                            acc):  # pragma: no cover - compiled
     for k in range(acc.size):
@@ -103,7 +104,7 @@ def _accumulate_local_rate(sxy, plastic, wxy, inv_tau, tau_ratio, inv_mu, ext,
         acc[k] += (s + wxy[k] + ext) * inv_mu
 
 
-@numba.njit(**_JIT)
+@numba.njit(**JIT_OPTIONS)
 def _close_window(acc, steps, total, total_sq):  # pragma: no cover - compiled
     inv = 1.0 / steps
     for k in range(acc.size):
@@ -113,7 +114,7 @@ def _close_window(acc, steps, total, total_sq):  # pragma: no cover - compiled
         acc[k] = 0.0
 
 
-@numba.njit(**_JIT)
+@numba.njit(**JIT_OPTIONS)
 def _restore_rows(sxy, plastic, wxy, delta, inv_tau, tau_ratio, apply,
                   counts):  # pragma: no cover - compiled
     ly = counts.size
@@ -132,7 +133,7 @@ def _restore_rows(sxy, plastic, wxy, delta, inv_tau, tau_ratio, apply,
         counts[j] = c
 
 
-@numba.njit(**_JIT)
+@numba.njit(**JIT_OPTIONS)
 def _post_step(lat, work, acc, geo, opt, sums, target, step, offset, velocity, delta, counts,
                line_disp, row_shift, tmp, tmp_u8):  # pragma: no cover - compiled
     """Everything the channel does after an Euler step, in one call (see the module doc)."""
@@ -189,6 +190,8 @@ class ChannelHook(StepHook):
     """Per-step channel machinery; see the module docstring."""
 
     name = "channel"
+    needs = frozenset({"every_step", "writes_stress", "row_plastic_rates", "moves_rows",
+                       "draws"})
 
     def __init__(self, sim):
         super().__init__(sim)
@@ -223,8 +226,11 @@ class ChannelHook(StepHook):
         self.counts = np.zeros(ly, dtype=np.int64)
         self._tmp = np.zeros(lx)
         self._tmp_u8 = np.zeros(lx, dtype=np.uint8)
-        if sim.state.step == 0 and not sim.restoring:
-            self._redraw_offset()
+        self.random_offset = bool(conv.random_offset)
+        if sim.state.step == 0 and not sim.restoring:  # (drawn with or without convection)
+            draws = sim.draws
+            redraw_offset(0, 1, self.random_offset, sim.state.offset_cell, draws.values,
+                          draws.cursor)
         self._post_step = None  # compiled on first use, for these argument types
 
     # -- hooks ---------------------------------------------------------------------------
@@ -243,23 +249,21 @@ class ChannelHook(StepHook):
         sim = self.sim
         st = sim.state
         step = st.step
-        if self.convection and step % self.offset_steps == 0:
-            self._redraw_offset()
-        args = (sim.lattice, sim.work, sim.acc, self.geo, self.options, self.sums,
+        if self.convection:
+            draws = sim.draws
+            redraw_offset(step, self.offset_steps, self.random_offset, st.offset_cell,
+                          draws.values, draws.cursor)
+        args = (sim.lattice, sim.work, sim.ledger, self.geo, self.options, self.sums,
                 self.profile_target, step, st.convection_offset, self.velocity, self.delta,
                 self.counts, st.line_displacement, st.row_shift, self._tmp, self._tmp_u8)
         if self._post_step is None:
             self._post_step = compiled(_post_step, *args)
         self._post_step(*args)
 
-    def _redraw_offset(self) -> None:
-        st = self.sim.state
-        st.convection_offset = draw_uniform(self.sim.pool) if self.random_offset else 0.0
-
     # -- checkpoint ----------------------------------------------------------------------
     def get_state(self) -> dict[str, np.ndarray]:
         out = {k: getattr(self.sums, k).copy() for k in CHANNEL_STATE}
-        acc = self.sim.acc
+        acc = self.sim.ledger
         out.update(yield_count=acc.yield_count.copy(), yield_cos=acc.yield_cos.copy(),
                    yield_sin=acc.yield_sin.copy())
         return out
@@ -267,7 +271,7 @@ class ChannelHook(StepHook):
     def set_state(self, state: dict[str, np.ndarray]) -> None:
         for k in CHANNEL_STATE:
             getattr(self.sums, k)[...] = state[k]
-        acc = self.sim.acc
+        acc = self.sim.ledger
         for k in ("yield_count", "yield_cos", "yield_sin"):
             getattr(acc, k)[...] = state[k]
 
@@ -296,7 +300,7 @@ class ChannelHook(StepHook):
             g_var = ((s.rate_sum_sq / nw).reshape(ly, lx) - g_mean**2) if nw else g_mean
             fluct = np.sqrt(np.clip(g_var, 0.0, None)).mean(axis=1)
             rate_mean = g_mean.mean(axis=1)
-            acc = self.sim.acc
+            acc = self.sim.ledger
             count = acc.yield_count
             theta, theta_std, resultant = axial_statistics(count, acc.yield_cos, acc.yield_sin)
             min_stress = self.sim.config.channel.fluidity_min_stress

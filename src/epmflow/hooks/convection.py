@@ -47,11 +47,13 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from ..dynamics import _JIT, Drive, compiled
-from .base import StepHook, draw_uniform
+from ..drive import Drive, strain_rate
+from ..dynamics import JIT_OPTIONS, compiled
+from .base import StepHook
 
 __all__ = ["Streamlines", "streamline_coefficients", "line_velocity", "convect_rows",
-           "roll_lattice_row", "ShearConvection"]
+           "roll_lattice_row", "ShearConvection", "Convection", "redraw_offset",
+           "convect_lines", "shift_rows", "rows_to_shift"]
 
 
 class Streamlines(NamedTuple):
@@ -81,7 +83,7 @@ def streamline_coefficients(ly: int, walls: str) -> Streamlines:
     return Streamlines(seg, part, pos, width, 0.5 * ly if periodic else 0.0, periodic)
 
 
-@numba.njit(**_JIT)
+@numba.njit(**JIT_OPTIONS)
 def line_velocity(row_rate, geo, affine, v):  # pragma: no cover - compiled
     """``v_j = sum_{i<j} r_i seg_i + r_j part_j - (sum_i r_i seg_i / width) pos_j`` (the plastic
     part, zero at the walls), minus its row mean where ``geo.zero_mean``, plus
@@ -109,7 +111,7 @@ def line_velocity(row_rate, geo, affine, v):  # pragma: no cover - compiled
             v[j] += affine * (pos[j] - geo.centre)
 
 
-@numba.njit(**_JIT)
+@numba.njit(**JIT_OPTIONS)
 def _roll_row(a, j, lx, shift, tmp):  # pragma: no cover - compiled
     base = j * lx
     for i in range(lx):
@@ -118,7 +120,7 @@ def _roll_row(a, j, lx, shift, tmp):  # pragma: no cover - compiled
         a[base + (i + shift) % lx] = tmp[i]
 
 
-@numba.njit(**_JIT)
+@numba.njit(**JIT_OPTIONS)
 def roll_lattice_row(lat, j, lx, shift, tmp, tmp_u8):  # pragma: no cover - compiled
     """Shift row ``j`` of the state (stress, clock, plastic state) by ``shift`` blocks."""
     _roll_row(lat.sxx, j, lx, shift, tmp)
@@ -127,87 +129,186 @@ def roll_lattice_row(lat, j, lx, shift, tmp, tmp_u8):  # pragma: no cover - comp
     _roll_row(lat.plastic, j, lx, shift, tmp_u8)
 
 
-@numba.njit(**_JIT)
-def convect_rows(lat, work, velocity, line_disp, row_shift, dt, offset, convection,
-                 counting, shift_counts, tmp, tmp_u8):  # pragma: no cover - compiled
-    """``line_disp += velocity dt``; with ``convection``, shift every row whose
-    ``floor(line_disp + offset)`` changed (stress, state, clock, the work arrays), counting
-    the shifts in ``shift_counts`` when ``counting``. Returns the number of rows shifted."""
-    ly = velocity.size
+@numba.njit(**JIT_OPTIONS)
+def redraw_offset(step, offset_steps, random_offset, offset, values,
+                  cursor):  # pragma: no cover - compiled
+    """The random offset common to all streamlines, redrawn at every multiple of
+    ``offset_steps``: ``offset[0] = 1 - exp(-E)`` with ``E = values[cursor[0]]`` the next
+    Exp(1) value of the run's pool (``cursor`` advanced), or 0 without ``random_offset``. The
+    one redraw of every path (the hooks' and the thinned steps')."""
+    if step % offset_steps == 0:
+        if random_offset:
+            c = cursor[0]
+            offset[0] = -math.expm1(-values[c])
+            cursor[0] = c + 1
+        else:
+            offset[0] = 0.0
+
+
+@numba.njit(**JIT_OPTIONS)
+def rows_to_shift(line_disp, row_shift, offset):  # pragma: no cover - compiled
+    """Whether some row's ``floor(line_disp + offset)`` differs from its shift."""
+    for j in range(line_disp.size):
+        if np.int64(math.floor(line_disp[j] + offset)) != row_shift[j]:
+            return True
+    return False
+
+
+@numba.njit(**JIT_OPTIONS)
+def shift_rows(lat, work, line_disp, row_shift, offset, counting, shift_counts, tmp,
+               tmp_u8):  # pragma: no cover - compiled
+    """Shift every row whose ``floor(line_disp + offset)`` changed (stress, state, clock, the
+    work arrays), counting the shifts in ``shift_counts`` when ``counting``. Returns the
+    number of rows shifted."""
+    ly = line_disp.size
     lx = lat.sxx.size // ly
-    for j in range(ly):
-        line_disp[j] += velocity[j] * dt
     moved = 0
-    if convection:
-        for j in range(ly):
-            target_shift = np.int64(math.floor(line_disp[j] + offset))
-            move = target_shift - row_shift[j]
-            if move != 0:
-                k = move % lx
-                _roll_row(lat.sxx, j, lx, k, tmp)
-                _roll_row(lat.sxy, j, lx, k, tmp)
-                _roll_row(lat.clock, j, lx, k, tmp)
-                _roll_row(work.wxx, j, lx, k, tmp)
-                _roll_row(work.wxy, j, lx, k, tmp)
-                _roll_row(lat.plastic, j, lx, k, tmp_u8)
-                row_shift[j] = target_shift
-                moved += 1
-                if counting:
-                    shift_counts[j] += 1.0
+    for j in range(ly):
+        target_shift = np.int64(math.floor(line_disp[j] + offset))
+        move = target_shift - row_shift[j]
+        if move != 0:
+            k = move % lx
+            _roll_row(lat.sxx, j, lx, k, tmp)
+            _roll_row(lat.sxy, j, lx, k, tmp)
+            _roll_row(lat.clock, j, lx, k, tmp)
+            _roll_row(work.wxx, j, lx, k, tmp)
+            _roll_row(work.wxy, j, lx, k, tmp)
+            _roll_row(lat.plastic, j, lx, k, tmp_u8)
+            row_shift[j] = target_shift
+            moved += 1
+            if counting:
+                shift_counts[j] += 1.0
     return moved
 
 
-@numba.njit(**_JIT)
-def _shear_post_step(lat, work, geo, inv_lx_mu_tau, imposed, imposed_rate, dt, offset,
-                     velocity, line_disp, row_shift, shift_counts, tmp,
-                     tmp_u8):  # pragma: no cover - compiled
-    ly = velocity.size
-    row_rate = np.empty(ly)
+@numba.njit(**JIT_OPTIONS)
+def move_lines(velocity, line_disp, dt):  # pragma: no cover - compiled
+    """``line_disp += velocity dt``."""
+    for j in range(velocity.size):
+        line_disp[j] += velocity[j] * dt
+
+
+@numba.njit(**JIT_OPTIONS)
+def convect_rows(lat, work, velocity, line_disp, row_shift, dt, offset, convection,
+                 counting, shift_counts, tmp, tmp_u8):  # pragma: no cover - compiled
+    """``line_disp += velocity dt`` (:func:`move_lines`); with ``convection``, shift every
+    row whose ``floor(line_disp + offset)`` changed (:func:`shift_rows`). Returns the number
+    of rows shifted."""
+    move_lines(velocity, line_disp, dt)
+    if convection:
+        return shift_rows(lat, work, line_disp, row_shift, offset, counting, shift_counts,
+                          tmp, tmp_u8)
+    return 0
+
+
+class Convection(NamedTuple):
+    """Convection in periodic simple shear as the kernels take it: the hook's settings and
+    arrays and views of the state's (rebuilt by :meth:`ShearConvection.arrays` when the
+    state is replaced)."""
+
+    geo: Streamlines
+    inv_lx_mu_tau: float  # 1 / (lx mu tau): a row's sum of n sigma_xy -> its plastic rate
+    offset_steps: int
+    random_offset: bool
+    velocity: np.ndarray  # (ly,)
+    line_disp: np.ndarray  # (ly,) the state's streamline displacements
+    row_shift: np.ndarray  # (ly,) int64, the state's row shifts
+    offset: np.ndarray  # (1,) the state's common random offset
+    shift_counts: np.ndarray  # (ly,) row shifts since t = 0
+    row_rate: np.ndarray  # (ly,) scratch
+    tmp: np.ndarray  # (lx,) scratch
+    tmp_u8: np.ndarray  # (lx,) uint8 scratch
+
+    @classmethod
+    def idle(cls) -> Convection:
+        """Empty arrays of the same types, for a compiled path whose run has no convection."""
+        z = np.zeros(0)
+        return cls(streamline_coefficients(1, "periodic"), 0.0, 1, False, z, z,
+                   np.zeros(0, dtype=np.int64), np.zeros(1), z, z, z,
+                   np.zeros(0, dtype=np.uint8))
+
+
+@numba.njit(**JIT_OPTIONS)
+def streamline_velocities(conv, drive, row_sum):  # pragma: no cover - compiled
+    """``conv.velocity`` of the step from ``row_sum`` (each row's sum of ``n sigma_xy`` at
+    the start of the step); the affine rate is the drive's strain rate
+    (:func:`~epmflow.drive.strain_rate`) of the mean plastic rate."""
+    ly = row_sum.size
     mean = 0.0
     for j in range(ly):
-        row_rate[j] = work.row_plastic_xy[j] * inv_lx_mu_tau
-        mean += row_rate[j]
-    affine = imposed_rate if imposed else mean / ly
-    line_velocity(row_rate, geo, affine, velocity)
-    return convect_rows(lat, work, velocity, line_disp, row_shift, dt, offset, True, True,
-                        shift_counts, tmp, tmp_u8)
+        r = row_sum[j] * conv.inv_lx_mu_tau
+        conv.row_rate[j] = r
+        mean += r
+    line_velocity(conv.row_rate, conv.geo, strain_rate(drive, mean / ly), conv.velocity)
+
+
+@numba.njit(**JIT_OPTIONS)
+def convect_lines(conv, drive, row_sum, dt, step, values,
+                  cursor):  # pragma: no cover - compiled
+    """After the step that ends at lattice step ``step``: the offset redraw
+    (:func:`redraw_offset`), the streamline velocities (:func:`streamline_velocities`) and
+    displacements. Returns whether some row must now be shifted (:func:`shift_rows`)."""
+    redraw_offset(step, conv.offset_steps, conv.random_offset, conv.offset, values, cursor)
+    streamline_velocities(conv, drive, row_sum)
+    move_lines(conv.velocity, conv.line_disp, dt)
+    return rows_to_shift(conv.line_disp, conv.row_shift, conv.offset[0])
+
+
+@numba.njit(**JIT_OPTIONS)
+def _shear_post_step(lat, work, conv, drive, dt, step, values,
+                     cursor):  # pragma: no cover - compiled
+    """The hook's step: :func:`convect_lines`' work, the rows shifted as they move."""
+    redraw_offset(step, conv.offset_steps, conv.random_offset, conv.offset, values, cursor)
+    streamline_velocities(conv, drive, work.row_plastic_xy)
+    convect_rows(lat, work, conv.velocity, conv.line_disp, conv.row_shift, dt, conv.offset[0],
+                 True, True, conv.shift_counts, conv.tmp, conv.tmp_u8)
 
 
 class ShearConvection(StepHook):
     """Coarse-grained convection in periodic simple shear (``[convection] enabled``): the
-    velocities and shifts of the module docstring, every step."""
+    velocities and shifts of the module docstring, every step. Its compiled kernels
+    (:func:`convect_lines`, :func:`shift_rows`) are also what the thinned steps call."""
 
     name = "convection"
+    needs = frozenset({"every_step", "draws", "moves_rows"})
 
     def __init__(self, sim):
         super().__init__(sim)
         cfg = sim.config.convection
         ly, lx = sim.shape
         self.geo = streamline_coefficients(ly, "periodic")
-        self.random_offset = cfg.random_offset
+        self.random_offset = bool(cfg.random_offset)
         self.offset_steps = max(1, int(round(cfg.offset_interval / sim.dt)))
         m = sim.material
-        self._inv = 1.0 / (lx * m.mu * m.tau)
+        self.inv_lx_mu_tau = 1.0 / (lx * m.mu * m.tau)
         self.velocity = np.zeros(ly)
         self.shift_counts = np.zeros(ly)  # row shifts since t = 0
+        self._row_rate = np.zeros(ly)
         self._tmp = np.zeros(lx)
         self._tmp_u8 = np.zeros(lx, dtype=np.uint8)
+        self._conv = None
         if sim.state.step == 0 and not sim.restoring:
-            self.redraw_offset()
+            st = sim.state
+            draws = sim.pool.draws
+            redraw_offset(0, 1, self.random_offset, st.offset_cell, draws.values, draws.cursor)
         self._post_step = None  # compiled on first use, for these argument types
 
-    def redraw_offset(self) -> None:
+    def arrays(self) -> Convection:
+        """The kernels' view of the hook and of the current state."""
         st = self.sim.state
-        st.convection_offset = draw_uniform(self.sim.pool) if self.random_offset else 0.0
+        conv = self._conv
+        if conv is None or conv.line_disp is not st.line_displacement:
+            conv = self._conv = Convection(
+                self.geo, self.inv_lx_mu_tau, self.offset_steps, self.random_offset,
+                self.velocity, st.line_displacement, st.row_shift, st.offset_cell,
+                self.shift_counts, self._row_rate, self._tmp, self._tmp_u8)
+        return conv
 
     def after_update(self, drive: Drive) -> None:
         sim = self.sim
-        st = sim.state
-        if st.step % self.offset_steps == 0:
-            self.redraw_offset()
-        args = (sim.lattice, sim.work, self.geo, self._inv, bool(drive.imposed),
-                float(drive.imposed_rate), sim.dt, st.convection_offset, self.velocity,
-                st.line_displacement, st.row_shift, self.shift_counts, self._tmp, self._tmp_u8)
+        draws = sim.draws
+        args = (sim.lattice, sim.work, self.arrays(), drive, sim.dt, sim.state.step,
+                draws.values, draws.cursor)
         if self._post_step is None:
             self._post_step = compiled(_shear_post_step, *args)
         self._post_step(*args)

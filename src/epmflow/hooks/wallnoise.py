@@ -62,7 +62,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..dynamics import Drive
+from ..drive import Drive
 from .base import StepHook
 
 __all__ = ["WallNoise", "noise_on", "source_pattern"]
@@ -109,6 +109,7 @@ class WallNoise(StepHook):
     """
 
     name = "wallnoise"
+    needs = frozenset({"every_step", "adds_sources"})
 
     def __init__(self, sim, amplitude: float | None = None):
         super().__init__(sim)

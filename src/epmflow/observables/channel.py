@@ -25,6 +25,8 @@ class ChannelRecorder(Tracker):
     :meth:`epmflow.hooks.channel.ChannelHook.profiles`.
     """
 
+    name = "channel"
+
     def __init__(self, interval: float):
         self.interval = float(interval)
         self.times: list[float] = []

@@ -21,6 +21,8 @@ __all__ = ["StreamlineTotals"]
 class StreamlineTotals(Tracker):
     """Per-row totals (see the module docstring); no samples, nothing to checkpoint."""
 
+    name = "streamlines"
+
     def to_dataset(self, sim) -> xr.Dataset:
         if not all(s.keeps_row_sums for s in sim.steppers):  # the GPU stepper keeps none
             return xr.Dataset()

@@ -624,10 +624,10 @@ def _local_deviation(chans, fc, sd):
     for d in chans:
         rate = np.abs(d["shear_rate_mean"].values)
         stress = np.abs(d["line_stress_xy"].values)
-        from ..analysis.cooperativity import _inert_rows
+        from ..analysis.cooperativity import inert_rows
 
         live = d["fluidity"].notnull().values if "fluidity" in d else np.ones(rate.size, bool)
-        medium = np.flatnonzero(live & ~_inert_rows(d))  # centre walls: not the wall rows
+        medium = np.flatnonzero(live & ~inert_rows(d))  # centre walls: not the wall rows
         rows = [medium[0], medium[-1]] if medium.size else []
         dev = [stress[j] / math.exp(np.interp(math.log(rate[j]), lr, ls)) - 1.0
                for j in rows if rate[j] > 0 and stress[j] > sd]
@@ -686,9 +686,9 @@ def fig17(runs) -> FigureResult:
 def _medium_mean(ds, name: str) -> float:
     """Mean of a profile over the medium's rows (the inert wall rows of centre walls left
     out: their shear-rate entries do not include their own plastic sources)."""
-    from ..analysis.cooperativity import _inert_rows
+    from ..analysis.cooperativity import inert_rows
 
-    return float(np.nanmean(ds[name].values[~_inert_rows(ds)]))
+    return float(np.nanmean(ds[name].values[~inert_rows(ds)]))
 
 
 @register("fig18", "Fluctuation profiles with wall noise",

@@ -10,7 +10,7 @@ from collections.abc import Sequence
 import numpy as np
 import xarray as xr
 
-from . import new_axes, register_plot
+from .base import new_axes, register_plot
 
 __all__ = [
     "plot_velocity_profile",
@@ -92,12 +92,12 @@ def plot_max_velocity(ds, ax=None):
 def plot_shear_rate_fluctuation(ds, ax=None):
     """Shear-rate fluctuation profiles ``delta_gamma_dot(y)`` (Figs. 12, 13 and 18; the wall
     rows of centre walls, which are not material, left out)."""
-    from ..analysis.cooperativity import _inert_rows
+    from ..analysis.cooperativity import inert_rows
 
     ax = new_axes(ax)
     for i, d in enumerate(_many(ds)):
         y = d["y"].values
-        keep = ~_inert_rows(d)
+        keep = ~inert_rows(d)
         ax.plot(y[keep] - y.mean(), d["shear_rate_fluctuation"].values[keep], "o-", ms=3,
                 color=f"C{i}", label=_label(d))
     ax.set_yscale("log")

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 import numpy as np
 import xarray as xr
 
-from . import new_axes
+from .base import new_axes
 
 __all__ = [
     "plot_bulk_prediction",
@@ -178,11 +178,11 @@ def plot_local_flow_curve(channel_ds: Sequence[xr.Dataset] | xr.Dataset,
     run; the wall rows of centre walls, which are not material, left out), with the bulk flow
     curve: its points with error bars and the interpolated inverse
     (:func:`~epmflow.analysis.cooperativity.bulk_shear_rate`), log-log (Figs. 16 and 17)."""
-    from ..analysis.cooperativity import _inert_rows, bulk_shear_rate
+    from ..analysis.cooperativity import bulk_shear_rate, inert_rows
 
     ax = new_axes(ax)
     for i, d in enumerate(_many(channel_ds)):
-        keep = ~_inert_rows(d)
+        keep = ~inert_rows(d)
         ax.plot(np.abs(d["shear_rate_mean"].values[keep]),
                 np.abs(d["line_stress_xy"].values[keep]), "o", ms=3, color=f"C{i}",
                 label=_label(d))

@@ -14,7 +14,7 @@ import xarray as xr
 
 from ..analysis.oscillatory import lissajous
 from ..analysis.transients import relaxation_curve, startup_curve
-from . import new_axes
+from .base import new_axes
 
 __all__ = [
     "plot_lissajous",

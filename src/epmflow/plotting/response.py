@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
-from . import new_axes
+from .base import new_axes
 
 __all__ = ["plot_response_map", "plot_wall_profile", "plot_displacement"]
 

@@ -96,7 +96,7 @@ __all__ = ["ChannelPropagator", "WALLS", "WALL_KERNELS", "wall_grid", "sine_stif
 WALLS = ("boundary", "centre")
 WALL_KERNELS = ("continuum", "lattice")
 
-_JIT = dict(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
+JIT_OPTIONS = dict(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
 
 
 # -- geometry helpers (shared with epmflow.propagators.displacement) -------------------------
@@ -305,7 +305,7 @@ def _continuum_wall_vectors(p: np.ndarray, n_fine: int, width: float):
 # 2 x 2 image multipliers another (``_image_spectral``); the inverse reordering, the subrow means
 # and the rank-1 wall terms a third (``_scatter``).
 
-@numba.njit(**_JIT)
+@numba.njit(**JIT_OPTIONS)
 def _gather(spec, ybuf, start, count, pos, ru, rv, d, scratch):  # pragma: no cover - compiled
     """Wall-term dots ``d[t, m] = <R_t(m), F(m)>`` (``R = (i u, v)``) and the reordered,
     spread rows ``ybuf[c, pos[k]] = (+-1) spec[c, row(k)]`` (sign ``(-1)^k`` for xy).
@@ -356,7 +356,7 @@ def _gather(spec, ybuf, start, count, pos, ru, rv, d, scratch):  # pragma: no co
                     ybuf[1, p, i] = sg * spec[1, row, i]
 
 
-@numba.njit(inline="always", **_JIT)
+@numba.njit(inline="always", **JIT_OPTIONS)
 def _untwiddle(ybuf, comp, k, kk, r0, i0, c, s):  # pragma: no cover - compiled
     """Coefficients k and N - k (re, im, re, im) from the FFT bins k, N - k of one component
     (``P = a_k + a_{N-k}``, ``M = a_k - a_{N-k}``, twiddle ``w_k = c - i s``)."""
@@ -367,13 +367,13 @@ def _untwiddle(ybuf, comp, k, kk, r0, i0, c, s):  # pragma: no cover - compiled
     return c * pr + s * mi, c * pi - s * mr, s * pr - c * mi, s * pi + c * mr
 
 
-@numba.njit(inline="always", **_JIT)
+@numba.njit(inline="always", **JIT_OPTIONS)
 def _image_multiply(g0, g1, g2, xr, xi, yr, yi):  # pragma: no cover - compiled
     """``X' = g0 X - i g1 Y``, ``Y' = i g1 X + g2 Y`` on real and imaginary parts."""
     return g0 * xr + g1 * yi, g0 * xi - g1 * yr, g2 * yr - g1 * xi, g2 * yi + g1 * xr
 
 
-@numba.njit(inline="always", **_JIT)
+@numba.njit(inline="always", **JIT_OPTIONS)
 def _retwiddle(ybuf, comp, k, kk, r0, i0, c, s, zr, zi, wr, wi):  # pragma: no cover
     """Bins k, N - k of one component from coefficients ``Z_k = z``, ``Z_{N-k} = w``:
     ``V_k = conj(w_k)(Z_k - i Z_{N-k}) / 2``, ``V_{N-k} = w_k (Z_k + i Z_{N-k}) / 2``."""
@@ -387,7 +387,7 @@ def _retwiddle(ybuf, comp, k, kk, r0, i0, c, s, zr, zi, wr, wi):  # pragma: no c
     ybuf[comp, kk, i0] = c * bi - s * br
 
 
-@numba.njit(**_JIT)
+@numba.njit(**JIT_OPTIONS)
 def _image_spectral(ybuf, wre, wim, gxx, gc, gxy):  # pragma: no cover - compiled
     """Twiddles to DCT-II / DST-II coefficients, the 2 x 2 image multipliers, twiddles back.
 
@@ -435,7 +435,7 @@ def _image_spectral(ybuf, wre, wim, gxx, gc, gxy):  # pragma: no cover - compile
                                                       yr, yi)
 
 
-@numba.njit(**_JIT)
+@numba.njit(**JIT_OPTIONS)
 def _scatter(ybuf, spec, start, count, pos, ru, rv, d, row_factor, real_last,
              scratch):  # pragma: no cover - compiled
     """Subrow means of the inverse-reordered rows into ``spec``, minus the wall terms

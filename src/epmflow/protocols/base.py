@@ -21,7 +21,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from ..dynamics import NEVER, Drive, State
+from ..drive import Drive
+from ..dynamics import State
 
 __all__ = ["Protocol", "PROTOCOLS"]
 
@@ -66,13 +67,20 @@ class Protocol:
     # -- the drive ----------------------------------------------------------------------
     def drive(self, step: int) -> Drive:
         """The drive of the step that starts at ``step`` (default: none, constant)."""
-        return Drive(0.0, 0.0, False, 0.0, NEVER)
+        return Drive.rest()
 
     @property
     def imposed_rate(self) -> float | None:
         """The macroscopic shear rate when it is imposed and constant, else None."""
         d = self.drive(0)
         return d.imposed_rate if d.imposed and d.constant else None
+
+    @property
+    def strain_is_plastic(self) -> bool:
+        """Whether the macroscopic strain rate is the plastic rate alone at every step (a
+        constant drive, not strain-controlled, with no stress rate: creep, the channel)."""
+        d = self.drive(0)
+        return d.constant and not d.imposed and d.elastic_rate == 0.0
 
     # -- the state and the geometry -----------------------------------------------------
     def initial_stress(self) -> np.ndarray:
@@ -102,17 +110,23 @@ class Protocol:
         enabled = self.config.convection.enabled
         return self.convects_by_default if enabled == "auto" else bool(enabled)
 
-    def step_hook_names(self) -> tuple[str, ...]:
-        """The names of the hooks :meth:`step_hooks` builds (known from the configuration
-        alone, so that the steppers can tell whether they apply)."""
+    def hook_types(self) -> tuple[type, ...]:
+        """The classes of the step hooks of this protocol (:mod:`epmflow.hooks`), in the
+        order they are called: the one list of a protocol's hooks. Known from the
+        configuration alone, so that the steppers can tell from their declared ``needs``
+        whether they apply (:func:`epmflow.hooks.base.takes`)."""
         return ()
 
+    def step_hook_names(self) -> tuple[str, ...]:
+        """The names of :meth:`hook_types`."""
+        return tuple(h.name for h in self.hook_types())
+
     def has_step_hooks(self) -> bool:
-        return bool(self.step_hook_names())
+        return bool(self.hook_types())
 
     def step_hooks(self, sim) -> list:
-        """Per-step machinery around the Euler update (:mod:`epmflow.hooks`)."""
-        return []
+        """The hooks of :meth:`hook_types`, built for ``sim``."""
+        return [h(sim) for h in self.hook_types()]
 
     def recorders(self, sim) -> list:
         """Protocol-specific recorders (trackers with ``to_dataset``)."""

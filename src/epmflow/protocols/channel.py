@@ -64,13 +64,10 @@ class WallBounded(Protocol):
             mask[-1] = 1
         return mask
 
-    def step_hook_names(self) -> tuple[str, ...]:
-        return ("channel",)
-
-    def step_hooks(self, sim) -> list:
+    def hook_types(self) -> tuple[type, ...]:
         from ..hooks.channel import ChannelHook
 
-        return [ChannelHook(sim)]
+        return (ChannelHook,)
 
     def recorders(self, sim):
         from ..observables.channel import ChannelRecorder
@@ -106,20 +103,14 @@ class Channel(WallBounded):
         return {"wall_stress": self.wall_stress, "grad_p": self.grad_p,
                 **super().channel_attrs()}
 
-    def step_hook_names(self) -> tuple[str, ...]:
-        from ..hooks.wallnoise import noise_on
-
-        noise = ("wallnoise",) if noise_on(self.config) else ()
-        return noise + super().step_hook_names()
-
-    def step_hooks(self, sim) -> list:
+    def hook_types(self) -> tuple[type, ...]:
         """The wall noise (:mod:`epmflow.hooks.wallnoise`, when on) first: its response is in
         the step's before the channel measures the local shear rate, and its sources are in
         the wall rows' plastic sums before the channel takes the velocities."""
         from ..hooks.wallnoise import WallNoise, noise_on
 
-        noise = [WallNoise(sim)] if noise_on(self.config) else []
-        return noise + super().step_hooks(sim)
+        noise = (WallNoise,) if noise_on(self.config) else ()
+        return noise + super().hook_types()
 
     def describe(self) -> str:
         noise = ""

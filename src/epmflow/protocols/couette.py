@@ -20,7 +20,7 @@ fluctuations, yield angles, convection) is recorded as for the pressure-driven c
 
 from __future__ import annotations
 
-from ..dynamics import NEVER, Drive
+from ..drive import Drive
 from .channel import WallBounded
 
 __all__ = ["Couette"]
@@ -37,7 +37,7 @@ class Couette(WallBounded):
         self.wall_velocity = float(config.loading.wall_velocity)
         self.affine_rate = self.wall_velocity / self.width
         mu = config.material.mu
-        self._drive = Drive(0.0, mu * self.affine_rate, True, self.affine_rate, NEVER)
+        self._drive = Drive.at_rate(self.affine_rate, mu)
 
     def drive(self, step: int) -> Drive:
         return self._drive

@@ -31,7 +31,7 @@ import math
 
 import numpy as np
 
-from ..dynamics import Drive
+from ..drive import Drive
 from .shear import SimpleShear
 
 __all__ = ["Oscillatory"]
@@ -57,7 +57,7 @@ class Oscillatory(SimpleShear):
 
     def drive(self, step: int) -> Drive:
         rate = (self.strain_at(step + 1) - self.strain_at(step)) / self.dt
-        return Drive(0.0, self.mu * rate, True, rate, 1)
+        return Drive.at_rate(rate, self.mu, steps=1)
 
     def sample_interval(self) -> float:
         per = self.config.oscillatory.samples_per_cycle

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..dynamics import NEVER, Drive
+from ..drive import Drive
 from .base import Protocol
 
 __all__ = ["SimpleShear", "ShearRate", "ShearStress"]
@@ -30,15 +30,10 @@ class SimpleShear(Protocol):
 
     geometry = "periodic"
 
-    def step_hook_names(self) -> tuple[str, ...]:
-        return ("convection",) if self.convection else ()
-
-    def step_hooks(self, sim) -> list:
-        if not self.has_step_hooks():
-            return []
+    def hook_types(self) -> tuple[type, ...]:
         from ..hooks.convection import ShearConvection
 
-        return [ShearConvection(sim)]
+        return (ShearConvection,) if self.convection else ()
 
     def recorders(self, sim) -> list:
         from ..observables.streamlines import StreamlineTotals
@@ -55,7 +50,7 @@ class ShearRate(SimpleShear):
     def __init__(self, config):
         super().__init__(config)
         rate = float(config.loading.shear_rate)
-        self._drive = Drive(0.0, config.material.mu * rate, True, rate, NEVER)
+        self._drive = Drive.at_rate(rate, config.material.mu)
 
     def drive(self, step: int) -> Drive:
         return self._drive
@@ -69,6 +64,13 @@ class ShearStress(SimpleShear):
     summary = "creep: simple shear at imposed stress"
     own_fields = ("loading.shear_stress",)
     mean_mode = "stress"
+
+    def __init__(self, config):
+        super().__init__(config)
+        self._drive = Drive.at_stress(0.0, config.material.mu)
+
+    def drive(self, step: int) -> Drive:
+        return self._drive
 
     def initial_stress(self) -> np.ndarray:
         s = np.zeros((2, self.ly, self.lx))

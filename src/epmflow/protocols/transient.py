@@ -23,7 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..dynamics import NEVER, Drive, State
+from ..drive import Drive
+from ..dynamics import State
 from .shear import SimpleShear
 
 __all__ = ["Startup", "Relaxation"]
@@ -41,8 +42,8 @@ class _TwoStages(SimpleShear):
     def drive(self, step: int) -> Drive:
         mu = self.config.material.mu
         if step < self.switch_step:
-            return Drive(0.0, mu * self.first, True, self.first, self.switch_step - step)
-        return Drive(0.0, mu * self.second, True, self.second, NEVER)
+            return Drive.at_rate(self.first, mu, steps=self.switch_step - step)
+        return Drive.at_rate(self.second, mu)
 
 
 class Startup(_TwoStages):

@@ -1,7 +1,7 @@
 """The interface every stepping path implements, and the registry that orders them.
 
 A *stepper* takes steps of the same Markov chain (the dense step of :mod:`epmflow.dynamics`)
-by its own means. The :class:`~epmflow.run.Simulation` keeps the steppers that
+by its own means. The :class:`~epmflow.simulation.Simulation` keeps the steppers that
 :meth:`Stepper.supports` its protocol and configuration, in the registry's priority order,
 and before every stretch of steps asks them in turn whether they :meth:`Stepper.wants` the
 current state and drive; the first that does takes up to the number of steps allowed
@@ -11,10 +11,19 @@ higher priority would want the state (``preempt``).
 
 A new stepping path is one module in this package with one subclass: setting ``name``
 registers it (``priority`` orders it). It reads the run's arrays through the simulation's
-argument groups (``sim.lattice``, ``sim.work``, ``sim.params``, ``sim.draws``, ``sim.acc``;
-:mod:`epmflow.dynamics`) and keeps whatever else it needs in itself; what must survive a
-restart it returns from :meth:`Stepper.get_state` (a dict of arrays, saved by the checkpoint
-like every other part of a run) and takes back in :meth:`Stepper.set_state`.
+argument groups (``sim.lattice``, ``sim.work``, ``sim.params``, ``sim.draws``;
+:mod:`epmflow.dynamics`) and closes every step it takes in ``sim.ledger`` through
+:func:`epmflow.ledger.close_step` (or :func:`~epmflow.ledger.close_drift` for steps it
+skips), never by writing the step count, the strain, the plastic count or the sums itself. It
+keeps whatever else it needs in itself; what must survive a restart it returns from
+:meth:`Stepper.get_state` (a dict of arrays, saved by the checkpoint like every other part of a
+run) and takes back in :meth:`Stepper.set_state`.
+
+Which protocols a stepper takes
+-------------------------------
+:meth:`Stepper.supports` is one rule for every stepper: the stepper ``provides`` every need
+of the protocol's step hooks (:func:`epmflow.hooks.base.takes`), and its own conditions hold
+(:meth:`Stepper.applies`: the backend, the ``[run]`` switches, the geometry, the material).
 """
 
 from __future__ import annotations
@@ -23,10 +32,11 @@ from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
-from ..dynamics import Drive
+from ..drive import Drive
+from ..hooks.base import takes
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ..run import Simulation
+    from ..simulation import Simulation
 
 __all__ = ["Stepper", "STEPPERS", "MIN_STRETCH"]
 
@@ -56,6 +66,8 @@ class Stepper:
     name: ClassVar[str] = "abstract"
     priority: ClassVar[int] = 100
     keeps_row_sums: ClassVar[bool] = True  # maintains sim.work's row sums and the yields
+    provides: ClassVar[frozenset[str]] = frozenset()
+    """The step-hook needs (:data:`epmflow.hooks.base.NEEDS`) this path serves."""
 
     def __init_subclass__(cls, register: bool | None = None, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -84,8 +96,14 @@ class Stepper:
     # -- what the simulation asks ------------------------------------------------------
     @classmethod
     def supports(cls, protocol, config) -> bool:
-        """Whether this path can step ``protocol`` under ``config`` at all (static: the
-        geometry, the step hooks, the ``[run]`` options)."""
+        """Whether this path can step ``protocol`` under ``config`` at all: it provides what
+        the protocol's hooks need, and :meth:`applies`. (Static: from the configuration.)"""
+        return takes(cls.provides, protocol.hook_types()) and cls.applies(protocol, config)
+
+    @classmethod
+    def applies(cls, protocol, config) -> bool:
+        """The path's own conditions (the backend, the ``[run]`` switches, the geometry, the
+        material), besides the hooks."""
         return False
 
     def wants(self, drive: Drive) -> bool:
@@ -127,8 +145,6 @@ class Stepper:
 def varies(config) -> bool:
     """Whether the material varies from block to block (``[material] rows`` or ``sites``):
     the dense, sparse and event-driven steppers take it (their kernels read per-block values,
-    :class:`~epmflow.dynamics.Sites`); the thinned one, whose tabulated laws have the scalars
-    built in, declines, and the GPU backend refuses it. Fictitious wall sources (the
-    ``wallnoise`` step hook, :mod:`epmflow.hooks.wallnoise`) are a separate matter: only the
-    dense stepper takes them."""
+    :class:`~epmflow.material.Sites`); the thinned one, whose tabulated laws have the scalars
+    built in, declines, and the GPU backend refuses it."""
     return bool(config.material.rows or config.material.sites)

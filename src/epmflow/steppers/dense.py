@@ -6,9 +6,10 @@ trajectory (up to round-off) or its law. One step is
 1. ``work <- G * s`` (the propagator's :meth:`~epmflow.propagators.base.Propagator.convolve`;
    skipped when no block is plastic: the transform of zeros is zero);
 2. the step hooks' ``before_update`` (they see the response);
-3. :func:`epmflow.dynamics.euler_update` (rates at the start of the step, Euler, switches);
-4. the strain and the step counter, then the hooks' ``after_update`` (convection, the
-   channel's observables).
+3. :func:`epmflow.dynamics.euler_update` (rates at the start of the step, Euler, switches),
+   which closes the step in the ledger (:func:`epmflow.ledger.close_step`: step count,
+   strain, plastic count, running sums);
+4. the hooks' ``after_update`` (convection, the channel's observables).
 
 :func:`take_step` is steps 2-4, shared with the sparse stepper, which takes the response by
 real-space columns instead.
@@ -16,7 +17,9 @@ real-space columns instead.
 
 from __future__ import annotations
 
-from ..dynamics import NEVER, Drive, compiled, euler_update, euler_update_sites
+from ..drive import Drive
+from ..dynamics import compiled, euler_update, euler_update_sites
+from ..hooks.base import NEEDS
 from .base import Stepper
 
 __all__ = ["DenseStepper", "take_step", "bind_update"]
@@ -25,29 +28,25 @@ __all__ = ["DenseStepper", "take_step", "bind_update"]
 def bind_update(sim):
     """:func:`~epmflow.dynamics.euler_update` compiled for ``sim``'s argument groups (with a
     per-block material, :func:`~epmflow.dynamics.euler_update_sites` bound to it)."""
-    probe = Drive(0.0, 0.0, False, 0.0, NEVER)
+    probe = Drive.rest()
     if sim.sites is None:
         return compiled(euler_update, sim.lattice, sim.work, sim.params, probe, sim.draws,
-                        sim.acc, 0)
+                        sim.ledger)
     fn = compiled(euler_update_sites, sim.lattice, sim.work, sim.params, probe, sim.draws,
-                  sim.acc, 0, sim.sites)
+                  sim.ledger, sim.sites)
     sites = sim.sites
-    return lambda lat, work, par, drive, draws, acc, n: fn(lat, work, par, drive, draws, acc,
-                                                           n, sites)
+    return lambda lat, work, par, drive, draws, ledger: fn(lat, work, par, drive, draws,
+                                                           ledger, sites)
 
 
 def take_step(sim, drive: Drive, update) -> None:
     """One step whose response ``G * s`` is already in ``sim.work``: hooks, Euler update and
-    switches, strain, step count (``update`` from :func:`bind_update`)."""
+    switches, closed in the ledger (``update`` from :func:`bind_update`)."""
     hooks = sim.hooks
     for hook in hooks:
         hook.before_update(drive)
     sim.pool.ensure()
-    sim.n_plastic, pl_rate = update(sim.lattice, sim.work, sim.params, drive, sim.draws,
-                                    sim.acc, sim.n_plastic)
-    st = sim.state
-    st.strain += sim.dt * (drive.imposed_rate if drive.imposed else pl_rate)
-    st.step += 1
+    update(sim.lattice, sim.work, sim.params, drive, sim.draws, sim.ledger)
     for hook in hooks:
         hook.after_update(drive)
 
@@ -57,13 +56,14 @@ class DenseStepper(Stepper):
 
     name = "dense"
     priority = 100
+    provides = frozenset(NEEDS)  # the reference: every hook around every step
 
     def __init__(self, sim):
         super().__init__(sim)
         self._update = bind_update(sim)
 
     @classmethod
-    def supports(cls, protocol, config) -> bool:
+    def applies(cls, protocol, config) -> bool:
         return config.run.backend == "cpu"
 
     def wants(self, drive: Drive) -> bool:

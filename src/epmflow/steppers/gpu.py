@@ -19,10 +19,12 @@ drive the protocol gives for each stretch of steps:
    the run's :class:`~epmflow.dynamics.ExponentialPool`: the ``r``-th switching block in
    raster order (``r`` from an inclusive prefix sum over the switching mask) takes
    ``pool.values[cursor + r - 1]``, and the cursor moves by the number of switches;
-5. the running sums (:data:`~epmflow.dynamics.TOTALS`: steps, ``<sigma_xx>``,
-   ``<sigma_xy>``, ``n_plastic / N``, ``<n sigma_xy> / (mu tau)``: new stress, plastic fraction
-   after the switches, plastic rate at the start of the step), the strain ``dt * (imposed
-   rate or the plastic rate)``, the step 1.
+5. the step's close, as :func:`epmflow.ledger.close_step` does it on the CPU: the running
+   sums (:data:`~epmflow.ledger.SUMS`; their device expressions are :data:`DEVICE_SUMS`, one
+   per sum, checked against :data:`~epmflow.ledger.SUMS` when the module is imported), the
+   strain by the drive's law (:data:`epmflow.drive.STRAIN_RATE_C`), the step 1. The device
+   keeps them during a call; on return :func:`epmflow.ledger.take_device_close` writes them
+   into the run's ledger.
 
 So the GPU and CPU trajectories agree up to floating-point round-off (FFT, ``exp``, ``sqrt``
 and the order of the lattice sums): same switches, same pool values, same generator use.
@@ -30,7 +32,7 @@ It always takes the *dense* step (with ``backend = "gpu"`` it is the only steppe
 reference is the CPU run with ``sparse_max_plastic = 0``, ``thinned_max_plastic = 0`` and
 ``event_driven = false`` (sparse steps agree with it up to round-off as well, thinned segments
 and event-driven jumps only in law). The per-row sums of ``sim.work`` and the yield angles of
-``sim.acc`` (read by step hooks only) are not maintained.
+``sim.ledger`` (read by step hooks only) are not maintained.
 
 The pool and the generator
 --------------------------
@@ -79,12 +81,31 @@ from typing import Any
 import numpy as np
 
 from ..config import ConfigError
-from ..dynamics import TOTALS, Drive
+from ..drive import STRAIN_RATE_C, Drive
+from ..hooks.base import takes
+from ..ledger import SUMS, take_device_close
 from .base import Stepper
 
-__all__ = ["XP_ENV", "array_module", "ArrayEngine", "GpuEngine", "BackendUnavailable"]
+__all__ = ["XP_ENV", "array_module", "ArrayEngine", "GpuEngine", "BackendUnavailable",
+           "DEVICE_SUMS"]
 
-N_TOTALS = len(TOTALS)
+N_TOTALS = len(SUMS)
+
+DEVICE_SUMS: dict[str, str] = {
+    "steps": "1.0",
+    "stress_xx": "sums[0] * inv_n",
+    "stress_xy": "sums[1] * inv_n",
+    "plastic_fraction": "(double)ints[1] * inv_n",
+    "plastic_rate": "pl_rate",
+    "elastic_energy": "sums[2] * inv_n * 0.5 * inv_mu",
+}
+"""Each running sum's increment per step on the device, as a C expression of the step's
+lattice sums ``sums = (sum sigma_xx, sum sigma_xy, sum |sigma|^2)``, the plastic count
+``ints[1]`` after the switches and the plastic rate ``pl_rate`` (the terms of
+:func:`epmflow.ledger.close_step`)."""
+if list(DEVICE_SUMS) != list(SUMS):  # pragma: no cover - a guard for a new running sum
+    raise ImportError("epmflow.steppers.gpu.DEVICE_SUMS must list the ledger's sums "
+                      f"{SUMS} in order: add the new one")
 
 XP_ENV = "EPMFLOW_GPU_XP"
 """Environment variable naming the array module of :class:`GpuEngine` (``cupy``/``numpy``)."""
@@ -135,14 +156,12 @@ def array_module(name: str | None = None) -> ModuleType:
 
 
 def _check_supported(sim) -> None:
-    if N_TOTALS != 5:  # pragma: no cover - a guard for changes to epmflow.dynamics
-        raise RuntimeError("epmflow.steppers.gpu accumulates 5 running sums; TOTALS has "
-                           f"{N_TOTALS}: update the engine")
     prot = sim.protocol
     if sim.sites is not None:
         raise ConfigError('run.backend: "gpu" takes a uniform material; [material] rows or '
                           'sites need backend = "cpu"')
-    if getattr(prot, "geometry", None) != "periodic" or prot.has_step_hooks():
+    if getattr(prot, "geometry", None) != "periodic" or not takes(ArrayEngine.provides,
+                                                                   prot.hook_types()):
         raise ConfigError(f'run.backend: "gpu" supports the periodic geometry without step '
                           f"hooks (simple shear without convection); protocol {prot.name!r} "
                           f"(geometry {getattr(prot, 'geometry', None)!r}"
@@ -210,13 +229,8 @@ const long long c = ints[0];
 if (pool_size - c >= reserve) ints[2] += 1;
 ints[0] = c + (long long)rank[last];
 const double pl_rate = pl[0] * inv_n * inv_tau * inv_mu;
-floats[0] += 1.0;
-floats[1] += sums[0] * inv_n;
-floats[2] += sums[1] * inv_n;
-floats[3] += (double)ints[1] * inv_n;
-floats[4] += pl_rate;
-floats[5] += dt * (use_imposed ? imposed : pl_rate);
-"""
+""" + "".join(f"floats[{i}] += {DEVICE_SUMS[name]};\n" for i, name in enumerate(SUMS)) + \
+    f"floats[{len(SUMS)}] += dt * {STRAIN_RATE_C};\n"
 
 
 def _cupy_kernels(cp: ModuleType) -> dict[str, Any]:
@@ -241,7 +255,7 @@ def _cupy_kernels(cp: ModuleType) -> dict[str, Any]:
         kernels["finish"] = cp.ElementwiseKernel(
             "raw float64 sums, raw float64 pl, raw int32 rank, int64 last, int64 pool_size, "
             "int64 reserve, float64 inv_n, float64 inv_tau, float64 inv_mu, float64 dt, "
-            "float64 imposed, int32 use_imposed",
+            "float64 imposed_rate, int32 imposed, float64 elastic_rate",
             "raw int64 ints, raw float64 floats",
             _FINISH_SRC, "epmflow_finish_step")
         kernels["plastic_sum"] = cp.ReductionKernel(
@@ -257,7 +271,7 @@ class ArrayEngine(Stepper, register=False):
 
     Parameters
     ----------
-    sim : epmflow.run.Simulation
+    sim : epmflow.simulation.Simulation
         A periodic simulation without observer; its state is uploaded here.
     xp : module
         ``numpy`` or ``cupy``.
@@ -393,9 +407,8 @@ class ArrayEngine(Stepper, register=False):
             if taken == 0:  # interrupted
                 break
         floats = self._asnumpy(self._floats)
-        sim.totals[:] = floats[:N_TOTALS]
-        sim.state.strain = float(floats[N_TOTALS])
-        sim.state.step += done
+        take_device_close(sim.ledger, done, floats[N_TOTALS], int(self._asnumpy(self._ints)[1]),
+                          floats[:N_TOTALS])
         self.steps += done
         return done
 
@@ -403,13 +416,12 @@ class ArrayEngine(Stepper, register=False):
         sim = self.sim
         mat = sim.material
         ext_xx, ext_xy = drive.ext_xx, drive.ext_xy
-        imposed = drive.imposed_rate if drive.imposed else None
         dt = float(sim.dt)
         inv_tau = 1.0 / mat.tau
         return dict(ext_xx=float(ext_xx), ext_xy=float(ext_xy), dt=dt, inv_tau=inv_tau,
                     dt_over_tau=dt * inv_tau, inv_mu=1.0 / mat.mu, sigma_y=mat.sigma_y,
                     sigma_uy=mat.sigma_uy, inv_x_loc=1.0 / mat.x_loc,
-                    inv_x_res=1.0 / mat.x_res, imposed=imposed, inv_n=1.0 / self.n_blocks,
+                    inv_x_res=1.0 / mat.x_res, drive=drive, inv_n=1.0 / self.n_blocks,
                     pool_size=int(sim.pool.values.size), reserve=int(sim.pool.reserve))
 
     def _chunk_length(self, room: int, left: int) -> int:
@@ -446,7 +458,6 @@ class ArrayEngine(Stepper, register=False):
             k = ok
         pool.cursor[0] = int(ints[0])
         self._pool_cursor = int(ints[0])
-        sim.n_plastic = int(ints[1])
         if launched:
             used = (int(ints[0]) - start) / launched
             prev = 0.0 if self._per_step is None else 0.75 * self._per_step
@@ -524,7 +535,7 @@ class ArrayEngine(Stepper, register=False):
         # explicit Euler
         sxx += c["dt"] * (c["ext_xx"] + gs[0])
         sxy += c["dt"] * (c["ext_xy"] + gs[1])
-        sums = s.reshape(2, -1).sum(axis=1)
+        sums = xp.concatenate([s.reshape(2, -1).sum(axis=1), xp.sum(s * s).reshape(1)])
         # switches in raster order, the r-th taking pool[cursor + r - 1]
         m = mask.reshape(-1).astype(np.int32)
         rank = xp.cumsum(m, dtype=np.int32, out=self._rank)
@@ -540,15 +551,20 @@ class ArrayEngine(Stepper, register=False):
         ints[2] += (c["pool_size"] - cursor >= c["reserve"]).astype(np.int64)
         ints[0] += rank[-1].astype(np.int64)
         ints[1] += dn
-        f = self._floats
         inv_n = c["inv_n"]
         pl_rate = pl_sum * inv_n * c["inv_tau"] * c["inv_mu"]
-        f[0] += 1.0
-        f[1] += sums[0] * inv_n
-        f[2] += sums[1] * inv_n
-        f[3] += ints[1] * inv_n
-        f[4] += pl_rate
-        f[N_TOTALS] += c["dt"] * (c["imposed"] if c["imposed"] is not None else pl_rate)
+        self._close(c, sums, ints[1], pl_rate)
+
+    def _close(self, c: dict[str, Any], sums, n_plastic, pl_rate) -> None:
+        """The step's close on the device arrays (:data:`DEVICE_SUMS`, the drive's law)."""
+        f = self._floats
+        inv_n, inv_mu = c["inv_n"], c["inv_mu"]
+        terms = {"steps": 1.0, "stress_xx": sums[0] * inv_n, "stress_xy": sums[1] * inv_n,
+                 "plastic_fraction": n_plastic * inv_n, "plastic_rate": pl_rate,
+                 "elastic_energy": sums[2] * inv_n * 0.5 * inv_mu}
+        for i, name in enumerate(SUMS):
+            f[i] += terms[name]
+        f[N_TOTALS] += c["dt"] * c["drive"].strain_rate(pl_rate)
 
     def _step_fused(self, c: dict[str, Any]) -> None:
         """One step in five fused CuPy kernels plus the FFTs, two sums and a prefix sum."""
@@ -561,16 +577,16 @@ class ArrayEngine(Stepper, register=False):
                       c["dt_over_tau"], c["inv_tau"], c["sigma_y"], c["sigma_uy"],
                       c["inv_x_loc"], c["inv_x_res"],
                       s[0], s[1], self._clock, self._src[0], self._src[1], self._mask)
-        sums = s.reshape(2, -1).sum(axis=1)
-        self.xp.cumsum(self._mask.reshape(-1), dtype=np.int32, out=self._rank)
+        xp = self.xp
+        sums = xp.concatenate([s.reshape(2, -1).sum(axis=1), xp.sum(s * s).reshape(1)])
+        xp.cumsum(self._mask.reshape(-1), dtype=np.int32, out=self._rank)
         rank = self._rank.reshape(self.shape)
         ker["switch"](self._mask, rank, s[0], s[1], self._pool, c["pool_size"], c["inv_tau"],
                       plastic, self._clock, self._src[0], self._src[1], self._ints)
-        imposed = c["imposed"]
+        d = c["drive"]
         ker["finish"](sums, pl, self._rank, self.n_blocks - 1, c["pool_size"], c["reserve"],
-                      c["inv_n"], c["inv_tau"], c["inv_mu"], c["dt"],
-                      0.0 if imposed is None else float(imposed), int(imposed is not None),
-                      self._ints, self._floats, size=1)
+                      c["inv_n"], c["inv_tau"], c["inv_mu"], c["dt"], float(d.imposed_rate),
+                      int(d.imposed), float(d.elastic_rate), self._ints, self._floats, size=1)
 
 
 class GpuEngine(ArrayEngine, register=True):
@@ -578,7 +594,7 @@ class GpuEngine(ArrayEngine, register=True):
 
     Parameters
     ----------
-    sim : epmflow.run.Simulation
+    sim : epmflow.simulation.Simulation
     xp : module, optional
         The array module; by default :func:`array_module` (CuPy, or NumPy when the environment
         variable ``EPMFLOW_GPU_XP=numpy``).
@@ -594,4 +610,7 @@ class GpuEngine(ArrayEngine, register=True):
 
     @classmethod
     def supports(cls, protocol, config) -> bool:
+        # Built whenever backend = "gpu" (no other path runs there), so that a protocol it
+        # cannot take (the same rule, hooks.base.takes) is refused in one line when it is
+        # built (_check_supported) rather than declined in silence.
         return config.run.backend == "gpu"

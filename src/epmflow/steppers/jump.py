@@ -30,7 +30,9 @@ import math
 import numba
 import numpy as np
 
-from ..dynamics import _JIT, Drive, apply_switches, at, compiled, ratio, site_law, vexp
+from ..drive import Drive
+from ..dynamics import JIT_OPTIONS, apply_switches, at, compiled, ratio, site_law, vexp
+from ..ledger import close_drift
 from .base import MIN_STRETCH, Stepper
 
 __all__ = ["JumpStepper", "event_jump", "finish_jump"]
@@ -38,7 +40,7 @@ __all__ = ["JumpStepper", "event_jump", "finish_jump"]
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(16)
 
 
-@numba.njit(inline="always", **_JIT)
+@numba.njit(inline="always", **JIT_OPTIONS)
 def _log_rate(a, b, rate_b, t, sigma_y, sigma_uy, inv_x_loc):  # pragma: no cover
     """ln(l tau) at time t for sigma = (a, b + rate_b t); -inf below sigma_uy."""
     y = b + rate_b * t
@@ -48,7 +50,7 @@ def _log_rate(a, b, rate_b, t, sigma_y, sigma_uy, inv_x_loc):  # pragma: no cove
     return (norm - sigma_y) * inv_x_loc
 
 
-@numba.njit(**_JIT)
+@numba.njit(**JIT_OPTIONS)
 def _active_interval(a, b, rate_b, t_max, sigma_uy):  # pragma: no cover - compiled
     """Pieces of [0, t_max] where |sigma(t)| > sigma_uy, sigma(t) = (a, b + rate_b t).
     Returns (n, t0, t1, t2, t3): up to two intervals [t0, t1], [t2, t3]."""
@@ -80,7 +82,7 @@ def _active_interval(a, b, rate_b, t_max, sigma_uy):  # pragma: no cover - compi
     return n, t0, t1, t2, t3
 
 
-@numba.njit(**_JIT)
+@numba.njit(**JIT_OPTIONS)
 def _integrate(a, b, rate_b, t0, t1, sigma_y, sigma_uy, inv_x_loc, gl_x, gl_w):  # pragma: no cover
     """int_{t0}^{t1} l tau dt, split so the log-rate changes by < 1 per piece."""
     if t1 <= t0:
@@ -104,7 +106,7 @@ def _integrate(a, b, rate_b, t0, t1, sigma_y, sigma_uy, inv_x_loc, gl_x, gl_w): 
     return total
 
 
-@numba.njit(**_JIT)
+@numba.njit(**JIT_OPTIONS)
 def _hazard(a, b, rate_b, t, sigma_y, sigma_uy, inv_x_loc, gl_x, gl_w):  # pragma: no cover
     n, t0, t1, t2, t3 = _active_interval(a, b, rate_b, t, sigma_uy)
     h = 0.0
@@ -115,14 +117,14 @@ def _hazard(a, b, rate_b, t, sigma_y, sigma_uy, inv_x_loc, gl_x, gl_w):  # pragm
     return h
 
 
-@numba.njit(inline="always", **_JIT)
+@numba.njit(inline="always", **JIT_OPTIONS)
 def _block_law(law, inv_tau, k):  # pragma: no cover - compiled
     """Block ``k``'s ``(sigma_y, sigma_uy, 1 / x_loc, 1 / tau_k)`` from a
     :func:`~epmflow.dynamics.site_law` tuple (numbers or per-block arrays)."""
     return at(law[0], k), at(law[1], k), at(law[2], k), inv_tau * ratio(law[4], k)
 
 
-@numba.njit(**_JIT)
+@numba.njit(**JIT_OPTIONS)
 def event_jump(max_steps, lat, par, drive, gl_x, gl_w, hazard_out,
                sites):  # pragma: no cover - compiled
     """Steps ``K <= max_steps`` to the step in which the first block activates (all blocks
@@ -184,12 +186,12 @@ def event_jump(max_steps, lat, par, drive, gl_x, gl_w, hazard_out,
     return best
 
 
-@numba.njit(**_JIT)
-def finish_jump(steps, lat, work, par, drive, draws, acc, hazard,
+@numba.njit(**JIT_OPTIONS)
+def finish_jump(steps, lat, work, par, drive, draws, ledger, hazard,
                 sites):  # pragma: no cover - compiled
     """Apply a jump of ``steps`` steps computed by :func:`event_jump`: stress, clocks, the
-    switches at its end (sources ``sigma / tau_i``; ``sites`` as there), and the statistics
-    the dense steps would have accumulated. Returns the number of plastic blocks after it."""
+    switches at its end (sources ``sigma / tau_i``; ``sites`` as there), closed in the ledger
+    as the dense steps would have closed them (:func:`~epmflow.ledger.close_drift`)."""
     sxx = lat.sxx
     sxy = lat.sxy
     plastic = lat.plastic
@@ -203,10 +205,14 @@ def finish_jump(steps, lat, work, par, drive, draws, acc, hazard,
     d = steps * dt * ext_xy
     sum_xx = 0.0
     sum_xy0 = 0.0
+    sum_q0 = 0.0
     for k in range(n):
-        sum_xx += sxx[k]
-        sum_xy0 += sxy[k]
-        sxy[k] += d
+        a = sxx[k]
+        b = sxy[k]
+        sum_xx += a
+        sum_xy0 += b
+        sum_q0 += a * a + b * b
+        sxy[k] = b + d
     for j in range(ly):
         c = 0
         for i in range(lx):
@@ -222,14 +228,12 @@ def finish_jump(steps, lat, work, par, drive, draws, acc, hazard,
     if from_pool:
         n_plastic = apply_switches(sxx, sxy, plastic, clock, row_switches, work.wxx, work.wxy,
                                    par.inv_tau, site_law(par, sites)[4], draws.values,
-                                   draws.cursor, acc.yield_count, acc.yield_cos, acc.yield_sin)
+                                   draws.cursor, ledger.yield_count, ledger.yield_cos,
+                                   ledger.yield_sin)
     inv_n = 1.0 / n
-    delta = dt * ext_xy
-    acc.steps[0] += steps
-    acc.stress_xx[0] += steps * sum_xx * inv_n
-    acc.stress_xy[0] += steps * sum_xy0 * inv_n + delta * steps * (steps + 1) / 2.0
-    acc.plastic_fraction[0] += n_plastic * inv_n
-    return n_plastic
+    ref = np.array([sum_xx * inv_n, sum_xy0 * inv_n, sum_q0 * inv_n * 0.5 * par.inv_mu])
+    close_drift(ledger, drive, dt, 0, steps, ref[0:1], ref[1:2], ref[2:3], par.inv_mu,
+                n_plastic, inv_n)
 
 
 class JumpStepper(Stepper):
@@ -238,6 +242,7 @@ class JumpStepper(Stepper):
 
     name = "jump"
     priority = 40
+    provides = frozenset()  # many steps in one jump: no hook
 
     def __init__(self, sim):
         super().__init__(sim)
@@ -246,10 +251,9 @@ class JumpStepper(Stepper):
         self._kernels = None
 
     @classmethod
-    def supports(cls, protocol, config) -> bool:
+    def applies(cls, protocol, config) -> bool:
         run_cfg = config.run
-        return (run_cfg.backend == "cpu" and run_cfg.event_driven
-                and not protocol.has_step_hooks())
+        return run_cfg.backend == "cpu" and run_cfg.event_driven
 
     def wants(self, drive: Drive) -> bool:
         return self.sim.n_plastic == 0 and drive.ext_xx == 0.0 and drive.steps >= MIN_STRETCH
@@ -263,16 +267,13 @@ class JumpStepper(Stepper):
             self._kernels = (compiled(event_jump, 1, sim.lattice, sim.params, drive, _GL_X,
                                       _GL_W, self._hazard, sim.sites),
                              compiled(finish_jump, 1, sim.lattice, sim.work, sim.params, drive,
-                                      sim.draws, sim.acc, self._hazard, sim.sites))
+                                      sim.draws, sim.ledger, self._hazard, sim.sites))
         jump, finish = self._kernels
         sim.pool.ensure()
         k = jump(min(max_steps, drive.steps), sim.lattice, sim.params, drive, _GL_X, _GL_W,
                  self._hazard, sim.sites)
-        sim.n_plastic = finish(k, sim.lattice, sim.work, sim.params, drive, sim.draws,
-                               sim.acc, self._hazard, sim.sites)
-        st = sim.state
-        st.strain += k * sim.dt * (drive.imposed_rate if drive.imposed else 0.0)
-        st.step += k
+        finish(k, sim.lattice, sim.work, sim.params, drive, sim.draws, sim.ledger, self._hazard,
+               sim.sites)
         self.steps += k
         self.jumps += 1
         return k

@@ -25,7 +25,8 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from ..dynamics import _FAST, _JIT, Drive, compiled, euler_update_sites
+from ..drive import Drive
+from ..dynamics import FAST_MATH, JIT_OPTIONS, compiled, euler_update_sites
 from .base import Stepper
 from .dense import bind_update, take_step
 
@@ -100,7 +101,7 @@ def auto_sparse_max(geometry: str, ly: int, lx: int) -> int:
     return max(0, int((3000.0 + fft_ns) / (1.6 * n)))
 
 
-@numba.njit(fastmath=_FAST, **_JIT)
+@numba.njit(fastmath=FAST_MATH, **JIT_OPTIONS)
 def add_columns(oxx, oxy, idx, axx, axy, count, table, periodic, ly):  # pragma: no cover
     """``o += sum_p G(., idx_p) a_p`` over the lattice: the real-space columns of the
     ``count`` sources at flat indices ``idx`` with strengths ``(axx, axy)`` (flat arrays;
@@ -124,7 +125,7 @@ def add_columns(oxx, oxy, idx, axx, axy, count, table, periodic, ly):  # pragma:
                 oxy[base + i] += r2[i] * a + r3[i] * b
 
 
-@numba.njit(fastmath=_FAST, **_JIT)
+@numba.njit(fastmath=FAST_MATH, **JIT_OPTIONS)
 def sparse_response(plastic, wxx, wxy, cols, idx, src):  # pragma: no cover - compiled
     """``(wxx, wxy) <- G * s`` from the plastic blocks' sources, which ``(wxx, wxy)`` hold on
     entry (the dense step leaves ``s`` there); ``cols``: :class:`Columns`, ``idx, src``:
@@ -144,24 +145,23 @@ def sparse_response(plastic, wxx, wxy, cols, idx, src):  # pragma: no cover - co
     return count
 
 
-@numba.njit(**_JIT)
-def sparse_steps(max_steps, n_max, lat, work, par, drive, draws, acc, cols, idx, src, strain,
-                 n_plastic, sites):  # pragma: no cover - compiled
-    """Up to ``max_steps`` sparse steps in one call; stops before a step with no plastic
-    block, with more than ``n_max``, or with fewer than ``draws.reserve`` pool values left.
-    ``strain`` (1,) is advanced like the dense path does; ``sites``: the per-block material
-    (:class:`~epmflow.dynamics.Sites`) or ``None``. Returns ``(steps, n_plastic)``."""
+@numba.njit(**JIT_OPTIONS)
+def sparse_steps(max_steps, n_max, lat, work, par, drive, draws, ledger, cols, idx, src,
+                 sites):  # pragma: no cover - compiled
+    """Up to ``max_steps`` sparse steps in one call, each closed in the ``ledger`` by the
+    dense step's update; stops before a step with no plastic block, with more than ``n_max``,
+    or with fewer than ``draws.reserve`` pool values left. ``sites``: the per-block material
+    (:class:`~epmflow.material.Sites`) or ``None``. Returns the steps taken."""
     done = 0
     while done < max_steps:
+        n_plastic = ledger.n_plastic[0]
         if (n_plastic == 0 or n_plastic > n_max
                 or draws.values.size - draws.cursor[0] < draws.reserve):
             break
         sparse_response(lat.plastic, work.wxx, work.wxy, cols, idx, src)
-        n_plastic, pl_rate = euler_update_sites(lat, work, par, drive, draws, acc, n_plastic,
-                                                sites)
-        strain[0] += par.dt * (drive.imposed_rate if drive.imposed else pl_rate)
+        euler_update_sites(lat, work, par, drive, draws, ledger, sites)
         done += 1
-    return done, n_plastic
+    return done
 
 
 class SparseStepper(Stepper):
@@ -170,6 +170,9 @@ class SparseStepper(Stepper):
 
     name = "sparse"
     priority = 60
+    # every hook around every step, but the response is the plastic blocks' columns only
+    provides = frozenset({"every_step", "writes_stress", "row_plastic_rates", "moves_rows",
+                          "draws"})
 
     def __init__(self, sim):
         super().__init__(sim)
@@ -178,15 +181,12 @@ class SparseStepper(Stepper):
         self.n_max = (run_cfg.sparse_max_plastic if run_cfg.sparse_max_plastic >= 0
                       else auto_sparse_max(sim.protocol.geometry, ly, lx))
         self._kernel = None
-        self._strain = np.zeros(1)
         self._update = bind_update(sim) if sim.hooks else None
 
     @classmethod
-    def supports(cls, protocol, config) -> bool:
+    def applies(cls, protocol, config) -> bool:
         run_cfg = config.run
         if run_cfg.backend != "cpu" or run_cfg.sparse_max_plastic == 0:
-            return False
-        if "wallnoise" in protocol.step_hook_names():  # fictitious sources: dense only
             return False
         if run_cfg.sparse_max_plastic > 0:
             return True
@@ -223,14 +223,10 @@ class SparseStepper(Stepper):
         sim.pool.ensure()
         if not hasattr(self, "_steps_kernel"):
             self._steps_kernel = compiled(sparse_steps, 1, 1, sim.lattice, sim.work,
-                                          sim.params, drive, sim.draws, sim.acc, ker.columns,
-                                          ker.idx, ker.src, self._strain, 0, sim.sites)
-        st = sim.state
-        self._strain[0] = st.strain
-        k, sim.n_plastic = self._steps_kernel(
-            max_steps, self.n_max, sim.lattice, sim.work, sim.params, drive, sim.draws,
-            sim.acc, ker.columns, ker.idx, ker.src, self._strain, sim.n_plastic, sim.sites)
-        st.strain = float(self._strain[0])
-        st.step += k
+                                          sim.params, drive, sim.draws, sim.ledger,
+                                          ker.columns, ker.idx, ker.src, sim.sites)
+        k = self._steps_kernel(max_steps, self.n_max, sim.lattice, sim.work, sim.params, drive,
+                               sim.draws, sim.ledger, ker.columns, ker.idx, ker.src,
+                               sim.sites)
         self.steps += k
         return k

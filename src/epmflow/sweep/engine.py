@@ -132,7 +132,7 @@ class _Dask:
     def __init__(self, client):
         from dask.distributed import as_completed
 
-        from ..run import clear_stop
+        from ..simulation import clear_stop
 
         self.client = client
         self.ac = as_completed([])
@@ -149,7 +149,7 @@ class _Dask:
         Ctrl-C stops waiting)."""
         from dask.distributed import wait
 
-        from ..run import request_stop
+        from ..simulation import request_stop
 
         pending = [f for f in self.futures if not f.done()]
         if not pending:

@@ -315,10 +315,10 @@ def load_sweep(path: str | Path) -> Sweep:
         base_path = (path.parent / spec.base)
         base = load_config(base_path)
     else:  # the tables of a configuration file, inline
-        from ..config import _validate
+        from ..config import validate_config
 
         try:
-            base = _validate(spec.base)
+            base = validate_config(spec.base)
         except ConfigError as err:
             raise ConfigError(f"base.{err}") from None
     folder = path.parent / (spec.sweep.output or path.stem)

@@ -27,18 +27,16 @@ import numpy as np
 
 from .config import Config
 from .dynamics import (
-    TOTALS,
     ExponentialPool,
     Lattice,
-    Material,
     Params,
     State,
-    Totals,
     Work,
     initial_state,
     plastic_source,
-    site_material,
 )
+from .ledger import SUMS, Ledger, new_ledger
+from .material import Material, site_material
 from .propagators import build_propagator
 from .protocols import build_protocol
 
@@ -56,8 +54,10 @@ class Snapshot:
         ``Generator.bit_generator.state`` of the run's generator.
     pool : ndarray
         The unused Exp(1) values of the pool, in the order they will be used.
-    totals : ndarray, shape (len(TOTALS),)
-        The running sums (:data:`~epmflow.dynamics.TOTALS`).
+    totals : ndarray, shape (len(SUMS),)
+        The running sums (:data:`~epmflow.ledger.SUMS`; a snapshot of an older version may
+        hold fewer: the missing ones restart from 0, and the recorder marks their first
+        interval unknown, :class:`~epmflow.trackers.Recorder`).
     yields : ndarray, shape (3, ly)
         The yield-angle sums per row (count, sum of cos 4 theta, sum of sin 4 theta).
     parts : dict
@@ -87,11 +87,14 @@ class Simulation:
 
     Attributes
     ----------
-    lattice, work, params, draws, acc
-        The argument groups of the compiled kernels (:mod:`epmflow.dynamics`): views of the
-        state, of the propagator's work arrays and of the running sums.
-    totals : ndarray, shape (len(TOTALS),)
-        The running sums that ``acc`` views (:data:`~epmflow.dynamics.TOTALS`).
+    lattice, work, params, draws, ledger
+        The argument groups of the compiled kernels (:mod:`epmflow.dynamics`,
+        :mod:`epmflow.ledger`): views of the state, of the propagator's work arrays, and of
+        what every step closes (step, strain, plastic count, running sums, yield angles).
+    totals : ndarray, shape (len(SUMS),)
+        The running sums that ``ledger.sums`` views (:data:`~epmflow.ledger.SUMS`).
+    n_plastic : int
+        Plastic blocks (the ledger's).
     hooks : list
         The protocol's step hooks.
     steppers : list
@@ -133,9 +136,9 @@ class Simulation:
         self.pool.ensure()
         self.inert = np.ascontiguousarray(self.protocol.inert_mask(), dtype=np.uint8)
         ly = state.plastic.shape[0]
-        self.totals = np.zeros(len(TOTALS))  # running sums over the steps (acc views them)
+        self.totals = np.zeros(len(SUMS))  # running sums over the steps (the ledger's)
         self.yields = np.zeros((3, ly))  # per-row yield-angle sums
-        self.acc = Totals.over(self.totals, self.yields)
+        self._n_plastic = np.zeros(1, dtype=np.int64)
         self.draws = self.pool.draws
         self.params = Params(self.dt, 1.0 / m.tau, 1.0 / m.mu, m.sigma_y, m.sigma_uy, m.x_loc,
                              m.x_res)
@@ -155,7 +158,9 @@ class Simulation:
 
         self.use_steppers(*build_steppers(self))
         if snapshot is not None:
-            self.totals[:] = snapshot.totals
+            saved = np.asarray(snapshot.totals, dtype=float)
+            self.totals[:] = 0.0  # (sums an older version did not keep restart from 0)
+            self.totals[:saved.size] = saved
             self.yields[...] = snapshot.yields
             for part in self.hooks + self.steppers:
                 saved = snapshot.parts.get(_part_key(part))
@@ -181,8 +186,21 @@ class Simulation:
         self.lattice = Lattice(state.stress[0].reshape(-1), state.stress[1].reshape(-1),
                                state.plastic.reshape(-1), self.inert.reshape(-1),
                                state.clock.reshape(-1))
-        self.n_plastic = plastic_source(state.stress, state.plastic, self.params.inv_tau,
-                                        self.propagator.buffer, self.tau_ratio)
+        self.ledger: Ledger = new_ledger(state.counters, state.strain_cell, self._n_plastic,
+                                         self.totals, self.yields)
+        self.refresh_source()
+
+    def refresh_source(self) -> None:
+        """Rebuild the plastic source ``n sigma / tau_i`` in the propagator's buffer and the
+        plastic count from the state's arrays (after a stepper that leaves them stale)."""
+        st = self._state
+        self._n_plastic[0] = plastic_source(st.stress, st.plastic, self.params.inv_tau,
+                                            self.propagator.buffer, self.tau_ratio)
+
+    @property
+    def n_plastic(self) -> int:
+        """Plastic blocks (the ledger's count, closed by every step)."""
+        return int(self._n_plastic[0])
 
     @property
     def time(self) -> float:
