@@ -11,6 +11,7 @@ The last section repeats the comparisons on a CUDA device and is skipped without
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -237,19 +238,26 @@ def _k_switch(v):
     v["ints"][1] += int(np.sum(2 * now - 1))
 
 
+def _c_to_python(src: str) -> str:
+    """The generated finish kernel's C (:data:`epmflow.steppers.gpu._FINISH_SRC`) as Python:
+    declarations, casts and semicolons dropped, ``if (c) s`` and ``c ? a : b`` translated."""
+    out = []
+    for line in src.strip().splitlines():
+        line = re.sub(r"^const (long long|double) ", "", line.strip()).rstrip(";")
+        line = line.replace("(long long)", "")
+        line = re.sub(r"\(double\)(\w+\[\d+\])", r"float(\1)", line)
+        line = re.sub(r"\((\w+) \? (.+) : (.+)\)", r"(\2 if \1 else \3)", line)
+        m = re.fullmatch(r"if \((.+)\) (.+)", line)
+        out.append(f"if {m.group(1)}: {m.group(2)}" if m else line)
+    return "\n".join(out)
+
+
 def _k_finish(v):
-    ints, f = v["ints"], v["floats"]
-    c = ints[0]
-    if v["pool_size"] - c >= v["reserve"]:
-        ints[2] += 1
-    ints[0] = c + v["rank"][v["last"]]
-    pl_rate = v["pl"][0] * v["inv_n"] * v["inv_tau"] * v["inv_mu"]
-    f[0] += 1.0
-    f[1] += v["sums"][0] * v["inv_n"]
-    f[2] += v["sums"][1] * v["inv_n"]
-    f[3] += float(ints[1]) * v["inv_n"]
-    f[4] += pl_rate
-    f[5] += v["dt"] * (v["imposed"] if v["use_imposed"] else pl_rate)
+    """Runs the kernel's generated source itself (translated), so that the test checks the
+    CUDA text the GPU compiles: the strain law and one term per ledger sum."""
+    from epmflow.steppers.gpu import _FINISH_SRC
+
+    exec(_c_to_python(_FINISH_SRC), {}, dict(v))  # noqa: S102
 
 
 _EMULATED = {"epmflow_multiply_2x2": _k_multiply, "epmflow_euler_update": _k_update,

@@ -165,7 +165,6 @@ def close_drift(ledger, drive, dt, q0, k, ref_xx, ref_xy, ref_energy, inv_mu, n_
         s.stress_xx[0] += ref_xx[0] + q * dt * ext_xx
         s.stress_xy[0] += ref_xy[0] + q * dt * ext_xy
         ledger.strain[0] += dt * rate
-    for q in range(q0 + 1, q0 + k + 1):  # (a loop of its own: the others keep their order)
         s.elastic_energy[0] += drift_energy(ref_energy[0], ref_xx[0], ref_xy[0], ext_xx,
                                             ext_xy, inv_mu, q * dt)
     ledger.step[0] += k

@@ -270,7 +270,7 @@ class ShearConvection(StepHook):
     (:func:`convect_lines`, :func:`shift_rows`) are also what the thinned steps call."""
 
     name = "convection"
-    needs = frozenset({"every_step", "draws", "moves_rows"})
+    needs = frozenset({"row_plastic_rates", "moves_rows", "draws"})
 
     def __init__(self, sim):
         super().__init__(sim)

@@ -535,7 +535,9 @@ class ArrayEngine(Stepper, register=False):
         # explicit Euler
         sxx += c["dt"] * (c["ext_xx"] + gs[0])
         sxy += c["dt"] * (c["ext_xy"] + gs[1])
-        sums = xp.concatenate([s.reshape(2, -1).sum(axis=1), xp.sum(s * s).reshape(1)])
+        sums = xp.zeros(3)  # sum sigma_xx, sum sigma_xy, sum |sigma|^2
+        sums[:2] = s.reshape(2, -1).sum(axis=1)
+        sums[2] = xp.sum(s * s)
         # switches in raster order, the r-th taking pool[cursor + r - 1]
         m = mask.reshape(-1).astype(np.int32)
         rank = xp.cumsum(m, dtype=np.int32, out=self._rank)
@@ -578,7 +580,9 @@ class ArrayEngine(Stepper, register=False):
                       c["inv_x_loc"], c["inv_x_res"],
                       s[0], s[1], self._clock, self._src[0], self._src[1], self._mask)
         xp = self.xp
-        sums = xp.concatenate([s.reshape(2, -1).sum(axis=1), xp.sum(s * s).reshape(1)])
+        sums = xp.zeros(3)  # sum sigma_xx, sum sigma_xy, sum |sigma|^2
+        sums[:2] = s.reshape(2, -1).sum(axis=1)
+        sums[2] = xp.sum(s * s)
         xp.cumsum(self._mask.reshape(-1), dtype=np.int32, out=self._rank)
         rank = self._rank.reshape(self.shape)
         ker["switch"](self._mask, rank, s[0], s[1], self._pool, c["pool_size"], c["inv_tau"],

@@ -464,25 +464,28 @@ def thinned_steps(max_steps, n_max, lat, work, par, drive, draws, ledger, seg, c
             done += k
             continue
         # -- one step at offset m -------------------------------------------------------
+        sources = seg.count[0]
         nc, yields = _fire(m, lat, par, drive, draws, seg, cols)
         recoveries = _recoveries(lat, par, seg)
         pl_rate = _euler_sources(m, par, drive, seg, cols, norms, rowsum, convecting, inv_n)
-        # (the means of the step, before a renewal below recomputes them)
-        mean_xx = seg.mean_xx[0]
-        mean_xy = seg.mean_xy[0]
-        energy = seg.energy[0]
         m1 = m + 1
         seg.step[0] = m1
-        n_plastic = ledger.n_plastic[0]
+        n_after = ledger.n_plastic[0] + yields - recoveries
+        # closed before the switches (a renewal below recomputes the means); a step without
+        # sources is the drive alone, closed as a skip closes it (the same bits whichever
+        # way a call's steps are cut)
+        if sources:
+            close_step(ledger, drive, dt, n_after, inv_n, seg.mean_xx[0], seg.mean_xy[0],
+                       pl_rate, seg.energy[0])
+        else:
+            close_drift(ledger, drive, dt, m, 1, seg.ref_xx, seg.ref_xy, seg.ref_energy,
+                        inv_mu, n_after, inv_n)
         if recoveries or yields:
-            n_after = n_plastic + yields - recoveries
             if seg.count[0] + yields > seg.idx.size or n_after > n_max:
                 _end_segment(nc, lat, par, drive, draws, ledger, seg, cols)
             else:
                 _go_on(nc, recoveries, yields, m1, lat, par, drive, draws, ledger, seg, cols,
                        norms)
-            n_plastic = n_after
-        close_step(ledger, drive, dt, n_plastic, inv_n, mean_xx, mean_xy, pl_rate, energy)
         done += 1
         if convecting:
             pending = convect_lines(conv, drive, rowsum, dt, ledger.step[0], draws.values,
