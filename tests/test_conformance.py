@@ -50,6 +50,7 @@ from conftest import (
 )
 from epmflow.analysis.flowcurve import batch_sem
 from epmflow.config import ConfigError
+from epmflow.dynamics import TOTALS
 from epmflow.protocols import PROTOCOLS, build_protocol
 from epmflow.steppers import MIN_STRETCH, STEPPERS
 from epmflow.steppers.gpu import XP_ENV
@@ -176,19 +177,23 @@ def test_exact_paths_match_dense_over_the_whole_state(name, c):
 
 
 # -- identities of the bookkeeping, on every path -------------------------------------------
-def imposed_strain(sim, steps: int) -> float | None:
-    """``sum over steps of dt * imposed rate``, or None where the rate is not imposed."""
+def drive_integrals(sim, steps: int) -> dict:
+    """Sums over the first ``steps`` steps of the drive: ``dt * imposed rate`` (None where
+    the rate is not imposed) and ``dt * Sigma_ext_dot`` (xx, xy)."""
     proto = sim.protocol
-    if not proto.strain_controlled:
-        return None
-    return sum(sim.dt * proto.drive(s).imposed_rate for s in range(steps))
+    drives = [proto.drive(s) for s in range(steps)]
+    imposed = [d.imposed for d in drives]
+    assert all(imposed) or not any(imposed)  # (no protocol switches control today)
+    return {"strain": sum(sim.dt * d.imposed_rate for d in drives) if all(imposed) else None,
+            "ext_xx": sum(sim.dt * d.ext_xx for d in drives),
+            "ext_xy": sum(sim.dt * d.ext_xy for d in drives)}
 
 
 @pytest.mark.parametrize(("name", "c"), PAIRS, ids=ids(PAIRS))
 def test_bookkeeping_identities_hold_on_every_path(name, c):
     # catches: a strain law off on one path (1.01 * rate or 1.01 * plastic rate), a step
     # count or a plastic count the sums or the state lose, a mean stress that does not follow
-    # the strain
+    # the drive and the plastic strain
     sim = start(c, name)
     st0 = whole_state(sim)
     run_chunks(sim, c.steps)
@@ -197,31 +202,41 @@ def test_bookkeeping_identities_hold_on_every_path(name, c):
     assert s["step"] == c.steps
     assert sums["steps"] == s["step"]
     assert s["n_plastic"] == int(s["plastic"].sum())
-    expected = imposed_strain(sim, c.steps)
+    drive = drive_integrals(sim, c.steps)
+    mu = sim.material.mu
     plastic_strain = sim.dt * sums["plastic_rate"]
-    if expected is not None:  # the imposed strain, whatever the path
-        assert s["strain"] == pytest.approx(expected, rel=1e-12, abs=1e-13)
-    else:  # the strain rate is the plastic rate: the same sum, step by step
-        assert s["strain"] == pytest.approx(plastic_strain, rel=1e-11, abs=1e-13)
+    if drive["strain"] is not None:  # the imposed strain, whatever the path
+        assert s["strain"] == pytest.approx(drive["strain"], rel=1e-12, abs=1e-13)
+    else:  # the plastic strain plus the elastic strain of the stress drive (0 today)
+        assert s["strain"] == pytest.approx(plastic_strain + drive["ext_xy"] / mu, rel=1e-11,
+                                            abs=1e-13)
         assert abs(s["strain"]) > 1e-3 or c.id.startswith("shear_stress-quiet")
-    if c.geometry == "periodic":
-        mu = sim.material.mu
+    if c.geometry == "periodic":  # the lattice mean of G * s: -<s> (G(0) = -1) or 0
         d_xy = s["stress"][1].mean() - st0["stress"][1].mean()
         d_xx = s["stress"][0].mean() - st0["stress"][0].mean()
-        if expected is not None:  # G(0) = -1: the mean relaxes by the plastic strain
-            assert d_xy == pytest.approx(mu * (s["strain"] - plastic_strain), abs=1e-9)
-        else:  # G(0) = 0: the imposed stress stays
-            assert d_xy == pytest.approx(0.0, abs=1e-9)
-            assert d_xx == pytest.approx(0.0, abs=1e-9)
+        if sim.protocol.mean_mode == "strain":
+            assert d_xy == pytest.approx(drive["ext_xy"] - mu * plastic_strain, abs=1e-9)
+        else:
+            assert d_xy == pytest.approx(drive["ext_xy"], abs=1e-9)
+            assert d_xx == pytest.approx(drive["ext_xx"], abs=1e-9)
 
 
-def lattice_means(sim) -> np.ndarray:
-    """(<sigma_xx>, <sigma_xy>, n_plastic / N, <n sigma_xy> / (mu tau)) of the current state."""
-    s = whole_state(sim)
-    n = s["plastic"].size
+def step_means(sim) -> dict:
+    """Per running sum (:data:`~epmflow.dynamics.TOTALS` name): what one step adds to it, as
+    a function ``(before, after) -> float`` of the lattice means before and after the step."""
     m = sim.material
-    return np.array([s["stress"][0].mean(), s["stress"][1].mean(), s["plastic"].sum() / n,
-                     (s["plastic"] * s["stress"][1]).sum() / n / (m.mu * m.tau)])
+    return {"steps": lambda b, a: 1.0,
+            "stress_xx": lambda b, a: a["xx"],  # <sigma_xx> after the step
+            "stress_xy": lambda b, a: a["xy"],
+            "plastic_fraction": lambda b, a: a["n"],  # after the switches
+            "plastic_rate": lambda b, a: b["nxy"] / (m.mu * m.tau)}  # start of the step
+
+
+def lattice_means(sim) -> dict:
+    s = whole_state(sim)
+    p, st = s["plastic"], s["stress"]
+    return {"xx": st[0].mean(), "xy": st[1].mean(), "n": p.sum() / p.size,
+            "nxy": (p * st[1]).sum() / p.size}
 
 
 REPLAY_STEPS = 600
@@ -234,17 +249,19 @@ def test_running_sums_are_the_sums_of_the_step_means(name, c):
     # and, for the paths whose trajectory does not depend on how a run is cut into calls,
     # a multi-step stretch (jumps, thinned skips) whose sums differ from step-by-step ones
     one = start(c, name)
-    means = np.zeros(4)
+    adds = step_means(one)
+    assert set(adds) == set(TOTALS)  # a new running sum needs its per-step term here
+    expected = dict.fromkeys(TOTALS, 0.0)
     for _ in range(REPLAY_STEPS):
         before = lattice_means(one)
         assert one.advance(1) == 1
         after = lattice_means(one)
-        means += [after[0], after[1], after[2], before[3]]
+        for key, add in adds.items():
+            expected[key] += add(before, after)
     s = whole_state(one)
     sums = running_sums(s)
-    assert sums["steps"] == REPLAY_STEPS
-    np.testing.assert_allclose([sums["stress_xx"], sums["stress_xy"], sums["plastic_fraction"],
-                                sums["plastic_rate"]], means, rtol=1e-10, atol=1e-10)
+    for key in TOTALS:
+        assert sums[key] == pytest.approx(expected[key], rel=1e-10, abs=1e-10), key
     if name != "jump":  # (a jump cut by a call differs from the whole at round-off: law)
         whole = start(c, name)
         run_chunks(whole, REPLAY_STEPS, chunks=(3, 250))
