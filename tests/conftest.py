@@ -13,11 +13,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import epmflow
-from epmflow.dynamics import TOTALS
+from epmflow.protocols import PROTOCOLS
+
+try:  # the step ledger (issue 21) names the running sums
+    from epmflow.ledger import SUMS as TOTALS
+except ImportError:  # before it
+    from epmflow.dynamics import TOTALS
 
 __all__ = ["whole_state", "assert_states_equal", "Case", "CASES", "case", "small_config",
            "build", "force_steppers", "initial_state", "quiet_state", "enable", "OFF", "DRAWS",
-           "running_sums"]
+           "running_sums", "TOTALS"]
 
 # -- the state -------------------------------------------------------------------------------
 
@@ -173,10 +178,8 @@ def build(config, stepper: str = "dense", state=None, snapshot=None):
     """A :class:`~epmflow.run.Simulation` of ``config`` (from a copy of ``state`` or a
     ``snapshot`` if given) stepped by ``stepper``, then dense; the ``[run]`` knobs of
     :func:`enable` (they set the stepper's plastic-block limits)."""
-    from epmflow.run import Simulation
-
     cfg = config.replace(run=enable(stepper if stepper != "gpu" else "dense"))
-    sim = Simulation(cfg, state=None if state is None else state.copy(), snapshot=snapshot)
+    sim = epmflow.Simulation(cfg, state=None if state is None else state.copy(), snapshot=snapshot)
     return force_steppers(sim, stepper)
 
 
@@ -250,6 +253,8 @@ for _conv in (False, True):
         _shear("relaxation", _conv, {"shear_rate": 0.5}, steps=2000,
                relaxation={"preshear_strain": 1.0, "sample_interval": 1.0}),
     ]
+    if "stress_ramp" in PROTOCOLS:  # (issue 21) a ramp to 0.55, then held
+        CASES.append(_shear("stress_ramp", _conv, {"stress_rate": 0.2, "stress_max": 0.55}))
 CASES += [
     _channel("channel-boundary", "channel", {"wall_stress": 0.7}, "boundary", 12),
     _channel("channel-centre", "channel", {"wall_stress": 0.7}, "centre", 12),

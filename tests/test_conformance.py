@@ -38,6 +38,7 @@ import pytest
 
 from conftest import (
     CASES,
+    TOTALS,
     Case,
     assert_states_equal,
     build,
@@ -50,7 +51,6 @@ from conftest import (
 )
 from epmflow.analysis.flowcurve import batch_sem
 from epmflow.config import ConfigError
-from epmflow.dynamics import TOTALS
 from epmflow.protocols import PROTOCOLS, build_protocol
 from epmflow.steppers import MIN_STRETCH, STEPPERS
 from epmflow.steppers.gpu import XP_ENV
@@ -82,7 +82,7 @@ def applies(name: str, c: Case) -> bool:
     if not STEPPERS[name].supports(build_protocol(cfg), cfg):
         return False
     if name == "gpu":
-        from epmflow.run import Simulation
+        from epmflow import Simulation
 
         old = os.environ.get(XP_ENV)
         os.environ[XP_ENV] = "numpy"
@@ -225,18 +225,21 @@ def step_means(sim) -> dict:
     """Per running sum (:data:`~epmflow.dynamics.TOTALS` name): what one step adds to it, as
     a function ``(before, after) -> float`` of the lattice means before and after the step."""
     m = sim.material
-    return {"steps": lambda b, a: 1.0,
-            "stress_xx": lambda b, a: a["xx"],  # <sigma_xx> after the step
-            "stress_xy": lambda b, a: a["xy"],
-            "plastic_fraction": lambda b, a: a["n"],  # after the switches
-            "plastic_rate": lambda b, a: b["nxy"] / (m.mu * m.tau)}  # start of the step
+    known = {"steps": lambda b, a: 1.0,
+             "stress_xx": lambda b, a: a["xx"],  # <sigma_xx> after the step
+             "stress_xy": lambda b, a: a["xy"],
+             "plastic_fraction": lambda b, a: a["n"],  # after the switches
+             "plastic_rate": lambda b, a: b["nxy"] / (m.mu * m.tau),  # start of the step
+             "elastic_energy": lambda b, a: a["s2"] / (2.0 * m.mu)}  # <|sigma|^2> / 2 mu
+    return {k: f for k, f in known.items() if k in TOTALS} | {
+        k: None for k in TOTALS if k not in known}
 
 
 def lattice_means(sim) -> dict:
     s = whole_state(sim)
     p, st = s["plastic"], s["stress"]
     return {"xx": st[0].mean(), "xy": st[1].mean(), "n": p.sum() / p.size,
-            "nxy": (p * st[1]).sum() / p.size}
+            "nxy": (p * st[1]).sum() / p.size, "s2": (st[0] ** 2 + st[1] ** 2).mean()}
 
 
 REPLAY_STEPS = 600
@@ -250,7 +253,8 @@ def test_running_sums_are_the_sums_of_the_step_means(name, c):
     # a multi-step stretch (jumps, thinned skips) whose sums differ from step-by-step ones
     one = start(c, name)
     adds = step_means(one)
-    assert set(adds) == set(TOTALS)  # a new running sum needs its per-step term here
+    unknown = [k for k, f in adds.items() if f is None]
+    assert not unknown, f"running sums without a per-step term in step_means: {unknown}"
     expected = dict.fromkeys(TOTALS, 0.0)
     for _ in range(REPLAY_STEPS):
         before = lattice_means(one)
