@@ -15,10 +15,7 @@ import numpy as np
 import epmflow
 from epmflow.protocols import PROTOCOLS
 
-try:  # the step ledger (issue 21) names the running sums
-    from epmflow.ledger import SUMS as TOTALS
-except ImportError:  # before it
-    from epmflow.dynamics import TOTALS
+from epmflow.ledger import SUMS as TOTALS  # the step ledger's running sums, by name
 
 __all__ = ["whole_state", "assert_states_equal", "Case", "CASES", "case", "small_config",
            "build", "force_steppers", "initial_state", "quiet_state", "enable", "OFF", "DRAWS",
@@ -36,7 +33,7 @@ def whole_state(sim) -> dict:
 
     Keys: the state (``stress`` (2, ly, lx), ``plastic``, ``clock``, ``step``, ``strain``,
     ``line_displacement``, ``row_shift``, ``convection_offset``), ``n_plastic``, the running
-    sums ``totals.<name>`` (one per :data:`epmflow.dynamics.TOTALS`) and ``yields`` (3, ly),
+    sums ``totals.<name>`` (one per :data:`epmflow.ledger.SUMS`) and ``yields`` (3, ly),
     the pool (``pool.remaining``: the unused values in order, ``pool.cursor``), the
     generator (``rng``: ``bit_generator.state``), and ``hook.<name>.<key>`` for every array of
     every step hook's ``get_state()``. ``sim.sync_host()`` is called first (a device path keeps
@@ -175,7 +172,7 @@ def force_steppers(sim, name: str):
 
 
 def build(config, stepper: str = "dense", state=None, snapshot=None):
-    """A :class:`~epmflow.run.Simulation` of ``config`` (from a copy of ``state`` or a
+    """A :class:`~epmflow.simulation.Simulation` of ``config`` (from a copy of ``state`` or a
     ``snapshot`` if given) stepped by ``stepper``, then dense; the ``[run]`` knobs of
     :func:`enable` (they set the stepper's plastic-block limits)."""
     cfg = config.replace(run=enable(stepper if stepper != "gpu" else "dense"))
@@ -253,8 +250,8 @@ for _conv in (False, True):
         _shear("relaxation", _conv, {"shear_rate": 0.5}, steps=2000,
                relaxation={"preshear_strain": 1.0, "sample_interval": 1.0}),
     ]
-    if "stress_ramp" in PROTOCOLS:  # (issue 21) a ramp to 0.55, then held
-        CASES.append(_shear("stress_ramp", _conv, {"stress_rate": 0.2, "stress_max": 0.55}))
+    # a ramp to 0.55, then held
+    CASES.append(_shear("stress_ramp", _conv, {"stress_rate": 0.2, "stress_max": 0.55}))
 CASES += [
     _channel("channel-boundary", "channel", {"wall_stress": 0.7}, "boundary", 12),
     _channel("channel-centre", "channel", {"wall_stress": 0.7}, "centre", 12),

@@ -10,7 +10,7 @@ claims of their docstrings:
   fields, step, strain, plastic count, running sums, convection, the hooks' sums, the pool and
   the generator). The GPU path does not maintain the per-row yield-angle sums (``yields``:
   read by the channel's hook only, which it never runs): exact for the state and the
-  :data:`~epmflow.dynamics.TOTALS`, not for ``yields``.
+  :data:`~epmflow.ledger.SUMS`, not for ``yields``.
 * ``jump`` (event-driven): the dense trajectory to round-off where every jump is taken under
   ``Sigma_ext_dot = 0`` (constant rates: creep, the rest of a relaxation); under an imposed
   rate it integrates the rates exactly where the dense step takes a Riemann sum: the same law.
@@ -222,7 +222,7 @@ def test_bookkeeping_identities_hold_on_every_path(name, c):
 
 
 def step_means(sim) -> dict:
-    """Per running sum (:data:`~epmflow.dynamics.TOTALS` name): what one step adds to it, as
+    """Per running sum (:data:`~epmflow.ledger.SUMS` name): what one step adds to it, as
     a function ``(before, after) -> float`` of the lattice means before and after the step."""
     m = sim.material
     known = {"steps": lambda b, a: 1.0,

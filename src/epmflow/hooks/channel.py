@@ -24,7 +24,7 @@ Per step (:class:`ChannelHook`, called around the Euler update):
   streamlines, passes block boundaries.
 * **Yield angles**: each block that yields adds ``cos 4 theta`` and ``sin 4 theta`` of the
   principal direction ``theta`` of its stress to its row's sums
-  (:func:`epmflow.dynamics.record_yield`; reset when the transient ends); the profiles hold
+  (:func:`epmflow.ledger.record_yield`; reset when the transient ends); the profiles hold
   their axial circular mean and standard deviation (:func:`epmflow.dynamics.axial_statistics`).
 * **Fluidity** ``shear_rate_mean / line_stress_xy`` is NaN on rows where
   ``|line_stress_xy| < [channel] fluidity_min_stress`` (default 0.01): dividing a rate by a

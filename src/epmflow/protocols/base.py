@@ -8,7 +8,7 @@ and of the command line come from there); the package imports every module in
 
 The drive
 ---------
-:meth:`Protocol.drive` returns a :class:`~epmflow.dynamics.Drive` for the step that starts at a
+:meth:`Protocol.drive` returns a :class:`~epmflow.drive.Drive` for the step that starts at a
 given step index: the external stress rate ``Sigma_ext_dot`` of eq. Master_eq, the imposed
 macroscopic shear rate (if any) and for how many steps it stays exactly the same (``NEVER``
 for a constant drive). The simulation asks for it before every stretch of steps and never

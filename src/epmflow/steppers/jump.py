@@ -129,7 +129,7 @@ def event_jump(max_steps, lat, par, drive, gl_x, gl_w, hazard_out,
                sites):  # pragma: no cover - compiled
     """Steps ``K <= max_steps`` to the step in which the first block activates (all blocks
     elastic; drive ``(0, drive.ext_xy)``), with ``hazard_out`` the rate integrated over them
-    (``sites``: the per-block material, :class:`~epmflow.dynamics.Sites`, or ``None``; each
+    (``sites``: the per-block material, :class:`~epmflow.material.Sites`, or ``None``; each
     block's ``sigma_y``, ``sigma_uy``, ``x_loc`` and its rate ``l / tau_i``).
 
     Returns ``K`` (``max_steps`` if no block activates before). The horizon is first cut to

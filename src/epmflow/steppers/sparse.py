@@ -8,7 +8,7 @@ kernel ``K(j - j_b, i - i_b)``; channel: one per pair of rows ``(j, j_b)``. Cost
 ``O(n_plastic * N)`` instead of the FFTs' ``O(N log N)``; the switch between the two is at
 ``run.sparse_max_plastic`` plastic blocks (``-1``: the geometry's measured crossover, see
 :func:`auto_sparse_max`). The elementwise part (rates, clocks, Euler update, switches) is the
-dense step's own kernel (with a material that varies in space, :class:`~epmflow.dynamics.Sites`,
+dense step's own kernel (with a material that varies in space, :class:`~epmflow.material.Sites`,
 too: the sources ``n sigma / tau_i`` it leaves in the work arrays are what the columns spread),
 and for protocols without per-step observers many sparse steps run in one compiled call. The
 generator is consumed identically (same clocks, same pool).

@@ -19,6 +19,7 @@ import numpy as np
 from ...dynamics import FAST_MATH, JIT_OPTIONS, vexp
 from ...hooks.convection import convect_lines, shift_rows
 from ...ledger import close_drift, close_step, drift_energy, record_yield
+from ..base import MIN_STRETCH
 from ..sparse import add_columns
 from .segment import (
     CHUNK,
@@ -441,7 +442,10 @@ def thinned_steps(max_steps, n_max, lat, work, par, drive, draws, ledger, seg, c
     done = 0
     while done < max_steps:
         if seg.open[0] == 0:
-            if not open_segment(n_max, lat, par, drive, seg, cols, norms):
+            # (a new segment only where the stepper would start one, ThinnedStepper.wants:
+            # the same decision whatever the chunking of a run)
+            if drive.steps - done < MIN_STRETCH or not open_segment(n_max, lat, par, drive,
+                                                                    seg, cols, norms):
                 break
         if draws.values.size - draws.cursor[0] < draws.reserve:
             break
