@@ -283,27 +283,60 @@ def startup_run(t_w=5.0, rate=0.1, noise=0.002, seed=0, peak=0.6, steady=0.45):
 def test_startup_overshoot_peak_and_plateau():
     raw = startup_overshoot(startup_run(), steady_strain=2.0, smooth_strain=0.0)
     assert abs(float(raw.peak_stress) - 0.6) < 0.01  # the rest (at 0.7) is excluded
-    res = startup_overshoot(startup_run(), steady_strain=2.0)  # a cusp loses a little
-    assert -0.02 < float(res.peak_stress) - 0.6 < 0.0
+    res = startup_overshoot(startup_run(), steady_strain=2.0)
+    # white noise 0.002 on every sample: the adaptive mean keeps the cusp within ~2 % (a
+    # fixed mean over 0.05 of strain, 5 samples here, gives 0.588)
+    assert abs(float(res.peak_stress) - 0.6) < 0.006
     assert abs(float(res.peak_strain) - 0.6) < 0.03
     st, sem = float(res.steady_stress), float(res.steady_stress_sem)
     assert 0 < sem < 5e-4 and abs(st - 0.45) < 4 * sem
     assert float(res.overshoot) == pytest.approx(float(res.peak_stress) / st - 1)
-    assert abs(float(res.overshoot) - 1 / 3) < 0.03
+    assert abs(float(res.overshoot) - 1 / 3) < 0.015
+    assert 0 < float(res.overshoot_err) < 0.02 and float(res.overshoot) > 10 * float(
+        res.overshoot_err)  # resolved
     assert float(res.stress_at_rest_end) == 0.7
     assert int(res.n_steady_samples) == 201
     no_rest = startup_overshoot(startup_run(t_w=0.0))
     assert np.isnan(float(no_rest.stress_at_rest_end))
 
 
+def test_a_sharp_deterministic_peak_is_kept():
+    """Without noise (the elastic loading from rest is deterministic) the peak is the largest
+    sample, a cusp included: no smoothing applies where there is no noise; a linear ramp is
+    smoothed without bias."""
+    res = startup_overshoot(startup_run(noise=0.0), steady_strain=2.0)
+    raw = startup_overshoot(startup_run(noise=0.0), steady_strain=2.0, smooth_strain=0.0)
+    assert float(res.peak_stress) == pytest.approx(float(raw.peak_stress), abs=1e-12)
+    assert abs(float(res.peak_stress) - 0.6) < 1e-3 and int(res.peak_samples) == 1
+    assert float(res.overshoot) == pytest.approx(0.6 / 0.45 - 1, abs=2e-3)
+    ramp = np.linspace(0.0, 1.0, 41)
+    sm, n = tr._adaptive_smooth(ramp, np.zeros(41), 3)
+    np.testing.assert_allclose(sm, ramp, atol=1e-12)
+    assert n[20] == 7 and n[0] == 1  # the full width inside, one sample at the (open) end
+
+
 def test_smoothing_removes_the_noise_bias_of_the_peak():
     """A start-up that continues a steady flow (no overshoot) with noisy samples: the largest
-    raw sample sits ~3 noise amplitudes above the plateau, the smoothed peak much closer."""
+    raw sample sits ~3 noise amplitudes above the plateau, the adaptive peak much closer, and
+    within two of its errors (the noise overshoot measured on the steady window) of 0."""
     runs = [startup_run(t_w=0.0, peak=0.45, steady=0.45, noise=0.01, seed=s) for s in range(5)]
     raw = [float(startup_overshoot(r, smooth_strain=0.0).overshoot) for r in runs]
-    smooth = [float(startup_overshoot(r).overshoot) for r in runs]
+    res = [startup_overshoot(r) for r in runs]
+    smooth = [float(r.overshoot) for r in res]
     assert np.mean(raw) > 0.05  # > 2.5 noise amplitudes / 0.45
-    assert np.mean(smooth) < 0.5 * np.mean(raw)
+    assert np.mean(smooth) < 0.65 * np.mean(raw)
+    for r in res:
+        assert 0.01 < float(r.noise_overshoot) < 0.05
+        assert float(r.overshoot) < 2 * float(r.overshoot_err)
+        assert float(r.overshoot_err) >= float(r.noise_overshoot)
+
+
+def test_local_noise_is_the_sample_noise_and_zero_on_a_ramp():
+    rng = np.random.default_rng(3)
+    x = 0.02 * np.arange(4000) + 0.01 * rng.standard_normal(4000)
+    noise = tr._local_noise(x, 50)
+    assert abs(float(np.median(noise)) - 0.01) < 0.0008
+    assert np.all(tr._local_noise(0.3 * np.arange(100.0), 10) < 1e-12)
 
 
 def test_overshoot_summary_groups_seeds():

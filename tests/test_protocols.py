@@ -44,9 +44,12 @@ def test_oscillatory_above_yield_dissipates():
     the third harmonic appears; the plastic activity follows the strain cycle."""
     ds = epmflow.simulate(oscillatory(0.5, 0.3, 150.0))
     g1, g2 = float(ds.storage_modulus), float(ds.loss_modulus)
-    assert 0.5 < g1 < 0.98 and 0.1 < g2 < 0.6
-    assert float(ds.storage_modulus_sem) < 0.05 and float(ds.loss_modulus_sem) < 0.05
-    assert 0.005 < float(ds.harmonic_ratio.sel(harmonic=3)) < 0.2
+    e1, e2 = float(ds.storage_modulus_sem), float(ds.loss_modulus_sem)
+    # pinned: seeds 0, 1, 2 of this run give G' 0.9384, 0.9339, 0.9320 (+- 0.006-0.008 over
+    # cycles), G'' 0.2855, 0.2990, 0.2930 (+- 0.006-0.007), third harmonic 0.025-0.029
+    assert 0.003 < e1 < 0.012 and 0.003 < e2 < 0.012
+    assert abs(g1 - 0.9348) < 3 * e1 and abs(g2 - 0.2925) < 3 * e2
+    assert abs(float(ds.harmonic_ratio.sel(harmonic=3)) - 0.0275) < 0.006
     assert ds.plastic_fraction.values.max() > 0.05
 
 
@@ -72,8 +75,59 @@ def test_startup_schedule_and_overshoot():
     assert ds.attrs["waiting_time"] == 10.0 and ds.shear_rate.values[~rest][5] == \
         pytest.approx(0.05, rel=1e-9)
     res = startup_overshoot(ds, steady_strain=2.5)
-    assert float(res.overshoot) > 0.05  # from a stress-free start the stress overshoots
-    assert 0.1 < float(res.peak_strain) < 1.0
+    # 16 x 16 at rate 0.05: an overshoot of 0.02-0.08 over seeds 0-2, not resolved (its error
+    # ~0.06, the noise overshoot of so small a lattice); the steady stress is pinned
+    # (seeds 0-2: 0.4436, 0.4444, 0.4444, batch-means errors 0.003-0.004)
+    assert float(res.overshoot) < 2 * float(res.overshoot_err)
+    assert abs(float(res.steady_stress) - 0.4441) < 3 * float(res.steady_stress_sem)
+
+
+def startup_from_rest(sample_strain, seed=0):
+    cfg = epmflow.default_config().replace(
+        lattice={"lx": 32, "ly": 32, "refine": 1}, run={"progress": False, "snapshots": False,
+                                                        "t_end": 3000.0, "seed": seed},
+        loading={"protocol": "startup", "shear_rate": 1e-3},
+        startup={"sample_strain": sample_strain})
+    return epmflow.simulate(cfg)
+
+
+def test_startup_peak_from_rest_is_not_cut():
+    """From rest at 1e-3 (32 x 32, refine 1) the stress rises elastically to sigma_uy and
+    drops within ~0.05 of strain: the peak of a finely sampled curve (every 5e-4) is 0.1700;
+    the default sampling (every 5e-3) must report it within 2 % (a running mean over 0.05
+    reported 0.1597, an overshoot of 0.12 instead of 0.18), and resolve the overshoot."""
+    from epmflow.analysis.transients import startup_curve, startup_overshoot
+
+    fine = startup_from_rest(5e-4)
+    top = float(startup_curve(fine).max())
+    assert top == pytest.approx(0.1700, abs=2e-4)
+    res = startup_overshoot(startup_from_rest(5e-3))
+    peak = float(res.peak_stress)
+    assert abs(peak / top - 1) < 0.02
+    assert float(res.peak_strain) == pytest.approx(0.175, abs=0.006)
+    assert abs(float(res.peak_stress) - float(startup_overshoot(fine).peak_stress)) < 2e-3
+    ov, err = float(res.overshoot), float(res.overshoot_err)
+    assert abs(ov - 0.184) < 0.01 and ov > 4 * err  # steady 0.1427 +- 0.0002
+
+
+def test_startup_continuing_a_flow_shows_no_overshoot(tmp_path):
+    """t_w = 0 from a flowing state at the same rate: the flow goes on, and the overshoot
+    reported is within two of its errors of 0 (seeds 0-3: 0.017-0.028 against errors
+    0.016-0.025, the noise overshoot dominating)."""
+    from epmflow.analysis.transients import startup_overshoot
+
+    cfg = epmflow.default_config().replace(lattice={"lx": 32, "ly": 32, "refine": 1},
+                                           run={"progress": False, "snapshots": False})
+    epmflow.simulate(cfg.replace(loading={"shear_rate": 1e-3}, run={"t_end": 3000.0}),
+                     checkpoint=tmp_path / "flow.ckpt.nc")
+    for seed in (0, 1):
+        ds = epmflow.simulate(cfg.replace(
+            loading={"protocol": "startup", "shear_rate": 1e-3},
+            startup={"initial_state": str(tmp_path / "flow.ckpt.nc"), "waiting_time": 0.0},
+            run={"t_end": 3000.0, "seed": seed}))
+        res = startup_overshoot(ds)
+        assert float(res.overshoot) < 2 * float(res.overshoot_err), seed
+        assert abs(float(res.steady_stress) - 0.1430) < 0.0015  # the flow curve's 1e-3
 
 
 def test_startup_from_a_checkpoint_takes_its_stresses_not_its_clocks(tmp_path):
@@ -109,7 +163,11 @@ def test_relaxation_stops_the_strain_and_the_stress_relaxes():
     assert np.all(ds.strain.values[after] == ds.strain.values[after][0])
     assert ds.strain.values[after][0] == pytest.approx(2.0, abs=1e-12)
     res = relaxation_analysis(ds)
-    assert 0.0 < float(res.residual_stress) < 0.3 * float(res.stress_before)
+    # pinned: seeds 0, 1, 2 leave 0.0752, 0.0811, 0.0776 (batch-means errors <= 2e-4) after a
+    # pre-shear at 0.4322, 0.4200, 0.4353, half times 8.5, 9.0, 7.1 tau
+    assert abs(float(res.residual_stress) - 0.0780) < 0.006
+    assert abs(float(res.stress_before) - 0.429) < 0.015
+    assert abs(float(res.half_time) - 8.2) < 1.8
     # the blocks left below sigma_uy never yield again: the residual stress stays positive
     assert float(ds.plastic_fraction.values[-20:].mean()) < 1e-3
 

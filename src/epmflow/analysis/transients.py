@@ -53,7 +53,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 import xarray as xr
-from scipy.ndimage import uniform_filter1d
+from scipy.ndimage import median_filter
 from scipy.optimize import OptimizeWarning, curve_fit
 
 from .flowcurve import N_BATCHES, batch_sem
@@ -73,6 +73,7 @@ __all__ = [
 
 NAN = float("nan")
 MIN_SEM_SAMPLES = 2 * N_BATCHES
+ICI_GAMMA = 2.0  # half-width, in noise units, of the intervals of the adaptive smoothing
 
 
 def _attr(ds: xr.Dataset, name: str) -> float:
@@ -168,15 +169,74 @@ def startup_curve(ds: xr.Dataset) -> xr.DataArray:
         name="stress", attrs={"units": "sigma_y", "long_name": "macroscopic shear stress"})
 
 
+def _local_noise(s: np.ndarray, width: int) -> np.ndarray:
+    """Sample-to-sample noise of ``s`` near each sample, shape (N,).
+
+    ``1.4826 median|d2| / sqrt(6)`` over a centred window of ``2 width + 1`` samples, ``d2`` the
+    second differences (a robust noise estimate that a smooth trend, a linear ramp included,
+    does not enter; 0 on a deterministic elastic branch)."""
+    if s.size < 3:
+        return np.zeros(s.size)
+    d2 = np.abs(np.diff(s, 2))
+    d2 = np.concatenate([[d2[0]], d2, [d2[-1]]])
+    med = median_filter(d2, size=max(5, 2 * int(width) + 1), mode="nearest")
+    return 1.4826 * med / math.sqrt(6.0)
+
+
+def _adaptive_smooth(s: np.ndarray, noise: np.ndarray, max_half: int,
+                     gamma: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Running means whose width adapts to the noise (intersection of confidence intervals).
+
+    At each sample the centred means over ``2h + 1`` samples (narrower at the ends),
+    ``h = 0 ... max_half``, with intervals ``mean +- gamma noise / sqrt(n)``; the width kept
+    is the largest for which every interval up to it has a common point (Katkovnik's ICI
+    rule): a flat noisy stretch gets the widest mean, a sharp peak or a corner the narrow
+    ones. ``gamma``: default :data:`ICI_GAMMA`. Returns the smoothed values and the number of
+    samples averaged, shapes (N,)."""
+    gamma = ICI_GAMMA if gamma is None else float(gamma)
+    n = s.size
+    c = np.concatenate([[0.0], np.cumsum(s)])
+    i = np.arange(n)
+    lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
+    out, count = s.copy(), np.ones(n)
+    alive = np.ones(n, dtype=bool)
+    for h in range(max_half + 1):
+        a, b = np.clip(i - h, 0, n), np.clip(i + h + 1, 0, n)
+        k = (b - a).astype(float)
+        m = (c[b] - c[a]) / k
+        half = gamma * noise / np.sqrt(k)
+        lo, hi = np.maximum(lo, m - half), np.minimum(hi, m + half)
+        alive &= lo <= hi + 1e-12 * np.abs(m)
+        out = np.where(alive, m, out)
+        count = np.where(alive, k, count)
+        if not alive.any():
+            break
+    return out, count
+
+
 def startup_overshoot(ds: xr.Dataset, steady_strain: float = 2.0,
                       smooth_strain: float = 0.05) -> xr.Dataset:
-    """Stress overshoot of a start-up run.
+    """Stress overshoot of a start-up run, its peak measured without bias.
 
-    The peak is the largest value, before the steady window (strain ``< steady_strain``),
-    of the stress-strain curve smoothed by a running mean over ``smooth_strain`` of strain:
-    the largest raw sample of a fluctuating curve is biased upward by the noise (it would
-    report an "overshoot" for a run that continues a steady flow). The remaining bias is the
-    overshoot of such a run: measure it as a baseline.
+    The largest raw sample of a fluctuating curve is biased upward by the noise (it reports an
+    "overshoot" for a run that continues a steady flow), and a running mean of fixed width
+    removes that bias but also cuts a sharp peak (from rest at a low rate the stress rises
+    elastically to the yield threshold and drops within a few samples: a mean over 0.05 of
+    strain reports 0.160 for a peak of 0.170). So the curve is smoothed with a width that
+    adapts to the noise (:func:`_adaptive_smooth`: the centred mean over up to
+    ``smooth_strain`` of strain, as wide as the intersection-of-confidence-intervals rule
+    allows, with the local noise of :func:`_local_noise`); a deterministic branch (no noise)
+    keeps its samples, a noisy plateau gets the full width. The peak is the largest value of
+    that curve before the steady window (strain ``< steady_strain``).
+
+    Uncertainty. ``peak_stress_sem`` is the noise of the mean at the peak
+    (``noise / sqrt(samples averaged)``). What remains of the noise bias is measured, not
+    assumed: ``noise_overshoot`` is the overshoot the same estimator reports on the steady
+    window (a flow without overshoot: its largest smoothed value over the steady mean),
+    scaled to the number of samples before the steady window by the growth ``sqrt(ln n)`` of
+    the largest of ``n`` Gaussian values. ``overshoot_err`` combines in quadrature the
+    standard errors of the peak and of the steady stress and ``noise_overshoot``: an
+    overshoot within ``2 overshoot_err`` of 0 is not one the run resolves.
 
     Parameters
     ----------
@@ -186,15 +246,17 @@ def startup_overshoot(ds: xr.Dataset, steady_strain: float = 2.0,
     steady_strain
         Strain since the start of shearing from which the stress counts as steady.
     smooth_strain
-        Width in strain of the running mean applied before the peak is located (0: none).
+        Largest width in strain of the adaptive running mean (0: the raw samples).
 
     Returns
     -------
     xarray.Dataset
-        0-d variables ``peak_stress``, ``peak_strain``, ``steady_stress``,
-        ``steady_stress_sem``, ``overshoot``, ``stress_at_rest_end`` (NaN without rest
-        samples) and ``n_steady_samples``; the run's attributes, with
-        ``kind = "startup_overshoot"`` and ``steady_strain``.
+        0-d variables ``peak_stress``, ``peak_stress_sem``, ``peak_strain``,
+        ``steady_stress``, ``steady_stress_sem``, ``overshoot``, ``overshoot_err``,
+        ``noise_overshoot``, ``stress_at_rest_end`` (NaN without rest samples),
+        ``peak_samples`` (samples averaged at the peak) and ``n_steady_samples``; the run's
+        attributes, with ``kind = "startup_overshoot"``, ``steady_strain``,
+        ``smooth_strain`` and ``smooth_samples`` (the largest width, in samples).
     """
     rest = _rest(ds)
     if rest.all():
@@ -208,31 +270,46 @@ def startup_overshoot(ds: xr.Dataset, steady_strain: float = 2.0,
     if smooth_strain > 0 and g.size > 1:
         step = float(np.median(np.diff(g)))
         width = max(1, int(round(smooth_strain / step))) if step > 0 else 1
-    smooth = uniform_filter1d(s, width, mode="nearest") if width > 1 else s
-    before = np.flatnonzero(g < steady_strain - 1e-12)  # an overshoot precedes the plateau
+    noise = _local_noise(s, width) if width > 1 else np.zeros(s.size)
+    smooth, count = _adaptive_smooth(s, noise, width // 2) if width > 1 else (s, np.ones(s.size))
+    in_steady = g >= steady_strain - 1e-12
+    before = np.flatnonzero(~in_steady)  # an overshoot precedes the plateau
     ipk = int(before[np.argmax(smooth[before])]) if before.size else int(np.argmax(smooth))
-    steady = s[g >= steady_strain - 1e-12]
-    if steady.size:
-        st, st_sem = batch_sem(steady)
-    else:
-        st, st_sem = NAN, NAN
+    steady = s[in_steady]
+    st, st_sem = batch_sem(steady) if steady.size else (NAN, NAN)
+    peak = float(smooth[ipk])
+    peak_sem = float(noise[ipk] / math.sqrt(count[ipk]))
+    null = NAN
+    if steady.size >= 2 and before.size >= 2 and st:
+        scale = math.sqrt(math.log(before.size) / math.log(steady.size))
+        null = max(0.0, float(smooth[in_steady].max()) / st - 1.0) * scale
+    overshoot = peak / st - 1.0 if st else NAN
+    stat = math.hypot(peak_sem / st, peak * st_sem / st**2) if st else NAN
+    err = math.hypot(stat, null) if np.isfinite(null) else stat
     attrs = dict(ds.attrs)
     attrs.update(kind="startup_overshoot", steady_strain=float(steady_strain),
                  smooth_strain=float(smooth_strain), smooth_samples=int(width))
     if not steady.size:
         attrs["note"] = f"no sample reaches the steady strain {steady_strain:g}"
     return xr.Dataset({
-        "peak_stress": _var(float(smooth[ipk]), "sigma_y", "peak of the smoothed stress-strain "
-                                                           "curve"),
+        "peak_stress": _var(peak, "sigma_y", "peak of the noise-adaptive smoothed "
+                                             "stress-strain curve"),
+        "peak_stress_sem": _var(peak_sem, "sigma_y", "noise of the smoothed curve at the peak"),
         "peak_strain": _var(float(g[ipk]), "1", "strain since the start of shearing at the "
                                                 "peak"),
         "steady_stress": _var(st, "sigma_y", "steady shear stress"),
         "steady_stress_sem": _var(st_sem, "sigma_y", "batch-means standard error of the "
                                                      "steady shear stress"),
-        "overshoot": _var(float(smooth[ipk]) / st - 1.0 if st else NAN, "1",
-                          "stress overshoot peak / steady - 1"),
+        "overshoot": _var(overshoot, "1", "stress overshoot peak / steady - 1"),
+        "overshoot_err": _var(err, "1", "uncertainty of the overshoot (standard errors of "
+                                        "the peak and the steady stress, and the noise "
+                                        "overshoot, in quadrature)"),
+        "noise_overshoot": _var(null, "1", "overshoot the estimator reports on the steady "
+                                           "window (a flow without one), scaled to the "
+                                           "samples before it"),
         "stress_at_rest_end": _var(rest_stress, "sigma_y", "shear stress of the last sample "
                                                            "of the rest"),
+        "peak_samples": _var(int(count[ipk]), "1", "samples averaged at the peak"),
         "n_steady_samples": _var(int(steady.size), "1", "samples in the steady window"),
     }, attrs=attrs)
 
