@@ -80,7 +80,7 @@ def main() -> None:
                                                    "strain_transient": 2.0}),
                             rates=rates, seeds=1, client=cl, progress=False)
     steady = strain - 1.0
-    names = ["peak_stress", "peak_strain", "overshoot", "steady_stress"]
+    names = ["peak_stress", "peak_strain", "overshoot", "noise_overshoot", "steady_stress"]
     print(f"# start-up from a stress-free state vs rate ({n} x {n}, {seeds} seeds)")
     print("    rate  " + "  ".join(f"{x:>18}" for x in names))
     table(overshoot_summary(fresh, by="shear_rate", steady_strain=steady), "shear_rate", names)

@@ -486,10 +486,14 @@ def test_plot_moduli_sweep(ax, amp_sweep):
 def test_plot_startup(ax):
     runs = [startup_run(t_w=t_w) for t_w in (1.0, 5.0, 10.0)]
     assert pp.plot_startup(runs, ax=ax) is ax
-    assert len(ax.lines) == 3
+    curves = [ln for ln in ax.lines if ln.get_linestyle() == "-"]
+    assert len(curves) == 3 and len(ax.containers) == 3  # a line and a peak marker per run
     assert "t_w" in ax.get_legend().get_texts()[2].get_text()
-    x, _ = ax.lines[1].get_data()
+    x, _ = curves[1].get_data()
     assert x[0] > 0 and x.size == 400  # the 50 rest samples of t_w = 5 are left out
+    (px,), (py,) = ax.containers[1].lines[0].get_data()
+    res = startup_overshoot(runs[1])
+    assert (px, py) == (float(res.peak_strain), float(res.peak_stress))
 
 
 def test_plot_relaxation(ax):

@@ -332,7 +332,8 @@ def overshoot_summary(datasets: Sequence[xr.Dataset], by: str = "waiting_time",
     -------
     xarray.Dataset
         Along dim ``by`` (sorted, shape (P,)): ``peak_stress``, ``peak_strain``,
-        ``overshoot``, ``steady_stress``, each with ``*_sem`` (over seeds), and ``n_seeds``.
+        ``overshoot``, ``overshoot_err`` and ``noise_overshoot`` (of one run, their means),
+        ``steady_stress``, each with ``*_sem`` (over seeds), and ``n_seeds``.
     """
     if by not in ("waiting_time", "shear_rate"):
         raise ValueError(f"by must be 'waiting_time' or 'shear_rate', not {by!r}")
@@ -340,6 +341,8 @@ def overshoot_summary(datasets: Sequence[xr.Dataset], by: str = "waiting_time",
     names = {"peak_stress": ("sigma_y", "peak shear stress"),
              "peak_strain": ("1", "strain at the peak"),
              "overshoot": ("1", "stress overshoot"),
+             "overshoot_err": ("1", "uncertainty of the overshoot of one run"),
+             "noise_overshoot": ("1", "overshoot of a flow without one (noise)"),
              "steady_stress": ("sigma_y", "steady shear stress")}
     coord = ({"units": "tau", "long_name": "waiting time at rest before shearing"}
              if by == "waiting_time" else {"units": "1/tau", "long_name": "start-up shear rate"})

@@ -13,7 +13,7 @@ import numpy as np
 import xarray as xr
 
 from ..analysis.oscillatory import lissajous
-from ..analysis.transients import relaxation_curve, startup_curve
+from ..analysis.transients import relaxation_curve, startup_curve, startup_overshoot
 from . import new_axes
 
 __all__ = [
@@ -134,7 +134,7 @@ def _label(ds: xr.Dataset, key: str | None) -> str | None:
     return f"{sym} = {float(ds.attrs[key]):g} {unit}".strip()
 
 
-def plot_startup(datasets, ax=None, label_by: str | None = None):
+def plot_startup(datasets, ax=None, label_by: str | None = None, peaks: bool = True):
     """Stress against strain since the start of shearing, one line per start-up run.
 
     Parameters
@@ -147,11 +147,14 @@ def plot_startup(datasets, ax=None, label_by: str | None = None):
     label_by
         Attribute named in the legend; default ``waiting_time`` when it differs between the
         runs, else ``shear_rate``.
+    peaks
+        Mark each run's peak as :func:`~epmflow.analysis.transients.startup_overshoot`
+        reports it (default arguments), a dot with its uncertainty as an error bar.
 
     Returns
     -------
     matplotlib.axes.Axes
-        One line per run (the rest period left out).
+        One line per run (the rest period left out), and a marker per peak.
     """
     runs = _many(datasets)
     key = label_by or _label_key(runs, ("waiting_time", "shear_rate"))
@@ -160,6 +163,12 @@ def plot_startup(datasets, ax=None, label_by: str | None = None):
         curve = startup_curve(ds)
         ax.plot(curve["strain_since_start"].values, curve.values, "-", color=f"C{i % 10}",
                 lw=1.0, label=_label(ds, key))
+        if peaks:
+            res = startup_overshoot(ds)
+            err = float(res.overshoot_err) * float(res.steady_stress)
+            ax.errorbar([float(res.peak_strain)], [float(res.peak_stress)],
+                        yerr=[err if np.isfinite(err) else 0.0], fmt="o", ms=4,
+                        color=f"C{i % 10}", capsize=2, zorder=3)
     ax.set_xlabel(r"strain since start of shearing $\gamma$ [1]")
     ax.set_ylabel(r"shear stress $\langle\sigma_{xy}\rangle$ [$\sigma_y$]")
     if key is not None:
