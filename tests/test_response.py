@@ -18,8 +18,6 @@ from epmflow.plotting.response import (  # noqa: E402
     plot_response_map,
     plot_wall_profile,
 )
-from epmflow.propagators import ChannelPropagator, PeriodicPropagator  # noqa: E402
-from epmflow.propagators.displacement import displacement  # noqa: E402
 
 
 @pytest.fixture(autouse=True)
@@ -44,21 +42,46 @@ def test_single_event_dataset_structure_and_values(geometry):
     for key in ("geometry", "lx", "ly", "row", "col", "component", "refine", "walls"):
         assert key in ds.attrs
     assert (ds.attrs["geometry"], ds.attrs["row"], ds.attrs["col"]) == (geometry, 3, 5)
-    # the variables are the propagator's column and the displacement of the same event
-    prop = (ChannelPropagator(16, 12, refine=2) if geometry == "channel"
-            else PeriodicPropagator(16, 12, refine=2, mean_mode="strain"))
-    col = prop.response("xy", 3, 5)
-    np.testing.assert_array_equal(ds["eps_xx"], col[0])
-    np.testing.assert_array_equal(ds["eps_xy"], col[1])
-    src = np.zeros((2, 12, 16))
-    src[1, 3, 5] = 1.0
-    u = displacement(prop, src)
-    np.testing.assert_allclose(ds["u_x"], u[0], atol=1e-15)
-    np.testing.assert_allclose(ds["u_y"], u[1], atol=1e-15)
     # a shear event relaxes its own block; the streamline mean of the shear is uniform
     assert -0.6 < float(ds["eps_xy"][3, 5]) < -0.4
     xmean = ds["eps_xy"].mean("x").values
     np.testing.assert_allclose(xmean, xmean[0], atol=1e-15)
+
+
+@pytest.mark.parametrize("geometry,values", [
+    # self, the next three blocks along x, the diagonal neighbour at distance (2, 2)
+    ("periodic", (-0.517028, 0.076976, 0.063611, 0.032987, -0.035608)),
+    ("channel", (-0.520720, 0.073616, 0.061040, 0.031670, -0.038615)),
+])
+def test_single_event_values_sum_rule_and_symmetry(geometry, values):
+    """Numbers a wrong kernel changes: a unit shear event on 16 x 16 (refine 2) at block
+    (8, 8): the quadrupole's values (positive along x, negative on the diagonal), the sum rule
+    sum eps_xy = -1 (the macroscopic strain is fixed: G(0) = -1, and the channel's walls fix
+    it too), sum eps_xx = 0, and the mirror symmetries of a shear inclusion (in the periodic
+    lattice about both axes through the event and its diagonal; between walls only about x,
+    the event being half a block off the channel's centre)."""
+    ds = single_event_response(geometry, lx=16, ly=16, row=8, col=8, refine=2)
+    e, x = ds["eps_xy"].values, ds["eps_xx"].values
+    ux, uy = ds["u_x"].values, ds["u_y"].values
+    np.testing.assert_allclose([e[8, 8], e[8, 9], e[8, 10], e[8, 11], e[10, 10]], values,
+                               atol=2e-6)
+    assert e.sum() == pytest.approx(-1.0, abs=1e-12) and abs(x.sum()) < 1e-12
+
+    def mirror_x(a):  # i -> 16 - i about column 8
+        return a[:, 1:][:, ::-1]
+
+    def mirror_y(a):
+        return a[1:][::-1]
+
+    np.testing.assert_allclose(mirror_x(e), e[:, 1:], atol=1e-15)
+    np.testing.assert_allclose(mirror_x(x), -x[:, 1:], atol=1e-15)
+    np.testing.assert_allclose(mirror_x(uy), -uy[:, 1:], atol=1e-15)
+    if geometry == "periodic":
+        np.testing.assert_allclose(mirror_y(e), e[1:], atol=1e-15)
+        np.testing.assert_allclose(e, e.T, atol=1e-15)
+        np.testing.assert_allclose(mirror_y(ux), -ux[1:], atol=1e-15)
+    else:  # no slip: the wall rows barely move
+        assert np.abs(ux[[0, -1]]).max() < 0.07 * np.abs(ux).max()
 
 
 def test_single_event_defaults_and_errors():
