@@ -43,8 +43,12 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="tiny runs")
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--lattice", type=int, default=64, help="lattice edge in blocks")
+    ap.add_argument("--refine", type=int, default=2, help="subblocks per block edge")
+    ap.add_argument("--startup-only", action="store_true",
+                    help="the start-up tables and panels only (no relaxation, no flow curve)")
     args = ap.parse_args()
-    n, seeds, strain = 64, args.seeds, 3.0
+    n, seeds, strain = args.lattice, args.seeds, 3.0
     waits = [0.0, 1.0, 10.0, 100.0, 1000.0]
     rates = [1e-3, 3e-3, 1e-2, 3e-2, 0.1]
     pre_rates = [1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.3]
@@ -52,7 +56,9 @@ def main() -> None:
     if args.quick:
         n, seeds, strain = 12, 2, 2.5
         waits, rates, pre_rates, relax_time = [0.0, 100.0], [1e-2, 0.1], [1e-2, 0.1], 200.0
-    cfg = epmflow.default_config().replace(lattice={"lx": n, "ly": n},
+    if args.startup_only:
+        pre_rates = []
+    cfg = epmflow.default_config().replace(lattice={"lx": n, "ly": n, "refine": args.refine},
                                            run={"progress": False, "snapshots": False})
     flowing = cfg.replace(loading={"shear_rate": 1e-2}, run={"t_end": 400.0})
     epmflow.simulate(flowing, checkpoint="flowing.ckpt.nc")
@@ -75,7 +81,7 @@ def main() -> None:
                                        relaxation={"preshear_strain": 4.0}),
                            [{"loading": {"shear_rate": r},
                              "run": {"t_end": 4.0 / r + relax_time}} for r in pre_rates],
-                           seeds, client=cl, desc="relaxation")
+                           seeds, client=cl, desc="relaxation") if pre_rates else []
         fc = run_flow_curve(cfg.replace(flowcurve={"strain_total": 6.0,
                                                    "strain_transient": 2.0}),
                             rates=rates, seeds=1, client=cl, progress=False)
@@ -94,21 +100,27 @@ def main() -> None:
     for r, s, e in zip(fc.shear_rate.values, fc.stress.values, fc.stress_sem.values,
                        strict=True):
         print(f"flow curve {r:8.3g} {s:.4f} +- {e:.4f}")
-    print("# relaxation after shear to strain 4 vs the pre-shear rate")
-    res = residual_summary(relax)
-    names_r = ["stress_before", "residual_stress", "half_time"]
-    print(" pre-rate " + "  ".join(f"{x:>18}" for x in names_r))
-    table(res, "shear_rate", names_r)
-    fig, axes = plt.subplots(1, 4, figsize=(17, 3.8), constrained_layout=True)
+    if relax:
+        print("# relaxation after shear to strain 4 vs the pre-shear rate")
+        res = residual_summary(relax)
+        names_r = ["stress_before", "residual_stress", "half_time"]
+        print(" pre-rate " + "  ".join(f"{x:>18}" for x in names_r))
+        table(res, "shear_rate", names_r)
+    panels = 4 if relax else 3
+    fig, axes = plt.subplots(1, panels, figsize=(4.3 * panels, 3.8), constrained_layout=True)
     plot_startup(fresh[::seeds], ax=axes[0], label_by="shear_rate")
     axes[0].set_title("from a stress-free state", fontsize="small")
     plot_startup(by_wait[::seeds], ax=axes[1], label_by="waiting_time")
     axes[1].set_title("rate 1e-2, from flow after a rest t_w", fontsize="small")
     plot_startup(by_rate[::seeds], ax=axes[2], label_by="shear_rate")
     axes[2].set_title("from flow after a rest of 100 tau", fontsize="small")
-    plot_relaxation(relax[::seeds], ax=axes[3])
-    fig.savefig("startup_relaxation.png", dpi=110)
-    print("wrote startup_relaxation.png")
+    name = "startup_relaxation.png"
+    if relax:
+        plot_relaxation(relax[::seeds], ax=axes[3])
+    else:
+        name = "startup.png"
+    fig.savefig(name, dpi=110)
+    print(f"wrote {name}")
 
 
 if __name__ == "__main__":

@@ -12,6 +12,8 @@ from typer.testing import CliRunner
 
 from epmflow.cli import app
 from epmflow.paper import FIGURES, make_runs
+from epmflow.paper.figures import VERDICTS, bound, discretisation
+from epmflow.paper.report import _md_cell
 
 pytest.importorskip("PIL")
 runner = CliRunner()
@@ -26,12 +28,17 @@ def smoke(tmp_path_factory):
 
 
 def test_every_figure_and_the_report(smoke):
+    from PIL import Image
+
     out, text = smoke
     assert set(FIGURES) == {f"fig{n:02d}" for n in (1, 3, 4, *range(5, 19))}  # 2 is a sketch
     for key in FIGURES:
-        for ext in ("png", "pdf"):
-            path = out / "figures" / f"{key}.{ext}"
-            assert path.stat().st_size > 1000, path
+        png = out / "figures" / f"{key}.png"
+        with Image.open(png) as im:  # a drawn figure at 110 dpi, not a blank or broken file
+            assert im.format == "PNG" and im.width >= 400 and im.height >= 200, key
+            lo, hi = im.convert("L").getextrema()
+            assert hi - lo > 100, key  # ink on paper
+        assert (out / "figures" / f"{key}.pdf").read_bytes()[:5] == b"%PDF-", key
     html = (out / "report.html").read_text()
     md = (out / "report.md").read_text()
     for key in FIGURES:
@@ -42,8 +49,11 @@ def test_every_figure_and_the_report(smoke):
     assert not re.search(r"src='(?!data:)", html)
     # the paper's numbers with their sources, ours beside them, a verdict on every row
     assert "0.03702" in html and "Fig. 10 caption" in html and "around 0.35" in html
-    rows = re.findall(r"^\| \[Fig\. \d+\]", md, flags=re.M)
+    rows = re.findall(r"^\| \[Fig\. \d+\].*\| ([^|]+?)(?::.*)? \|$", md, flags=re.M)
     assert len(rows) >= len(FIGURES)
+    assert set(rows) <= set(VERDICTS)  # every row ends in one of the verdicts
+    counts = re.search(r"^(\d+) figures, (\d+) verdicts", text, flags=re.M)
+    assert counts and int(counts[1]) == len(FIGURES) and int(counts[2]) == len(rows)
     assert "failed" not in text
     assert len(list((out / "data").glob("fig*.nc"))) >= len(FIGURES) - 2
 
@@ -85,14 +95,17 @@ def test_verdicts_follow_the_runs(smoke):
 
 def test_wall_noise_pages_are_computed(smoke):
     """Figs. 17-18 come from wall-noise runs (centre walls, a third of the wall blocks as
-    sources): their verdicts are computed, not 'not comparable'."""
+    sources): the page shows the verdicts the builders compute from those runs."""
     out, _ = smoke
     md = (out / "report.md").read_text()
+    runs = make_runs("smoke", out / "runs" / "smoke", progress=False)
+    assert len(runs.noise) == 2 and runs.noise_reference is not None
+    assert sorted((out / "runs" / "smoke" / "noise").glob("*.nc"))
     for key in ("fig17", "fig18"):
         part = md.split(f"<a id='{key}'>")[1].split("## Fig.")[0]
-        assert "not comparable" not in part and ("agrees" in part or "differs" in part)
-    runs = sorted((out / "runs" / "smoke" / "noise").glob("*.nc"))
-    assert runs
+        (v,) = FIGURES[key].build(runs).verdicts
+        assert v.verdict != "not comparable"
+        assert f"| {_md_cell(v.ours)} | {_md_cell(v.line())} |" in part
 
 
 def test_animate_gif_frames_and_errors(smoke, tmp_path):
@@ -141,23 +154,109 @@ def test_sizes_grow():
 
     s, q, f = SIZES["smoke"], SIZES["quick"], SIZES["full"]
     assert s.lx < q.lx < f.lx and s.t_end < q.t_end < f.t_end
-    assert set(f.channels) == {6, 10, 12, 16, 24} and f.channels[12] == (
-        0.20, 0.28, 0.36, 0.48, 0.60, 0.72)  # Fig. 10's wall stresses
-    assert np.all(np.isin([0.75, 1.0, 1.25, 1.52], f.channels[16]))  # Fig. 9's
+    assert set(f.channels) == set(q.channels) == {6, 8, 10, 12, 16, 24}
+    assert f.channels[12] == (0.20, 0.28, 0.36, 0.48, 0.60, 0.72)  # Fig. 10's wall stresses
+    for w in (8, 16):  # Fig. 9 at the paper's width (7-10 blocks) and at 16 beside it
+        assert np.all(np.isin([0.75, 1.0, 1.25, 1.52], q.channels[w]))
+    assert {8, 16, 24} <= set(s.channels)  # Fig. 15's widths
+
+
+def _with_wall_deviation(ds, fc, factor):
+    """``ds`` with the stress of its first and last rows set to ``factor`` times the bulk
+    stress at their rate (boundary walls: the rows next to the walls)."""
+    d = ds.copy(deep=True)
+    rate = np.abs(d["shear_rate_mean"].values)
+    bulk = np.exp(np.interp(np.log(rate), np.log(fc["shear_rate"].values),
+                            np.log(fc["stress"].values)))
+    s = d["line_stress_xy"].values.copy()
+    for j in (0, -1):
+        s[j] = np.sign(s[j]) * factor * bulk[j]
+    d["line_stress_xy"] = d["line_stress_xy"].copy(data=s)
+    return d
 
 
 def test_wall_noise_builders(smoke):
-    """Figs. 17-18 draw and judge noise runs when there are some (here: stand-ins made from
-    the width-24 channel, its fluctuations scaled)."""
+    """Figs. 17-18 judge noise runs by their numbers (here stand-ins made from the width-24
+    channel): Fig. 18 the mean fluctuation ratio against 1 with a bootstrap error, Fig. 17
+    the largest wall-row deviation from the bulk curve against 5 %."""
     out, _ = smoke
     runs = make_runs("smoke", out / "runs" / "smoke", progress=False)
     ref = runs.channel(24, 0.48)
-    for scale, verdict in ((2.0, "agrees"), (0.5, "differs")):
+    for scale, verdict in ((2.0, "agrees"), (0.5, "differs"), (1.0, "not resolved")):
         noisy = ref.copy()
         noisy["shear_rate_fluctuation"] = ref["shear_rate_fluctuation"] * scale
-        fake = dataclasses.replace(runs, noise={0.48: noisy, 1.0: runs.channel(16, 0.72)},
-                                   noise_reference=ref)
+        fake = dataclasses.replace(runs, noise={0.48: noisy}, noise_reference=ref)
         v18 = FIGURES["fig18"].build(fake).verdicts[0]
-        assert v18.verdict == verdict and f"{scale:.3g}" in v18.ours
-        res17 = FIGURES["fig17"].build(fake)
-        assert res17.verdicts[0].verdict in ("agrees", "differs") and res17.data
+        assert v18.verdict == verdict and v18.ours.startswith(f"{scale:.4g}"), v18
+    fc = runs.flowcurve
+    for factor, verdict in ((1.3, "agrees"), (1.0, "differs")):
+        fake = dataclasses.replace(runs, noise={0.48: _with_wall_deviation(ref, fc, factor)})
+        (v17,) = FIGURES["fig17"].build(fake).verdicts
+        assert v17.verdict == verdict, v17
+        worst = float(v17.ours.split("largest |mean| ")[1].split()[0])
+        assert worst == pytest.approx(factor - 1, abs=1e-9), v17.ours
+
+
+def test_verdict_rules():
+    """"agrees" / "differs" only when the runs decide; a number of the discretisation is
+    "depends on the discretisation" when its cases straddle the paper's value."""
+    ok = bound("q", "p", "s", 0.2, 0.01, 0.1, above=True, rule="r")
+    assert ok.verdict == "agrees" and "above 0.1 by 2 errors" in ok.reason
+    assert bound("q", "p", "s", 0.2, 0.01, 0.1, above=False, rule="r").verdict == "differs"
+    tie = bound("q", "p", "s", 0.11, 0.01, 0.1, above=True, rule="r")
+    assert tie.verdict == "not resolved" and "within 2 errors" in tie.reason
+    assert bound("q", "p", "s", np.nan, 0.01, 0.1, True, "r").verdict == "not comparable"
+    cases = {"a": 0.28, "b": 0.43, "c": 0.36}
+    assert discretisation("q", 0.35, "s", cases, 0.05, "w").verdict == (
+        "depends on the discretisation")
+    assert discretisation("q", 0.35, "s", {"a": 0.33, "b": 0.37}, 0.05, "w").verdict == (
+        "agrees")
+    assert discretisation("q", 0.35, "s", {"a": 0.45, "b": 0.5}, 0.05, "w").verdict == (
+        "differs")
+
+
+def test_fig03_shows_every_discretisation(smoke):
+    out, _ = smoke
+    runs = make_runs("smoke", out / "runs" / "smoke", progress=False)
+    res = FIGURES["fig03"].build(runs)
+    (v,) = res.verdicts
+    excess = res.data["excess_by_discretisation"]["excess"].values
+    assert excess.size == 6  # two kernels x refine 1, 2, 4
+    for k in ("continuum", "lattice"):
+        for r in (1, 2, 4):
+            x = float(runs.responses[f"wall_profile_{k}_r{r}"]["ratio"][0]) - 1
+            assert f"{k} kernel, refine {r}: {x:.3g}" in v.ours
+    assert excess.min() < 0.35 < excess.max()  # (smoke, 16 x 8: 0.30 ... 0.45)
+    assert v.verdict == "depends on the discretisation"
+
+
+def test_fig10_compares_the_ratio_and_spells_out_the_unit(smoke):
+    from epmflow.analysis.cooperativity import fit_channel_xi0
+
+    out, _ = smoke
+    runs = make_runs("smoke", out / "runs" / "smoke", progress=False)
+    const, power, ratio, _ = FIGURES["fig10"].build(runs).verdicts
+    assert const.verdict == power.verdict == "not comparable"
+    assert "exp(-0.5 / 0.03702) = 1.4e-06" in const.reason
+    assert ratio.paper == "3.23" and ratio.verdict in ("agrees", "differs")
+    chans = [runs.channel(12, s) for s in runs.stresses(12)]
+    fc = fit_channel_xi0(chans, runs.flowcurve, form="constant")[0]
+    fp = fit_channel_xi0(chans, runs.flowcurve, form="power")[0]
+    assert ratio.ours.startswith(f"{fc.xi0 / fp.xi0:.4g}")
+
+
+def test_fig14_has_its_inset_and_fig15_the_papers_widths(smoke):
+    out, _ = smoke
+    runs = make_runs("smoke", out / "runs" / "smoke", progress=False)
+    res = FIGURES["fig14"].build(runs)
+    (inset_ax,) = res.figure.axes[0].child_axes  # the panel's inset
+    inset = res.data["inset"]
+    n = sum(int((~np.isnan(d["fluidity"].values)).sum()) for d in runs.channels.values())
+    assert 0 < inset.sizes["point"] <= n
+    line = inset_ax.lines[0].get_xdata()
+    assert np.all(line > 0) and line.size <= inset.sizes["point"]
+    res15 = FIGURES["fig15"].build(runs)
+    assert res15.figure.axes[0].get_title() == "widths 8, 16, 24"
+    res9 = FIGURES["fig09"].build(runs)
+    assert [a.get_title().split(":")[0] for a in res9.figure.axes] == ["width 8", "width 16"]
+    assert set(res9.data["flow_rates"]["width"].values) == {8.0, 16.0}

@@ -794,8 +794,10 @@ def paper(smoke: Annotated[bool, typer.Option(
         typer.echo(f"{done}; run the same command again to continue", err=True)
         raise typer.Exit(128 + int(err.signum)) from None
     n = sum(len(v) for v in res.verdicts.values())
+    from .paper.figures import VERDICTS
+
     counts = {k: sum(x.verdict == k for v in res.verdicts.values() for x in v)
-              for k in ("agrees", "differs", "not comparable")}
+              for k in VERDICTS}
     typer.echo(f"{len(res.figures)} figures, {n} verdicts ("
                + ", ".join(f"{c} {k}" for k, c in counts.items())
                + f"); {res.runs_new} run files made, {res.runs_reused} reused; "

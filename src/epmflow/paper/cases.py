@@ -25,6 +25,7 @@ __all__ = ["PaperSize", "PaperRuns", "SIZES", "PAPER_CHANNELS", "NOISE_STRESSES"
 #: the wall stresses of the paper's channel figures, by width (Figs. 6-16, docs/cooperativity.md)
 PAPER_CHANNELS = {
     6: (0.36, 0.48, 0.60, 0.72),
+    8: (0.36, 0.48, 0.60, 0.72, 0.75, 1.0, 1.25, 1.52),  # Fig. 9's width, Fig. 15's
     10: (0.36, 0.48, 0.60, 0.72),
     12: (0.20, 0.28, 0.36, 0.48, 0.60, 0.72),
     16: (0.36, 0.48, 0.60, 0.72, 0.75, 1.0, 1.25, 1.52),
@@ -37,6 +38,9 @@ NOISE_WIDTH = 24
 NOISE_FRACTION = 1.0 / 3.0
 NOISE_AMPLITUDE = 4.5
 NOISE_REFERENCE = 0.48  # Fig. 18's comparison: the same channel without noise at this sigma_w
+#: Fig. 3: the wall kernels and refinements its near-wall relaxation is shown for
+WALL_KERNELS = ("continuum", "lattice")
+WALL_REFINES = (1, 2, 4)
 
 
 @dataclass(frozen=True)
@@ -78,8 +82,8 @@ _PAPER_RATES = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0)
 
 SIZES: dict[str, PaperSize] = {
     "smoke": PaperSize(
-        "smoke", {6: (0.48, 0.72), 10: (0.48,), 12: (0.36, 0.60, 0.72), 16: (0.48, 0.72),
-                  24: (0.48,)},
+        "smoke", {6: (0.48, 0.72), 8: (0.48, 1.0), 10: (0.48,), 12: (0.36, 0.60, 0.72),
+                  16: (0.48, 0.72), 24: (0.48,)},
         lx=16, t_end=40.0, transient=10.0, fc_n=8, fc_rates=(0.03, 0.1, 0.3, 1.0), fc_seeds=1,
         fc_strain_total=1.0, fc_strain_transient=0.3, fc_min_duration=10.0, response_n=16,
         movie_width=6, movie_lx=16, movie_t_end=6.0, movie_interval=1.0, noise=(0.48, 1.0),
@@ -102,7 +106,9 @@ class PaperRuns:
 
     ``channels``: ``(width, wall_stress) -> run``; ``flowcurve``: the simple-shear flow
     curve (no convection, the paper's); ``responses``: ``"periodic"``, ``"channel"`` (single
-    events) and ``"wall_profile"``; ``movie``: the path of the channel run with snapshots;
+    events), ``"wall_profile"`` (the default kernel, refine 2) and
+    ``"wall_profile_<kernel>_r<refine>"`` (Fig. 3: :data:`WALL_KERNELS` x
+    :data:`WALL_REFINES`); ``movie``: the path of the channel run with snapshots;
     ``noise``: ``wall_stress -> run`` of Figs. 17-18, empty when this build has no wall
     noise; ``noise_reference``: the same channel (centre walls) at sigma_w 0.48 without noise,
     what Fig. 18 compares with."""
@@ -165,6 +171,11 @@ def _responses(size: PaperSize, folder: Path) -> dict[str, xr.Dataset]:
         "channel": lambda: single_event_response("channel", n, n // 2),
         "wall_profile": lambda: wall_self_response_profile(n, n // 2),
     }
+    for kernel in WALL_KERNELS:  # Fig. 3: the number belongs to the discretisation
+        for refine in WALL_REFINES:
+            makers[f"wall_profile_{kernel}_r{refine}"] = (
+                lambda k=kernel, r=refine: wall_self_response_profile(n, n // 2, refine=r,
+                                                                      wall_kernel=k))
     out = {}
     for name, make in makers.items():
         path = folder / f"response-{name}.nc"

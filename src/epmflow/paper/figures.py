@@ -9,8 +9,16 @@ caption or a section); ours are never typed in.
 Tolerance rule (:func:`compare`): a value agrees when ``|ours - paper| <= tol + 2 err``, where
 ``err`` is our standard error and ``tol`` the precision of the paper's statement: 15 % of the
 value for "around X" or "X approximately", half a unit of the last digit for a plain number.
-A stated behaviour (a plug, an ordering, a trend) is checked by a criterion written in the
-row's ``rule``; a comparison with experimental data not shipped here is "not comparable".
+"agrees" and "differs" are given only to quantities defined the same way in the paper and
+here: a number that depends on the discretisation is shown for every kernel and refinement
+and is "depends on the discretisation" when those cases straddle the paper's value
+(:func:`discretisation`); a number in a unit the paper does not state is "not comparable" and
+a quantity free of that unit (a ratio) is compared instead. A stated behaviour (a plug, an
+ordering, a trend) is checked by a criterion written in the row's rule, one the runs could
+fail; where it is a number on one side of a bound (:func:`bound`) it carries its error (batch
+means, or a bootstrap over runs or rows, :func:`bootstrap`) and is "not resolved" when it lies
+within two errors of the bound. A comparison with experimental data not shipped here is "not
+comparable".
 """
 
 from __future__ import annotations
@@ -22,10 +30,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import xarray as xr
 
-__all__ = ["Verdict", "FigureResult", "PaperFigure", "FIGURES", "register", "compare",
-           "check", "not_comparable"]
+__all__ = ["Verdict", "FigureResult", "PaperFigure", "FIGURES", "VERDICTS", "register",
+           "compare", "check", "bound", "bootstrap", "discretisation", "not_comparable"]
 
 AGREES, DIFFERS, NOT_COMPARABLE = "agrees", "differs", "not comparable"
+DEPENDS = "depends on the discretisation"
+UNRESOLVED = "not resolved"
+#: every verdict, in the order the report counts them
+VERDICTS = (AGREES, DIFFERS, DEPENDS, UNRESOLVED, NOT_COMPARABLE)
 
 
 @dataclass(frozen=True)
@@ -81,6 +93,67 @@ def check(quantity: str, paper: str, source: str, ours: str, ok: bool, rule: str
     reason = "criterion: " + rule.removeprefix("agrees when ") + (
         "" if ok or not why else f"; {why}")
     return Verdict(quantity, paper, source, ours, AGREES if ok else DIFFERS, reason)
+
+
+def bound(quantity: str, paper: str, source: str, value: float, err: float, limit: float,
+          above: bool, rule: str, ours: str | None = None) -> Verdict:
+    """A stated behaviour read as a number on one side of ``limit``: "agrees" when ``value``
+    is beyond it by more than two errors on the stated side (``above``: ``value - 2 err >
+    limit``), "differs" when beyond it by two errors on the other, else "not resolved"
+    (the runs cannot tell). ``err`` NaN counts as 0."""
+    ours = ours or _fmt(value, err)
+    if value is None or not np.isfinite(value):
+        return Verdict(quantity, paper, source, ours, NOT_COMPARABLE, "no value from these runs")
+    e = err if err is not None and np.isfinite(err) else 0.0
+    side = (value - limit) if above else (limit - value)
+    rule = f"criterion: {rule} ({'above' if above else 'below'} {limit:g} by 2 errors)"
+    if side > 2 * e:
+        return Verdict(quantity, paper, source, ours, AGREES, rule)
+    if side < -2 * e:
+        return Verdict(quantity, paper, source, ours, DIFFERS, rule)
+    return Verdict(quantity, paper, source, ours, UNRESOLVED,
+                   rule + f"; {value:.3g} is within 2 errors ({e:.2g}) of {limit:g}")
+
+
+def bootstrap(stat: Callable, groups: list, n: int = 400, seed: int = 0) -> float:
+    """Standard error of ``stat(sample)`` over ``n`` resamples (with replacement) of
+    ``groups`` (runs or rows; a fixed seed, so the report is reproducible). NaN when fewer
+    than three groups or finite resamples."""
+    if len(groups) < 3:
+        return float("nan")
+    rng = np.random.default_rng(seed)
+    vals = []
+    for _ in range(n):
+        pick = rng.integers(0, len(groups), len(groups))
+        x = stat([groups[i] for i in pick])
+        if x is not None and np.isfinite(x):
+            vals.append(float(x))
+    return float(np.std(vals, ddof=1)) if len(vals) >= 3 else float("nan")
+
+
+def discretisation(quantity: str, paper: float, source: str, values: dict[str, float],
+                   tol: float, why: str, paper_text: str | None = None) -> Verdict:
+    """A number of the discretisation, ``values`` (case -> value) for every kernel and
+    refinement: "agrees" / "differs" when every case does, else "depends on the
+    discretisation" (the paper's value lies between cases that agree and cases that do not,
+    or between cases on either side of it)."""
+    paper_text = paper_text or f"{paper:g}"
+    finite = {k: x for k, x in values.items() if np.isfinite(x)}
+    ours = ", ".join(f"{k}: {x:.3g}" for k, x in finite.items()) or "n/a"
+    if not finite:
+        return Verdict(quantity, paper_text, source, ours, NOT_COMPARABLE,
+                       "no value from these runs")
+    close = [abs(x - paper) <= tol for x in finite.values()]
+    if all(close):
+        return Verdict(quantity, paper_text, source, ours, AGREES,
+                       f"every discretisation within {tol:g}")
+    lo, hi = min(finite.values()), max(finite.values())
+    if any(close) or lo < paper < hi:
+        return Verdict(quantity, paper_text, source, ours, DEPENDS,
+                       f"{sum(close)} of {len(close)} cases within {tol:g}, the range "
+                       f"{lo:.3g} to {hi:.3g} spanning the paper's value; {why}")
+    return Verdict(quantity, paper_text, source, ours, DIFFERS,
+                   f"every discretisation beyond {tol:g}; {why}")
 
 
 def not_comparable(quantity: str, paper: str, source: str, why: str,
@@ -203,19 +276,37 @@ def fig01(runs) -> FigureResult:
           "'bulk' value, that is, the quantity measured infinitely far from the wall.")
 def fig03(runs) -> FigureResult:
     from ..plotting.response import plot_wall_profile
+    from .cases import WALL_KERNELS, WALL_REFINES
 
-    ds = runs.responses["wall_profile"]
     fig, axes = _figure(1)
-    plot_wall_profile(ds, ax=axes[0])
-    excess = float(ds["ratio"].values[0]) - 1.0
-    v = [compare("local relaxation next to a wall, excess over the bulk", 0.35,
-                 "section 2.3 (\"around 35 % higher\")", excess, tol=0.15 * 0.35,
-                 why="a property of the discretisation of a block-sized event at a wall: "
-                     "the continuum wall kernel gives 28 % at refine 1 and 43 % at refine 2, "
-                     "tending to 42 % (refine 8), the lattice kernel 32 % and 39 % "
-                     "(docs/walls.md, Fig. 3)",
-                 paper_text="around 0.35")]
-    return FigureResult(fig, {"wall_profile": ds}, v)
+    cases, rows = [], []
+    for kernel in WALL_KERNELS:
+        for refine in WALL_REFINES:
+            ds = runs.responses.get(f"wall_profile_{kernel}_r{refine}")
+            if ds is None:
+                continue
+            plot_wall_profile(ds, ax=axes[0])
+            cases.append((kernel, refine))
+            rows.append(float(ds["ratio"].values[0]) - 1.0)
+    if not rows:  # runs made before the per-discretisation profiles
+        ds = runs.responses["wall_profile"]
+        plot_wall_profile(ds, ax=axes[0])
+        cases = [(ds.attrs.get("wall_kernel", "continuum"), int(ds.attrs["refine"]))]
+        rows = [float(ds["ratio"].values[0]) - 1.0]
+    v = [discretisation("local relaxation next to a wall, excess over the bulk", 0.35,
+                        "section 2.3 (\"around 35 % higher\")",
+                        {f"{k} kernel, refine {r}": x for (k, r), x in zip(cases, rows,
+                                                                           strict=True)},
+                        tol=0.15 * 0.35, paper_text="around 0.35",
+                        why="the excess of a block-sized event next to a wall is a number of "
+                            "the discretisation (the continuum limit is 42 %, refine 8; "
+                            "docs/walls.md, Fig. 3)")]
+    data = _points({"refine": ([r for _, r in cases], "1", "subblocks per block edge"),
+                    "continuum_kernel": ([k == "continuum" for k, _ in cases], "1",
+                                         "1: continuum wall kernel, 0: lattice kernel"),
+                    "excess": (rows, "1", "self-response next to the wall / bulk - 1")})
+    return FigureResult(fig, {"wall_profile": runs.responses["wall_profile"],
+                              "excess_by_discretisation": data}, v)
 
 
 @register("fig04", "Displacement field of a single event between walls",
@@ -269,6 +360,8 @@ _FIG6_STRESSES = (0.36, 0.48, 0.60, 0.72)
 _FIG6_PA = (141.0, 188.0, 235.0, 282.0)
 _FIG9_STRESSES = (0.75, 1.0, 1.25, 1.52)
 _FIG9_PA = (45.0, 60.0, 75.0, 91.0)
+#: Fig. 9's channel: Goyon's 250 um channel over ~30 um droplets, 7-10 blocks (16 beside it)
+_FIG9_WIDTH = 8
 
 
 def _unit_row(quantity: str, pascal, model, source: str, runs) -> Verdict:
@@ -389,37 +482,54 @@ def fig08(runs) -> FigureResult:
           "curves have been shifted with respect to each other for clarity.")
 def fig09(runs) -> FigureResult:
     from ..analysis.cooperativity import bulk_prediction
+    from ..analysis.flowcurve import batch_sem
     from ..plotting.channel import plot_velocity_profile
 
-    w = _nearest_width(runs, 16)
-    chans = _runs_at(runs, w, _FIG9_STRESSES)
-    fig, axes = _figure(1)
-    plot_velocity_profile(chans, ax=axes[0], flowcurve=runs.flowcurve, relative=False)
-    _title(axes[0], f"width {w}: dots simulation, lines bulk prediction")
+    widths = sorted({_nearest_width(runs, _FIG9_WIDTH), _nearest_width(runs, 16)})
+    fig, axes = _figure(len(widths))
     rows = []
-    for d in chans:
-        p = bulk_prediction(d, runs.flowcurve)
-        q = abs(float(np.mean(_after(d, "flow_rate"))))
-        qb = abs(float(p["flow_rate_bulk"]))
-        rows.append((d.attrs["wall_stress"], q, qb))
-    dev = [q / qb - 1.0 if qb > 0 else np.nan for _, q, qb in rows]
-    worst = float(np.nanmax(np.abs(dev))) if np.isfinite(dev).any() else np.nan
-    data = _points({"wall_stress": ([r[0] for r in rows], "sigma_y", "stress at the walls"),
-                    "flow_rate": ([r[1] for r in rows], "a^2/tau", "measured |Q|"),
-                    "flow_rate_bulk": ([r[2] for r in rows], "a^2/tau",
+    for ax, w in zip(axes, widths, strict=True):
+        chans = _runs_at(runs, w, _FIG9_STRESSES)
+        plot_velocity_profile(chans, ax=ax, flowcurve=runs.flowcurve, relative=False)
+        _title(ax, f"width {w}: dots simulation, lines bulk prediction")
+        for d in chans:
+            qb = abs(float(bulk_prediction(d, runs.flowcurve)["flow_rate_bulk"]))
+            q, q_sem = batch_sem(np.abs(_after(d, "flow_rate")))
+            rows.append((w, d.attrs["wall_stress"], q, q_sem, qb))
+    dev = np.array([q / qb - 1.0 if qb > 0 else np.nan for *_, q, _, qb in rows])
+    dev_err = np.array([e / qb if qb > 0 else np.nan for *_, e, qb in rows])
+    data = _points({"width": ([r[0] for r in rows], "a", "channel width"),
+                    "wall_stress": ([r[1] for r in rows], "sigma_y", "stress at the walls"),
+                    "flow_rate": ([r[2] for r in rows], "a^2/tau", "measured |Q|"),
+                    "flow_rate_sem": ([r[3] for r in rows], "a^2/tau",
+                                      "batch-means error of |Q|"),
+                    "flow_rate_bulk": ([r[4] for r in rows], "a^2/tau",
                                        "|Q| of the bulk prediction"),
                     "relative_deviation": (dev, "1", "Q / Q_bulk - 1")})
-    v = [check("flow rate against the bulk prediction, |Q / Q_bulk - 1|",
-               "small deviations", "section 4.2", f"largest {_fmt(worst)} over "
-               f"sigma_w {', '.join(f'{r[0]:g}' for r in rows)}",
-               worst < 0.10 if np.isfinite(worst) else None,
-               "agrees when below 10 % at every wall stress"),
+    v = []
+    for w in widths:
+        sel = np.array([r[0] == w for r in rows])
+        if not np.isfinite(dev[sel]).any():
+            continue
+        k = int(np.nanargmax(np.abs(dev[sel])))
+        worst, err = float(abs(dev[sel][k])), float(dev_err[sel][k])
+        where = ", ".join(f"{r[1]:g}" for r in rows if r[0] == w)
+        v.append(bound(f"flow rate against the bulk prediction, largest |Q / Q_bulk - 1|, "
+                       f"width {w}", "small deviations", "section 4.2", worst, err, 0.10,
+                       above=False, rule="small read as below 10 % at every wall stress; "
+                                         "error of Q by batch means",
+                       ours=f"{_fmt(worst, err)} over sigma_w {where}"
+                            + (" (the paper's width)" if w == widths[0] and len(widths) > 1
+                               else "")))
+    v += [
          _unit_row("stress unit of Fig. 9 (another emulsion)", _FIG9_PA, _FIG9_STRESSES,
                    "Fig. 9 caption", runs)]
     return FigureResult(fig, {"flow_rates": data}, v)
 
 
 # ------------------------------------------------------------------------------- Figs. 10-11
+_FIG15_WIDTHS = (8, 16, 24)  # Fig. 15 caption
+_POOR_RHO = 0.5  # Fig. 11: "poor correlation" read as a Spearman rho below this
 _FIG10_STRESSES = (0.20, 0.28, 0.36, 0.48, 0.60, 0.72)
 
 
@@ -433,8 +543,7 @@ def _xi_fits(runs):
     return w, chans, fits
 
 
-_XI_WHY = ("the paper does not give the unit of its xi0; in block units 0.037 a would leave "
-           "every interior row at f_bulk (docs/cooperativity.md, Fig. 10)")
+_XI0_PAPER = (0.03702, 0.01146)  # Fig. 10 caption: constant xi, power-law prefactor
 
 
 @register("fig10", "Fluidity profiles and the cooperativity length",
@@ -454,10 +563,37 @@ def fig10(runs) -> FigureResult:
                        offset=0.25 * fmax)
     _title(axes[0], f"width {w}, profiles shifted for clarity")
     fc, fp = fits["constant"][0], fits["power"][0]
-    v = [compare("xi0, constant xi (least squares over the profiles)", 0.03702,
-                 "Fig. 10 caption", fc.xi0, fc.xi0_err, tol=0.000005, why=_XI_WHY),
-         compare("xi0, xi = xi0 (gamma_dot tau)^-1/4", 0.01146, "Fig. 10 caption", fp.xi0,
-                 fp.xi0_err, tol=0.000005, why=_XI_WHY),
+    # the unit check: in block units the paper's xi0 would leave the rows next to the walls at
+    # f_bulk (the deviation decays as exp(-d / xi) from the wall; d = 0.5 a at the first row)
+    pts = fits["constant"][1]
+    edge = []
+    for k in np.unique(pts["run"].values):
+        sel = pts["run"].values == k
+        y, f, fb = (pts[n].values[sel] for n in ("y", "fluidity", "fluidity_bulk"))
+        for j in (np.argmin(y), np.argmax(y)):
+            if fb[j] > 0 and np.isfinite(f[j]):
+                edge.append(abs(f[j] / fb[j] - 1.0))
+    measured = float(np.median(edge)) if edge else np.nan
+    blocks = math.exp(-0.5 / _XI0_PAPER[0])
+    unit = (f"read in block units, xi0 = {_XI0_PAPER[0]} a would leave the rows next to the "
+            f"walls within exp(-0.5 / {_XI0_PAPER[0]}) = {blocks:.1e} of f_bulk; ours depart "
+            f"by {_fmt(measured)} (median |f / f_bulk - 1|), so the paper's unit is not the "
+            "block; the two prefactors are compared by their ratio, which has no length unit")
+    ratio = fc.xi0 / fp.xi0 if fp.xi0 else np.nan
+    ratio_err = ratio * math.hypot(fc.xi0_err / fc.xi0, fp.xi0_err / fp.xi0) if fp.xi0 else np.nan
+    paper_ratio = _XI0_PAPER[0] / _XI0_PAPER[1]
+    # the paper's prefactors to half a unit of their last digit
+    paper_tol = paper_ratio * (0.000005 / _XI0_PAPER[0] + 0.000005 / _XI0_PAPER[1])
+    v = [not_comparable("xi0, constant xi (least squares over the profiles)",
+                        f"{_XI0_PAPER[0]}", "Fig. 10 caption", unit,
+                        ours=f"{_fmt(fc.xi0, fc.xi0_err)} a"),
+         not_comparable("xi0, xi = xi0 (gamma_dot tau)^-1/4", f"{_XI0_PAPER[1]}",
+                        "Fig. 10 caption", "the same length unit as the constant's",
+                        ours=f"{_fmt(fp.xi0, fp.xi0_err)} a"),
+         compare("ratio of the prefactors, constant xi / power-law xi0 (no length unit)",
+                 paper_ratio, "Fig. 10 caption (0.03702 / 0.01146)", ratio, ratio_err,
+                 tol=paper_tol, paper_text=f"{paper_ratio:.4g}",
+                 why="errors of the two fits combined as independent"),
          check("the power law fits better than the constant (rms residual)",
                "both reasonable, neither accurate over the whole range", "section 4.2",
                f"{fp.rms_residual:.3g} (power) / {fc.rms_residual:.3g} (constant)", None,
@@ -483,13 +619,32 @@ def fig11(runs) -> FigureResult:
     plot_babel(babel, ax=axes[0])
     rho, p = babel.attrs.get("spearman_rho", np.nan), babel.attrs.get("spearman_pvalue", np.nan)
     known = np.isfinite(rho) and np.isfinite(p)
+    ba, dev, run = (babel[n].values for n in ("babel", "relative_deviation", "run"))
+    ok = np.isfinite(ba) & np.isfinite(dev)
+    by_run = [np.flatnonzero(ok & (run == k)) for k in np.unique(run[ok])]
+
+    def spearman(picked):
+        from scipy.stats import spearmanr
+
+        idx = np.concatenate(picked) if picked else np.array([], int)
+        return float(spearmanr(ba[idx], dev[idx])[0]) if idx.size >= 3 else np.nan
+
+    rho_err = bootstrap(spearman, by_run)  # over runs: the rows of one run are correlated
+    n_rows = babel.sizes.get("point", 0)
     v = [check("delta f / f grows with Ba (Spearman rank correlation)",
-               "a global trend towards larger deviations for larger Ba, but poor "
-               "correlations", "section 4.2",
-               f"rho = {_fmt(rho)} (p = {p:.2g}) over {babel.sizes.get('point', 0)} rows, "
-               f"xi0 = {xi0:.3g} (our Fig. 10 fit; the rank does not depend on it)",
-               (rho > 0 and p < 0.05) if known else None,
-               "agrees when rho > 0 with p < 0.05" if known else "too few rows")]
+               "a global trend towards larger deviations for larger Ba", "section 4.2",
+               f"rho = {_fmt(rho, rho_err)} (p = {p:.2g}) over {n_rows} rows of "
+               f"{len(by_run)} runs, xi0 = {xi0:.3g} (our Fig. 10 fit; the rank does not "
+               "depend on it)",
+               (rho - 2 * rho_err > 0 if np.isfinite(rho_err) else rho > 0) and p < 0.05
+               if known else None,
+               "agrees when rho > 2 errors (bootstrap over runs) above 0, p < 0.05" if known
+               else "too few rows"),
+         bound("the correlation is poor: Spearman rho", "\"but poor correlations\"",
+               "section 4.2", rho, rho_err, _POOR_RHO, above=False,
+               rule=f"poor read as rho < {_POOR_RHO:g} (the customary bands: below 0.3 weak, "
+                    "0.3-0.5 low, 0.5-0.7 moderate, above 0.7 strong); error by a bootstrap "
+                    "over runs")]
     return FigureResult(fig, {"babel": babel}, v)
 
 
@@ -515,10 +670,23 @@ def fig12(runs) -> FigureResult:
     _title(axes[0], f"width {w}")
     sd = _sigma_d(runs)
     mins = [_fluct_min(d, sd) for d in chans]
-    v = [check("finite shear-rate fluctuations in the plug", "finite (Jop et al.; sparse "
-               "plastic events in the plug)", "section 4.3",
-               "plug minimum " + ", ".join(f"{m:.3g}" for m in mins), min(mins) > 0,
-               "agrees when every run's plug minimum is > 0"),
+    ratios = []  # fluctuation / |mean shear rate| over the plug rows: shear without mean shear
+    for d in chans:
+        plug = np.abs(d["line_stress_xy"].values) <= sd
+        if plug.any():
+            g = float(np.nanmean(d["shear_rate_fluctuation"].values[plug]))
+            m = float(np.nanmean(np.abs(d["shear_rate_mean"].values[plug])))
+            ratios.append(g / m if m > 0 else np.inf)
+    worst = min(ratios) if ratios else np.nan
+    v = [check("finite shear-rate fluctuations in the plug: fluctuation / |mean shear rate| "
+               "over the plug rows", "finite (Jop et al.; sparse plastic events in the plug)",
+               "section 4.3",
+               f"smallest ratio {_fmt(worst)} over {len(ratios)} runs with plug rows; plug "
+               "minima " + ", ".join(f"{m:.3g}" for m in mins),
+               bool(worst > 2.0) if ratios else None,
+               "agrees when the plug's fluctuations exceed twice its mean shear rate in "
+               "every run (a plug without events, or one merely sheared slowly, fails)"
+               if ratios else "no plug rows in these runs"),
          not_comparable("fluctuation profiles against the experiment",
                         "semi-quantitative agreement away from the walls", "section 4.3",
                         "Jop et al.'s data are not shipped here")]
@@ -567,24 +735,55 @@ def _loglog(x, y):
           "various channel widths: 6, 10, 16, 24 blocks. Inset: <n_plast> vs. the mean shear "
           "rate <gamma_dot> on the line.")
 def fig14(runs) -> FigureResult:
-    from ..analysis.cooperativity import plastic_fraction_vs_fluidity
+    from ..analysis.cooperativity import _inert_rows, plastic_fraction_vs_fluidity
     from ..plotting.cooperativity import plot_plastic_vs_fluidity
 
-    pf = plastic_fraction_vs_fluidity(list(runs.channels.values()))
+    every = list(runs.channels.values())
+    pf = plastic_fraction_vs_fluidity(every)
     fig, axes = _figure(1)
     plot_plastic_vs_fluidity(pf, ax=axes[0])
-    f, n = pf["fluidity"].values, pf["plastic_fraction"].values
+    # inset: <n_plast> against the mean shear rate on the line, the rows of the main panel
+    rate, frac = [], []
+    for d in every:
+        f, n = d["fluidity"].values, d["line_plastic_fraction"].values
+        keep = np.isfinite(f) & np.isfinite(n) & ~_inert_rows(d)
+        rate.append(np.abs(d["shear_rate_mean"].values[keep]))
+        frac.append(n[keep])
+    rate, frac = np.concatenate(rate), np.concatenate(frac)
+    inset = axes[0].inset_axes([0.62, 0.1, 0.35, 0.33])
+    pos = (rate > 0) & (frac > 0)
+    inset.loglog(rate[pos], frac[pos], ".", ms=2, color="0.3")
+    inset.set_xlabel(r"$\langle\dot\gamma\rangle$", fontsize="x-small", labelpad=0)
+    inset.set_ylabel(r"$\langle n_{plast}\rangle$", fontsize="x-small", labelpad=0)
+    inset.tick_params(labelsize="xx-small")
+    f, n, run = pf["fluidity"].values, pf["plastic_fraction"].values, pf["run"].values
     upper = f >= np.nanmedian(f)
     slope, _ = _loglog(f[upper], n[upper])
+    groups = [np.flatnonzero(upper & (run == k)) for k in np.unique(run[upper])]
+
+    def refit(picked):
+        idx = np.concatenate(picked)
+        return _loglog(f[idx], n[idx])[0]
+
+    slope_err = bootstrap(refit, groups)
+    rate_slope, _ = _loglog(rate, frac)
     v = [compare("log-log slope of <n_plast> vs <f> (rows above the median fluidity)", 1.0,
-                 "section 4.3 (\"depend linearly\")", slope, tol=0.15,
-                 paper_text="1 (linear)"),
+                 "section 4.3 (\"depend linearly\")", slope, slope_err, tol=0.15,
+                 paper_text="1 (linear)",
+                 why="error by a bootstrap over runs"),
          check("fewer plastic blocks than proportional at low fluidity",
                "discrepancies at low values of the fluidity (the plug)", "section 4.3",
                f"30 % departure below f = {_fmt(pf.attrs.get('departure_fluidity', np.nan))}",
                bool(np.isfinite(pf.attrs.get("departure_fluidity", np.nan))),
-               "agrees when some low-fluidity rows depart by > 30 %")]
-    return FigureResult(fig, {"plastic_vs_fluidity": pf}, v)
+               "agrees when some low-fluidity rows depart by > 30 %"),
+         not_comparable("inset: <n_plast> vs the mean shear rate on the line",
+                        "drawn, no number stated", "Fig. 14 inset",
+                        "the paper states no number for the inset",
+                        ours=f"log-log slope {_fmt(rate_slope)} over {int(pos.sum())} rows")]
+    data = _points({"shear_rate": (rate, "1/tau", "|mean shear rate| of the row"),
+                    "plastic_fraction": (frac, "1", "time-averaged plastic fraction of the "
+                                                    "row")})
+    return FigureResult(fig, {"plastic_vs_fluidity": pf, "inset": data}, v)
 
 
 @register("fig15", "Shear-rate fluctuations vs fluidity",
@@ -592,24 +791,38 @@ def fig14(runs) -> FigureResult:
           "mean fluidity <f> on that line, for diverse applied pressures and various channel "
           "widths: 8, 16, 24 blocks.")
 def fig15(runs) -> FigureResult:
-    from ..analysis.cooperativity import plastic_fraction_vs_fluidity
+    from ..analysis.cooperativity import _inert_rows
     from ..plotting.cooperativity import plot_fluctuation_vs_fluidity
 
-    every = list(runs.channels.values())
+    widths = [w for w in _FIG15_WIDTHS if w in runs.widths()] or runs.widths()
+    every = [runs.channel(w, s) for w in widths for s in runs.stresses(w)]
     fig, axes = _figure(1, width=7.2)
     plot_fluctuation_vs_fluidity(every, ax=axes[0])
     if axes[0].get_legend():
         axes[0].get_legend().remove()
+    _title(axes[0], "widths " + ", ".join(str(w) for w in widths))
+    rows = []  # per run: (f, fluctuation, plastic fraction) of the rows where all are > 0
+    for d in every:
+        f, g = d["fluidity"].values, d["shear_rate_fluctuation"].values
+        n = d["line_plastic_fraction"].values
+        keep = ~_inert_rows(d) & np.isfinite(f) & np.isfinite(g) & np.isfinite(n)
+        keep &= (f > 0) & (g > 0) & (n > 0)
+        rows.append(np.stack([f[keep], g[keep], n[keep]]))
+
+    def scatters(picked):
+        a = np.concatenate(picked, axis=1)
+        return _loglog(a[0], a[1]), _loglog(a[0], a[2])
+
+    (slope, scatter), (_, scatter14) = scatters(rows)
+    diff_err = bootstrap(lambda p: np.subtract(*[s[1] for s in scatters(p)]), rows)
+    v = [bound("rms scatter in log about a power law in <f>: fluctuation minus plastic "
+               "fraction (the same rows)", "much less clear than for the plastic fraction "
+               "(Fig. 14)", "section 4.3", scatter - scatter14, diff_err, 0.0, above=True,
+               rule="the fluctuations scatter more; error by a bootstrap over runs",
+               ours=f"{_fmt(scatter)} (slope {_fmt(slope)}) - {_fmt(scatter14)} = "
+                    f"{_fmt(scatter - scatter14, diff_err)}")]
     f = np.concatenate([d["fluidity"].values for d in every])
     g = np.concatenate([d["shear_rate_fluctuation"].values for d in every])
-    slope, scatter = _loglog(f, g)
-    pf = plastic_fraction_vs_fluidity(every)
-    _, scatter14 = _loglog(pf["fluidity"].values, pf["plastic_fraction"].values)
-    v = [check("scatter about a power law (rms in log): fluctuation vs plastic fraction",
-               "much less clear than for the plastic fraction (Fig. 14)", "section 4.3",
-               f"{_fmt(scatter)} (slope {_fmt(slope)}) vs {_fmt(scatter14)} (Fig. 14)",
-               scatter > scatter14 if np.isfinite(scatter) and np.isfinite(scatter14)
-               else None, "agrees when the fluctuations scatter more")]
     data = _points({"fluidity": (f, "1/(sigma_y tau)", "row fluidity"),
                     "shear_rate_fluctuation": (g, "1/tau", "row shear-rate fluctuation")})
     return FigureResult(fig, {"fluctuation_vs_fluidity": data}, v)
@@ -683,14 +896,6 @@ def fig17(runs) -> FigureResult:
         below=False)
 
 
-def _medium_mean(ds, name: str) -> float:
-    """Mean of a profile over the medium's rows (the inert wall rows of centre walls left
-    out: their shear-rate entries do not include their own plastic sources)."""
-    from ..analysis.cooperativity import _inert_rows
-
-    return float(np.nanmean(ds[name].values[~_inert_rows(ds)]))
-
-
 @register("fig18", "Fluctuation profiles with wall noise",
           "Shear rate fluctuation profiles in the presence of fictitious plastic events along "
           "the walls. A third of the blocks on wall lines have been randomly selected to "
@@ -708,10 +913,24 @@ def fig18(runs) -> FigureResult:
     if ref is None:
         v = [not_comparable(quantity, paper, "section 5.3", "no run without noise")]
     else:
-        ratio = _medium_mean(runs.noise[s], "shear_rate_fluctuation") \
-            / _medium_mean(ref, "shear_rate_fluctuation")
-        v = [check(quantity, paper, "section 5.3",
-                   f"{ratio:.3g} (sigma_w {s:g} with noise / {ref.attrs['wall_stress']:g} "
-                   "without, centre walls)", ratio > 1.0, "agrees when above 1")]
+        from ..analysis.cooperativity import _inert_rows
+
+        noisy = runs.noise[s]
+        rows = np.flatnonzero(~_inert_rows(noisy) & ~_inert_rows(ref))
+        g1 = noisy["shear_rate_fluctuation"].values[rows]
+        g0 = ref["shear_rate_fluctuation"].values[rows]
+        pairs = list(zip(g1, g0, strict=True))
+
+        def ratio_of(picked):
+            a = np.array(picked, dtype=float)
+            return float(np.nanmean(a[:, 0]) / np.nanmean(a[:, 1]))
+
+        ratio = ratio_of(pairs)
+        err = bootstrap(ratio_of, pairs)
+        v = [bound(quantity, paper, "section 5.3", ratio, err, 1.0, above=True,
+                   rule="the noise raises the mean fluctuation; error by a bootstrap over "
+                        "the medium's rows (paired)",
+                   ours=f"{_fmt(ratio, err)} (sigma_w {s:g} with noise / "
+                        f"{ref.attrs['wall_stress']:g} without, centre walls)")]
     data = _stack(chans, ["shear_rate_fluctuation"])
     return FigureResult(fig, {"fluctuation": data}, v)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import base64
 import html
+import re
 from pathlib import Path
 
 __all__ = ["write_report"]
@@ -25,6 +26,7 @@ overflow-wrap:break-word}
 td.fig{white-space:nowrap}
 th{background:#eee}.agrees{color:#176317;font-weight:600}.differs{color:#a33;font-weight:600}
 .notcomparable{color:#666;font-weight:600}.note{font-size:0.9em;color:#555}
+.dependsonthediscretisation,.notresolved{color:#8a5a00;font-weight:600}
 """
 
 
@@ -81,15 +83,16 @@ def write_report(directory: str | Path, entries: list[dict], meta: dict,
     ``wall_seconds``, ``versions``, ``runs_new``, ``runs_reused``; ``movie``: a GIF to embed.
     """
     from ..io import write_bytes
+    from .figures import VERDICTS
     from .figures import __doc__ as rule_doc
 
     directory = Path(directory)
     rule = rule_doc.split("Tolerance rule", 1)[1].split("\n\n")[0]
     rule = "Tolerance rule" + " ".join(rule.split())
-    rule = rule.replace("(:func:`compare`)", "").replace("``", "")
+    rule = re.sub(r"\s*\(:func:`\w+`\)", "", rule)
+    rule = re.sub(r", :func:`\w+`", "", rule).replace("``", "")
     every = [(e["key"], v) for e in entries for v in e["verdicts"]]
-    counts = {k: sum(v.verdict == k for _, v in every)
-              for k in ("agrees", "differs", "not comparable")}
+    counts = {k: sum(v.verdict == k for _, v in every) for k in VERDICTS}
     summary = ", ".join(f"{n} {k}" for k, n in counts.items())
     intro = (f"Size <b>{html.escape(meta['size'])}</b>, built by <code>"
              f"{html.escape(meta['command'])}</code> in {meta['wall_seconds']:.0f} s "

@@ -57,8 +57,9 @@ def plot_wall_profile(ds: xr.Dataset, ax=None):
     half = slice(0, (ly + 1) // 2)
     d = ds["distance"].values[half]
     r = ds["ratio"].values[half]
-    ax.plot(d, r, "o-", ms=4, label=f"refine {ds.attrs.get('refine', '')}, "
-                                    f"{ds.attrs.get('walls', '')} walls")
+    kernel = ds.attrs.get("wall_kernel")
+    ax.plot(d, r, "o-", ms=4, label=(f"{kernel} kernel, " if kernel else "")
+            + f"refine {ds.attrs.get('refine', '')}, {ds.attrs.get('walls', '')} walls")
     ax.axhline(1.0, color="k", lw=0.6, ls=":")
     ax.set_xlabel("distance to the wall [a]")
     ax.set_ylabel(r"$|\epsilon_{xy}^{(1)}|$ (self) / bulk")
