@@ -201,7 +201,7 @@ def test_verdict_rules():
     """"agrees" / "differs" only when the runs decide; a number of the discretisation is
     "depends on the discretisation" when its cases straddle the paper's value."""
     ok = bound("q", "p", "s", 0.2, 0.01, 0.1, above=True, rule="r")
-    assert ok.verdict == "agrees" and "above 0.1 by 2 errors" in ok.reason
+    assert ok.verdict == "agrees" and "above 0.1 by more than 2 errors" in ok.reason
     assert bound("q", "p", "s", 0.2, 0.01, 0.1, above=False, rule="r").verdict == "differs"
     tie = bound("q", "p", "s", 0.11, 0.01, 0.1, above=True, rule="r")
     assert tie.verdict == "not resolved" and "within 2 errors" in tie.reason

@@ -79,7 +79,7 @@ def compare(quantity: str, paper: float, source: str, ours: float, err: float = 
     diff = ours - paper
     if abs(diff) <= tol + 2.0 * e:
         return Verdict(quantity, paper_text, source, _fmt(ours, err), AGREES,
-                       f"within {tol:g} + 2 standard errors")
+                       f"within {tol:.3g} + 2 standard errors")
     rel = f", x{ours / paper:.3g}" if paper != 0 else ""
     reason = f"by {diff:+.3g}{rel}" + (f"; {why}" if why else "")
     return Verdict(quantity, paper_text, source, _fmt(ours, err), DIFFERS, reason)
@@ -106,7 +106,8 @@ def bound(quantity: str, paper: str, source: str, value: float, err: float, limi
         return Verdict(quantity, paper, source, ours, NOT_COMPARABLE, "no value from these runs")
     e = err if err is not None and np.isfinite(err) else 0.0
     side = (value - limit) if above else (limit - value)
-    rule = f"criterion: {rule} ({'above' if above else 'below'} {limit:g} by 2 errors)"
+    rule = (f"criterion: {rule}; agrees when {'above' if above else 'below'} {limit:g} by "
+            "more than 2 errors, differs when beyond it on the other side by as much")
     if side > 2 * e:
         return Verdict(quantity, paper, source, ours, AGREES, rule)
     if side < -2 * e:
