@@ -315,6 +315,20 @@ def test_a_sharp_deterministic_peak_is_kept():
     assert n[20] == 7 and n[0] == 1  # the full width inside, one sample at the (open) end
 
 
+def test_the_peak_precedes_the_steady_window():
+    """A larger excursion inside the steady window (strain >= steady_strain) is not the
+    overshoot's peak; it does enter the noise overshoot measured there."""
+    ds = startup_run(noise=0.0)
+    s = ds["mean_stress_xy"].values.copy()
+    g = ds["strain"].values
+    s[np.argmin(np.abs(g - 2.5))] = 0.9  # one sample, well inside the steady window
+    ds["mean_stress_xy"] = ("time", s)
+    res = startup_overshoot(ds, steady_strain=2.0)
+    assert float(res.peak_strain) == pytest.approx(0.6, abs=0.011)
+    assert float(res.peak_stress) == pytest.approx(0.6, abs=1e-3)
+    assert float(res.noise_overshoot) > 0.5  # (0.9 / 0.45 - 1) scaled
+
+
 def test_smoothing_removes_the_noise_bias_of_the_peak():
     """A start-up that continues a steady flow (no overshoot) with noisy samples: the largest
     raw sample sits ~3 noise amplitudes above the plateau, the adaptive peak much closer, and
@@ -430,6 +444,24 @@ def test_creep_flowing_and_arrested(creep_runs):
     arrested = creep_analysis(creep_runs[2])
     assert not bool(arrested.flowing) and np.isnan(float(arrested.fluidisation_time))
     assert abs(float(arrested.final_rate)) < 1e-7
+
+
+def test_creep_flow_needs_the_floor_and_three_errors():
+    """A run flows when its final rate exceeds both ``rate_floor`` and three standard errors:
+    a steady rate below the floor is arrested, and so is a noisy rate whose mean, above the
+    floor, is within its errors of 0."""
+    run = creep_run(0.4, flows=False)
+    below = run.assign(shear_rate=("time", np.full(run.sizes["time"], 5e-7)))
+    res = creep_analysis(below)
+    assert float(res.final_rate) == pytest.approx(5e-7) and not bool(res.flowing)
+    rng = np.random.default_rng(11)
+    noisy = run.assign(shear_rate=("time", 3e-5 + 1e-3 * rng.standard_normal(run.sizes["time"])))
+    res = creep_analysis(noisy)
+    final, sem = float(res.final_rate), float(res.final_rate_sem)
+    assert 1e-6 < final < 3 * sem  # above the floor, but not resolved
+    assert not bool(res.flowing) and np.isnan(float(res.fluidisation_time))
+    steady = run.assign(shear_rate=("time", 3e-3 + 1e-4 * rng.standard_normal(run.sizes["time"])))
+    assert bool(creep_analysis(steady).flowing)
 
 
 def test_viscosity_bifurcation_brackets_the_critical_stress(creep_runs):

@@ -361,7 +361,7 @@ _FIG6_STRESSES = (0.36, 0.48, 0.60, 0.72)
 _FIG6_PA = (141.0, 188.0, 235.0, 282.0)
 _FIG9_STRESSES = (0.75, 1.0, 1.25, 1.52)
 _FIG9_PA = (45.0, 60.0, 75.0, 91.0)
-#: Fig. 9's channel: Goyon's 250 um channel over ~30 um droplets, 7-10 blocks (16 beside it)
+#: Fig. 9 at a width the paper implies (7-10 blocks, issue 24), width 16 drawn beside it
 _FIG9_WIDTH = 8
 
 
