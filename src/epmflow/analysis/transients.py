@@ -9,9 +9,13 @@ after cessation, the creep rate) it is the centroid of its step times,
 Start-up (``protocol = "startup"``; ``shear_rate``, ``waiting_time`` t_w). The samples with
 ``time <= t_w`` are the rest; the others give the stress against the strain since the start of
 shearing (the ``strain`` series minus its value at the end of the rest, which is 0). The peak
-is the largest sample of ``mean_stress_xy``; the steady stress the mean over the samples with
-strain ``>= steady_strain`` with its batch-means error
-(:func:`~epmflow.analysis.flowcurve.batch_sem`); the overshoot ``peak / steady - 1``.
+is the largest value, before the steady window, of ``mean_stress_xy`` smoothed by a running
+mean whose width adapts to the local noise (:func:`startup_overshoot`: a sharp deterministic
+peak keeps its samples, a noisy plateau is averaged over ``smooth_strain``); the steady stress
+the mean over the samples with strain ``>= steady_strain`` with its batch-means error
+(:func:`~epmflow.analysis.flowcurve.batch_sem`); the overshoot ``peak / steady - 1``, with an
+error that includes the overshoot the estimator finds in the steady window (a flow without
+one).
 
 Relaxation (``protocol = "relaxation"``; ``shear_rate``, ``cessation_time`` t_c). Samples that
 end at or before t_c are the pre-shear, those that start at or after it the relaxation (a
