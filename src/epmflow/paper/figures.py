@@ -462,14 +462,27 @@ def fig08(runs) -> FigureResult:
             for w in (wide, narrow)]
     fig, axes = _figure(1, width=7.0)
     plot_max_velocity(pair, ax=axes[0])
-    cv = []
+    cv, cv_err = [], []
     for d in pair:
         m = _after(d, "max_velocity")
         cv.append(float(m.std() / m.mean()))
-    v = [check("relative fluctuation std/mean of v_max: narrow vs wide channel",
+        # a block bootstrap over 20 consecutive stretches of the series (the velocity is
+        # correlated in time)
+        blocks = np.array_split(m, 20)
+
+        def cv_of(picked):
+            x = np.concatenate(picked)
+            return float(x.std() / x.mean())
+
+        cv_err.append(bootstrap(cv_of, blocks))
+    err = math.hypot(cv_err[0], cv_err[1])
+    v = [bound("relative fluctuation std/mean of v_max: narrow minus wide channel",
                "intermittency more acute for narrow channels", "section 3.2, Fig. 8",
-               f"width {narrow}: {cv[1]:.3g}, width {wide}: {cv[0]:.3g}", cv[1] > cv[0],
-               "agrees when the narrow channel's is larger")]
+               cv[1] - cv[0], err, 0.0, above=True,
+               rule="the narrow channel's is larger; errors by a block bootstrap over the "
+                    "series",
+               ours=f"width {narrow}: {_fmt(cv[1], cv_err[1])}, width {wide}: "
+                    f"{_fmt(cv[0], cv_err[0])}")]
     data = xr.Dataset({f"max_velocity_w{d.sizes['y']}": d["max_velocity"].rename(
         {"time": f"time_w{d.sizes['y']}"}) for d in pair})
     return FigureResult(fig, {"max_velocity": data}, v)
