@@ -81,13 +81,14 @@ def test_verdicts_follow_the_runs(smoke):
     fc.attrs.update(hb_n=0.9, hb_n_err=0.01)
     moved = FIGURES["fig05"].build(dataclasses.replace(runs, flowcurve=fc)).verdicts[0]
     assert moved.verdict == "differs" and "0.9" in moved.ours and moved.ours != base.ours
-    # Fig. 8: make the wide channel the intermittent one
+    # Fig. 8: make the wide channel the intermittent one (the narrow one's relative
+    # fluctuations, doubled)
     v8 = FIGURES["fig08"].build(runs).verdicts[0]
     chans = dict(runs.channels)
     key = (24, 0.48)
     d = chans[key].copy()
-    m = d["max_velocity"].values
-    d["max_velocity"] = d["max_velocity"].copy(data=m.mean() + 50 * (m - m.mean()))
+    m, n = d["max_velocity"].values, chans[(6, 0.48)]["max_velocity"].values
+    d["max_velocity"] = d["max_velocity"].copy(data=m.mean() * (1 + 2 * (n / n.mean() - 1)))
     chans[key] = d
     v8b = FIGURES["fig08"].build(dataclasses.replace(runs, channels=chans)).verdicts[0]
     assert v8.verdict == "agrees" and v8b.verdict == "differs"
