@@ -10,6 +10,8 @@
 
     python examples/startup_relaxation.py              # 64 x 64, 4 seeds, ~10 minutes
     python examples/startup_relaxation.py --quick      # seconds (used by the tests)
+    python examples/startup_relaxation.py --lattice 32 --refine 1 --startup-only
+                                                       # docs/protocols.md's start-up tables
 """
 
 from __future__ import annotations
