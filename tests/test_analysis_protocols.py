@@ -283,27 +283,74 @@ def startup_run(t_w=5.0, rate=0.1, noise=0.002, seed=0, peak=0.6, steady=0.45):
 def test_startup_overshoot_peak_and_plateau():
     raw = startup_overshoot(startup_run(), steady_strain=2.0, smooth_strain=0.0)
     assert abs(float(raw.peak_stress) - 0.6) < 0.01  # the rest (at 0.7) is excluded
-    res = startup_overshoot(startup_run(), steady_strain=2.0)  # a cusp loses a little
-    assert -0.02 < float(res.peak_stress) - 0.6 < 0.0
+    res = startup_overshoot(startup_run(), steady_strain=2.0)
+    # white noise 0.002 on every sample: the adaptive mean keeps the cusp within ~2 % (a
+    # fixed mean over 0.05 of strain, 5 samples here, gives 0.588)
+    assert abs(float(res.peak_stress) - 0.6) < 0.006
     assert abs(float(res.peak_strain) - 0.6) < 0.03
     st, sem = float(res.steady_stress), float(res.steady_stress_sem)
     assert 0 < sem < 5e-4 and abs(st - 0.45) < 4 * sem
     assert float(res.overshoot) == pytest.approx(float(res.peak_stress) / st - 1)
-    assert abs(float(res.overshoot) - 1 / 3) < 0.03
+    assert abs(float(res.overshoot) - 1 / 3) < 0.015
+    assert 0 < float(res.overshoot_err) < 0.02 and float(res.overshoot) > 10 * float(
+        res.overshoot_err)  # resolved
     assert float(res.stress_at_rest_end) == 0.7
     assert int(res.n_steady_samples) == 201
     no_rest = startup_overshoot(startup_run(t_w=0.0))
     assert np.isnan(float(no_rest.stress_at_rest_end))
 
 
+def test_a_sharp_deterministic_peak_is_kept():
+    """Without noise (the elastic loading from rest is deterministic) the peak is the largest
+    sample, a cusp included: no smoothing applies where there is no noise; a linear ramp is
+    smoothed without bias."""
+    res = startup_overshoot(startup_run(noise=0.0), steady_strain=2.0)
+    raw = startup_overshoot(startup_run(noise=0.0), steady_strain=2.0, smooth_strain=0.0)
+    assert float(res.peak_stress) == pytest.approx(float(raw.peak_stress), abs=1e-12)
+    assert abs(float(res.peak_stress) - 0.6) < 1e-3 and int(res.peak_samples) == 1
+    assert float(res.overshoot) == pytest.approx(0.6 / 0.45 - 1, abs=2e-3)
+    ramp = np.linspace(0.0, 1.0, 41)
+    sm, n = tr._adaptive_smooth(ramp, np.zeros(41), 3)
+    np.testing.assert_allclose(sm, ramp, atol=1e-12)
+    assert n[20] == 7 and n[0] == 1  # the full width inside, one sample at the (open) end
+
+
+def test_the_peak_precedes_the_steady_window():
+    """A larger excursion inside the steady window (strain >= steady_strain) is not the
+    overshoot's peak; it does enter the noise overshoot measured there."""
+    ds = startup_run(noise=0.0)
+    s = ds["mean_stress_xy"].values.copy()
+    g = ds["strain"].values
+    s[np.argmin(np.abs(g - 2.5))] = 0.9  # one sample, well inside the steady window
+    ds["mean_stress_xy"] = ("time", s)
+    res = startup_overshoot(ds, steady_strain=2.0)
+    assert float(res.peak_strain) == pytest.approx(0.6, abs=0.011)
+    assert float(res.peak_stress) == pytest.approx(0.6, abs=1e-3)
+    assert float(res.noise_overshoot) > 0.5  # (0.9 / 0.45 - 1) scaled
+
+
 def test_smoothing_removes_the_noise_bias_of_the_peak():
     """A start-up that continues a steady flow (no overshoot) with noisy samples: the largest
-    raw sample sits ~3 noise amplitudes above the plateau, the smoothed peak much closer."""
+    raw sample sits ~3 noise amplitudes above the plateau, the adaptive peak much closer, and
+    within two of its errors (the noise overshoot measured on the steady window) of 0."""
     runs = [startup_run(t_w=0.0, peak=0.45, steady=0.45, noise=0.01, seed=s) for s in range(5)]
     raw = [float(startup_overshoot(r, smooth_strain=0.0).overshoot) for r in runs]
-    smooth = [float(startup_overshoot(r).overshoot) for r in runs]
+    res = [startup_overshoot(r) for r in runs]
+    smooth = [float(r.overshoot) for r in res]
     assert np.mean(raw) > 0.05  # > 2.5 noise amplitudes / 0.45
-    assert np.mean(smooth) < 0.5 * np.mean(raw)
+    assert np.mean(smooth) < 0.65 * np.mean(raw)
+    for r in res:
+        assert 0.01 < float(r.noise_overshoot) < 0.05
+        assert float(r.overshoot) < 2 * float(r.overshoot_err)
+        assert float(r.overshoot_err) >= float(r.noise_overshoot)
+
+
+def test_local_noise_is_the_sample_noise_and_zero_on_a_ramp():
+    rng = np.random.default_rng(3)
+    x = 0.02 * np.arange(4000) + 0.01 * rng.standard_normal(4000)
+    noise = tr._local_noise(x, 50)
+    assert abs(float(np.median(noise)) - 0.01) < 0.0008
+    assert np.all(tr._local_noise(0.3 * np.arange(100.0), 10) < 1e-12)
 
 
 def test_overshoot_summary_groups_seeds():
@@ -399,6 +446,24 @@ def test_creep_flowing_and_arrested(creep_runs):
     assert abs(float(arrested.final_rate)) < 1e-7
 
 
+def test_creep_flow_needs_the_floor_and_three_errors():
+    """A run flows when its final rate exceeds both ``rate_floor`` and three standard errors:
+    a steady rate below the floor is arrested, and so is a noisy rate whose mean, above the
+    floor, is within its errors of 0."""
+    run = creep_run(0.4, flows=False)
+    below = run.assign(shear_rate=("time", np.full(run.sizes["time"], 5e-7)))
+    res = creep_analysis(below)
+    assert float(res.final_rate) == pytest.approx(5e-7) and not bool(res.flowing)
+    rng = np.random.default_rng(11)
+    noisy = run.assign(shear_rate=("time", 3e-5 + 1e-3 * rng.standard_normal(run.sizes["time"])))
+    res = creep_analysis(noisy)
+    final, sem = float(res.final_rate), float(res.final_rate_sem)
+    assert 1e-6 < final < 3 * sem  # above the floor, but not resolved
+    assert not bool(res.flowing) and np.isnan(float(res.fluidisation_time))
+    steady = run.assign(shear_rate=("time", 3e-3 + 1e-4 * rng.standard_normal(run.sizes["time"])))
+    assert bool(creep_analysis(steady).flowing)
+
+
 def test_viscosity_bifurcation_brackets_the_critical_stress(creep_runs):
     bif = viscosity_bifurcation(creep_runs)
     np.testing.assert_allclose(bif.flowing_fraction, [0, 0, 0.5, 1, 1])
@@ -453,10 +518,14 @@ def test_plot_moduli_sweep(ax, amp_sweep):
 def test_plot_startup(ax):
     runs = [startup_run(t_w=t_w) for t_w in (1.0, 5.0, 10.0)]
     assert pp.plot_startup(runs, ax=ax) is ax
-    assert len(ax.lines) == 3
+    curves = [ln for ln in ax.lines if ln.get_linestyle() == "-"]
+    assert len(curves) == 3 and len(ax.containers) == 3  # a line and a peak marker per run
     assert "t_w" in ax.get_legend().get_texts()[2].get_text()
-    x, _ = ax.lines[1].get_data()
+    x, _ = curves[1].get_data()
     assert x[0] > 0 and x.size == 400  # the 50 rest samples of t_w = 5 are left out
+    (px,), (py,) = ax.containers[1].lines[0].get_data()
+    res = startup_overshoot(runs[1])
+    assert (px, py) == (float(res.peak_strain), float(res.peak_stress))
 
 
 def test_plot_relaxation(ax):
