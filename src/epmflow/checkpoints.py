@@ -31,6 +31,7 @@ from __future__ import annotations
 import base64
 import hashlib
 import json
+import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,14 +46,16 @@ from .io import first_line
 __all__ = ["CHECKPOINT_FORMAT", "Checkpoint", "CheckpointError", "Journal",
            "save_checkpoint", "load_checkpoint", "data_dir", "remove_checkpoint"]
 
-CHECKPOINT_FORMAT = 3
+CHECKPOINT_FORMAT = 4
 """1: epmflow 0.1 (observer_*/segment_* variables, data inside); 2: part_* variables, data
-inside; 3: state only, data in segment files, checksums."""
+inside; 3: state only, data in segment files, checksums; 4: every attribute in the checksum,
+FFTW wisdom as FFTW's text (never a pickle), the data folder found beside the checkpoint
+whatever its name."""
 
 _RESUME_ATTRS = ("checkpoint", "checkpoint_step", "checkpoint_strain", "rng_state",
                  "fftw_wisdom", "tracker_state", "checkpoint_convection_offset",
                  "checkpoint_format", "checkpoint_sha256", "journal")
-_HASHED_ATTRS = ("checkpoint_format", "checkpoint_step", "checkpoint_strain",
+_HASHED_ATTRS_3 = ("checkpoint_format", "checkpoint_step", "checkpoint_strain",
                  "checkpoint_convection_offset", "rng_state", "tracker_state", "journal",
                  "config_toml", "version_epmflow")
 
@@ -62,7 +65,9 @@ class CheckpointError(ValueError):
 
 
 def data_dir(path: str | Path) -> Path:
-    """The folder of a checkpoint's data segments: ``NAME.ckpt.nc`` -> ``NAME.ckpt.data``."""
+    """The folder of a checkpoint's data segments: ``NAME.ckpt.nc`` -> ``NAME.ckpt.data``,
+    beside the checkpoint and named after it, so that a checkpoint copied or renamed with
+    its folder reads (and writes, and prunes) only its own segments."""
     path = Path(path)
     return path.with_name(path.name.removesuffix(".nc") + ".data")
 
@@ -99,12 +104,27 @@ def _hash_blocks(blocks: list[xr.Dataset]) -> str:
     return h.hexdigest()
 
 
-def _checkpoint_digest(arrays: dict[str, Any], attrs: dict[str, Any]) -> str:
+def _checkpoint_digest(arrays: dict[str, Any], attrs: dict[str, Any],
+                       fmt: int = CHECKPOINT_FORMAT) -> str:
+    """SHA-256 of the state arrays and the attributes: format 4, every attribute but the
+    checksum itself (and netCDF's own, named ``_...``); format 3, those it listed."""
     h = hashlib.sha256()
     _hash_arrays(h, arrays)
-    for key in _HASHED_ATTRS:
-        h.update(f"{key}={attrs.get(key)!s};".encode())
+    keys = _HASHED_ATTRS_3 if fmt == 3 else sorted(
+        k for k in attrs if k != "checkpoint_sha256" and not k.startswith("_"))
+    for key in keys:
+        h.update(f"{key}={_attr_text(attrs.get(key))};".encode())
     return h.hexdigest()
+
+
+def _attr_text(value) -> str:
+    if isinstance(value, bytes):
+        return value.decode("latin-1")
+    if isinstance(value, np.ndarray):
+        return repr(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    return f"{value!s}"
 
 
 # -- the data journal ---------------------------------------------------------------------
@@ -197,10 +217,11 @@ class Journal:
             path = self.folder / seg["file"]
             if not path.is_file():
                 raise CheckpointError(f"data segment {path} is missing (the checkpoint's "
-                                      f"data folder {self.folder} must be kept beside it)")
+                                      f"data folder {self.folder} must be kept beside it, "
+                                      "named after it: copy or move the two together)")
             try:
                 blocks = self.read(seg)
-            except (OSError, ValueError) as err:
+            except Exception as err:  # noqa: BLE001 - damaged: one line
                 raise CheckpointError(f"data segment {path} is unreadable ({first_line(err)})"
                                       ) from None
             if _hash_blocks(blocks) != seg["sha256"] or \
@@ -287,16 +308,25 @@ def save_checkpoint(path: str | Path, sim, tracker_state: dict[str, Any],
         "checkpoint_convection_offset": float(st.convection_offset),
         "checkpoint_time": float(st.step * sim.dt),
         "rng_state": json.dumps(snap.rng_state),
-        "fftw_wisdom": base64.b64encode(export_wisdom()).decode("ascii"),
+        "fftw_wisdom": base64.b64encode(export_wisdom()).decode("ascii"),  # (FFTW's text)
         "tracker_state": json.dumps(tracker_state),
         "journal": json.dumps({"folder": data_dir(path).name,
                                "segments": journal.segments if journal else []}),
     })
+    attrs = {k: _plain(v) for k, v in attrs.items()}
     attrs["checkpoint_sha256"] = _checkpoint_digest({k: a for k, (_, a, _) in arrays.items()},
                                                     attrs)
     ds.attrs.update(attrs)
     enc = {v: {"_FillValue": None} for v in ds.data_vars}
     return write_dataset(ds, path, encoding=enc)
+
+
+def _plain(value):
+    """An attribute as netCDF gives it back (a bool as an int), so that the checksum of what
+    is written is the checksum of what is read."""
+    if isinstance(value, bool | np.bool_):
+        return int(value)
+    return value
 
 
 # -- reading ------------------------------------------------------------------------------
@@ -343,7 +373,8 @@ def _read_raw(path: Path) -> tuple[dict[str, np.ndarray], dict[str, dict], dict[
                 var_attrs[name] = dict(var.attrs)
     except CheckpointError:
         raise
-    except (OSError, ValueError, KeyError) as err:
+    except Exception as err:  # noqa: BLE001 - OSError, RuntimeError ("Error iterating over
+        # attributes": a flipped byte in HDF5's metadata), ValueError, KeyError, ...
         raise CheckpointError(f"{path}: not a readable checkpoint (truncated, corrupted or "
                               f"not netCDF: {first_line(err)})") from None
     for name, a in var_attrs.items():  # bool arrays are stored as int8 by xarray
@@ -353,8 +384,18 @@ def _read_raw(path: Path) -> tuple[dict[str, np.ndarray], dict[str, dict], dict[
 
 
 def load_checkpoint(path: str | Path) -> Checkpoint:
-    """Read and check a checkpoint (formats 1 to 3); :class:`CheckpointError` if it cannot
-    be resumed."""
+    """Read and check a checkpoint (formats 1 to 4); :class:`CheckpointError` (one line) if
+    it cannot be resumed, whatever is wrong with the file."""
+    try:
+        return _load_checkpoint(Path(path))
+    except CheckpointError:
+        raise
+    except Exception as err:  # noqa: BLE001 - a damage no check above names: still one line
+        raise CheckpointError(f"{path}: damaged checkpoint ({type(err).__name__}: "
+                              f"{first_line(err)})") from None
+
+
+def _load_checkpoint(path: Path) -> Checkpoint:
     from pydantic import ValidationError
 
     from .config import ConfigError, format_validation_error
@@ -362,16 +403,19 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     from .propagators.fft import import_wisdom
     from .run import Snapshot
 
-    path = Path(path)
     arrays, _, attrs = _read_raw(path)
-    fmt = int(attrs.get("checkpoint_format", 1))
+    try:
+        fmt = int(attrs.get("checkpoint_format", 1))
+    except (TypeError, ValueError):
+        raise CheckpointError(f"{path}: checksum mismatch: the file was modified or "
+                              "corrupted after it was written") from None
     if fmt > CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path}: checkpoint format {fmt} (epmflow "
                               f"{attrs.get('version_epmflow')}); this epmflow reads formats "
                               f"1 to {CHECKPOINT_FORMAT}: upgrade epmflow")
     if fmt >= 3:
         state_arrays = {k: v for k, v in arrays.items() if k.startswith(("state_", "part_"))}
-        if _checkpoint_digest(state_arrays, attrs) != attrs.get("checkpoint_sha256"):
+        if _checkpoint_digest(state_arrays, attrs, fmt) != attrs.get("checkpoint_sha256"):
             raise CheckpointError(f"{path}: checksum mismatch: the file was modified or "
                                   "corrupted after it was written")
     try:
@@ -412,7 +456,8 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
                 parts.setdefault(f"{kind}.{part}", {})[name] = np.array(arr)
     if fmt >= 3:
         info = json.loads(attrs["journal"])
-        journal = Journal(path.parent / info["folder"], info["segments"])
+        journal = Journal(data_dir(path), info["segments"])
+        _adopt_segments(path, journal, path.parent / info["folder"])
         try:
             samples = journal.load()
         except CheckpointError as err:
@@ -440,10 +485,35 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
                                   f"checkpoint's t = {t_ck:g} (step {state.step} x dt "
                                   f"{config.run.dt:g}): the configuration does not match "
                                   "the state")
-    import_wisdom(base64.b64decode(attrs.get("fftw_wisdom", "")))
+    try:  # (format 3 and before: a pickle, never unpickled; import_wisdom ignores it)
+        import_wisdom(base64.b64decode(attrs.get("fftw_wisdom", ""), validate=False))
+    except ValueError as err:
+        raise CheckpointError(f"{path}: its FFTW wisdom is malformed ({first_line(err)})"
+                              ) from None
     snapshot = Snapshot(state, rng_state, np.asarray(arrays["state_pool"], dtype=float).copy(),
                         totals, yields, parts)
     return Checkpoint(config, snapshot, data, tracker_state, samples, journal)
+
+
+def _adopt_segments(path: Path, journal: Journal, stored: Path) -> None:
+    """A checkpoint copied or renamed without its data folder (or one of format 3, which
+    named the folder it was written with): the listed segments its own folder lacks are
+    linked (or copied) from the folder it names, so that the resume writes and prunes only
+    its own folder and never the segments another checkpoint lists. (Segments are immutable:
+    a link is safe.)"""
+    own = journal.folder
+    if stored.resolve() == own.resolve() or not stored.is_dir():
+        return
+    missing = [s["file"] for s in journal.segments if not (own / s["file"]).exists()]
+    if not all((stored / name).is_file() for name in missing):
+        return  # (Journal.load names the missing one)
+    if missing:
+        own.mkdir(parents=True, exist_ok=True)
+    for name in missing:
+        try:
+            os.link(stored / name, own / name)
+        except OSError:
+            shutil.copy2(stored / name, own / name)
 
 
 def _check_state(path: Path, config, state: State, arrays: dict[str, np.ndarray]) -> None:

@@ -11,12 +11,16 @@ different plans and round differently. To keep "same seed, same result" and bit-
 the plans' wisdom is kept: :func:`export_wisdom` returns it (checkpoints store it) and
 :func:`import_wisdom` loads it before planning; a per-user cache file makes later processes on
 the same machine reuse the first one's plans.
+
+Safety. Wisdom is data, never code: it is stored as the text FFTW exports (three byte strings,
+framed by their lengths, :func:`encode_wisdom`), and nothing read from a file or a cache is
+ever unpickled. Wisdom in the form of epmflow 0.3 and before (a pickle, in checkpoints and in
+the ``.pkl`` cache) is not read at all: a resume then plans afresh (or from the cache).
 """
 
 from __future__ import annotations
 
 import os
-import pickle
 import platform
 import threading
 from pathlib import Path
@@ -37,7 +41,13 @@ __all__ = [
     "default_backend",
     "export_wisdom",
     "import_wisdom",
+    "encode_wisdom",
+    "decode_wisdom",
 ]
+
+_MAGIC = b"epmflow-fftw-wisdom-1\n"
+"""The first bytes of wisdom as :func:`encode_wisdom` writes it (a pickle starts with
+``0x80``: never read)."""
 
 _LOCK = threading.Lock()
 _WISDOM_LOADED = False
@@ -57,7 +67,41 @@ def _cache_file() -> Path:
     root = os.environ.get("EPMFLOW_CACHE_DIR") or os.path.join(
         os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "epmflow"
     )
-    return Path(root) / f"fftw-wisdom-{platform.machine()}.pkl"
+    return Path(root) / f"fftw-wisdom-{platform.machine()}.wisdom"
+
+
+def encode_wisdom(parts) -> bytes:
+    """FFTW's wisdom (``pyfftw.export_wisdom()``: three byte strings, for double, single
+    and long double) as one byte string: a magic line, then each part after its length
+    (8 bytes, little endian). Empty for no parts."""
+    if not parts:
+        return b""
+    out = [_MAGIC]
+    for part in parts:
+        part = bytes(part)
+        out += [len(part).to_bytes(8, "little"), part]
+    return b"".join(out)
+
+
+def decode_wisdom(blob: bytes) -> tuple[bytes, ...] | None:
+    """The parts of wisdom written by :func:`encode_wisdom`; ``None`` for empty input or
+    anything else (a pickle of an older epmflow is data not to read: ``None``). Raises
+    :class:`ValueError` for a blob that starts as ours but is malformed."""
+    if not blob or not blob.startswith(_MAGIC):
+        return None
+    parts, i = [], len(_MAGIC)
+    while i < len(blob):
+        if i + 8 > len(blob):
+            raise ValueError("FFTW wisdom: truncated")
+        n = int.from_bytes(blob[i:i + 8], "little")
+        i += 8
+        if i + n > len(blob):
+            raise ValueError("FFTW wisdom: truncated")
+        parts.append(blob[i:i + n])
+        i += n
+    if len(parts) != 3:
+        raise ValueError(f"FFTW wisdom: {len(parts)} parts, expected 3")
+    return tuple(parts)
 
 
 def _load_cached_wisdom() -> None:
@@ -67,9 +111,10 @@ def _load_cached_wisdom() -> None:
     _WISDOM_LOADED = True
     path = _cache_file()
     try:
-        with open(path, "rb") as fh:
-            pyfftw.import_wisdom(pickle.load(fh))
-    except (OSError, ValueError, EOFError, pickle.UnpicklingError):
+        parts = decode_wisdom(path.read_bytes())
+        if parts is not None:
+            pyfftw.import_wisdom(parts)
+    except (OSError, ValueError, TypeError):  # a damaged cache: plan afresh
         pass
 
 
@@ -81,23 +126,29 @@ def _save_cached_wisdom() -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
         with open(tmp, "wb") as fh:
-            pickle.dump(pyfftw.export_wisdom(), fh)
+            fh.write(encode_wisdom(pyfftw.export_wisdom()))
         os.replace(tmp, path)
     except OSError:  # a read-only home is no reason to fail a run
         pass
 
 
 def export_wisdom() -> bytes:
-    """The FFTW wisdom of this process (empty bytes without pyfftw)."""
+    """The FFTW wisdom of this process (:func:`encode_wisdom`; empty bytes without
+    pyfftw)."""
     if not HAVE_PYFFTW:
         return b""
-    return pickle.dumps(pyfftw.export_wisdom())
+    return encode_wisdom(pyfftw.export_wisdom())
 
 
-def import_wisdom(blob: bytes) -> None:
-    """Load FFTW wisdom saved by :func:`export_wisdom` (no-op for empty input)."""
-    if HAVE_PYFFTW and blob:
-        pyfftw.import_wisdom(pickle.loads(blob))
+def import_wisdom(blob: bytes) -> bool:
+    """Load FFTW wisdom saved by :func:`export_wisdom`; False (nothing loaded) for empty
+    input, wisdom of another form (an older epmflow's pickle is never unpickled) or without
+    pyfftw. :class:`ValueError` for malformed wisdom of this form."""
+    parts = decode_wisdom(blob)
+    if not HAVE_PYFFTW or parts is None:
+        return False
+    pyfftw.import_wisdom(parts)
+    return True
 
 
 def _auto_threads(n_points: int) -> int:
