@@ -223,7 +223,7 @@ def test_output_paths_are_checked_before_any_compute(tmp_path):
     cases = [(["-o", str(tmp_path / "afile" / "out.nc")], "is not a directory"),
              (["-o", str(tmp_path / "adir")], "output " + str(tmp_path / "adir") +
               ": is a directory"),
-             (["-o", str(cfg)], "would overwrite the input"),
+             (["-o", str(cfg)], "is an input of this command"),
              (["-o", str(tmp_path / "o.nc"), "--checkpoint", str(tmp_path / "o.nc")],
               "is also the checkpoint"),
              (["-o", str(tmp_path / "o.nc"), "--checkpoint",

@@ -92,7 +92,8 @@ def test_dask_sweep_equals_the_runs_done_one_by_one(tmp_path):
             assert np.array_equal(ds[var].values, one[var].values), (run.name, var)
         assert not run.checkpoint.exists()  # removed once the output is written
     st = json.loads((sweep.folder / "status.json").read_text())
-    assert st["counts"] == {"done": 8, "running": 0, "failed": 0, "pending": 0}
+    assert st["counts"] == {"done": 8, "running": 0, "failed": 0, "pending": 0,
+                           "damaged": 0}
     assert st["pid"] is None and {r["seed"] for r in st["runs"].values()} == \
         {r.seed for r in sweep.runs}
 
@@ -183,7 +184,8 @@ def test_a_failing_run_is_reported_retried_and_does_not_stop_the_others(tmp_path
     text = (sweep.folder / f"{bad.name}.error.txt").read_text()
     assert "# attempt 2" in text and f"seed = {bad.seed}" in text and "Boom: on purpose" in text
     st = sweep_status(sweep)
-    assert st["counts"] == {"done": 3, "running": 0, "failed": 1, "pending": 0}
+    assert st["counts"] == {"done": 3, "running": 0, "failed": 1, "pending": 0,
+                           "damaged": 0}
     assert st["errors"][bad.name] == "Boom: on purpose"
 
 

@@ -16,6 +16,7 @@ import xarray as xr
 
 from .config import Config, default_config
 from .io import (
+    OutputLock,
     check_free_space,
     check_output_paths,
     check_replace,
@@ -135,6 +136,13 @@ def _execute(sim: Simulation, trackers: list, output, checkpoint, t_end=None,
     check_run_length(sim, t_end)
     out_bytes, ck_bytes = expected_sizes(sim, t_end)
     check_free_space({output: 2 * out_bytes, checkpoint: ck_bytes})
+    with OutputLock({"output": output, "checkpoint": checkpoint}):  # (a second run: refused)
+        return _run_to_files(sim, trackers, output, checkpoint, t_end, checkpoint_at_end,
+                             journal)
+
+
+def _run_to_files(sim: Simulation, trackers: list, output, checkpoint, t_end,
+                  checkpoint_at_end: bool, journal) -> xr.Dataset:
     recs = [t for t in trackers if hasattr(t, "to_dataset")]
     ckp = None
     if checkpoint is not None:
@@ -159,6 +167,41 @@ def _execute(sim: Simulation, trackers: list, output, checkpoint, t_end=None,
     if outcome.stop_reason == "diverged":
         raise DivergenceError(sim.diverged, ds)
     return ds
+
+
+def _as_config(config) -> Config:
+    """``config``, or a configuration from a dict of tables (validated: :class:`ConfigError`
+    naming the field), or the default for None."""
+    from .config import ConfigError, format_validation_error
+
+    if config is None:
+        return default_config()
+    if isinstance(config, dict):
+        from pydantic import ValidationError
+
+        try:
+            return Config.model_validate(config)
+        except ValidationError as err:
+            raise ConfigError(format_validation_error(err)) from None
+    if not isinstance(config, Config):
+        raise ConfigError(f"config: must be an epmflow Config or a dict of tables (got "
+                          f"{type(config).__name__})")
+    return config
+
+
+def _build(config: Config, **kw) -> Simulation:
+    """The simulation of ``config``; what its inputs cannot give (a ``material.sites`` or
+    ``startup.initial_state`` file of the wrong kind or size) is a :class:`ConfigError`,
+    before any step."""
+    from .config import ConfigError
+    from .io import first_line
+
+    try:
+        return Simulation(config, **kw)
+    except ConfigError:
+        raise
+    except (ValueError, KeyError, OSError) as err:
+        raise ConfigError(first_line(err)) from None
 
 
 def simulate(config: Config | None = None, output: str | Path | None = None,
@@ -193,8 +236,8 @@ def simulate(config: Config | None = None, output: str | Path | None = None,
         The stress became NaN or runaway (after writing the output and, with a checkpoint,
         the last good state).
     """
-    config = config or default_config()
-    sim = Simulation(config)
+    config = _as_config(config)
+    sim = _build(config)
     trackers = build_trackers(sim, progress)
     return _execute(sim, trackers, output, checkpoint, checkpoint_at_end=checkpoint_at_end,
                     overwrite=overwrite)
@@ -216,7 +259,7 @@ def resume(checkpoint: str | Path, output: str | Path | None = None,
     config = ck.config
     if t_end is not None:
         config = config.replace(run={"t_end": float(t_end)})
-    sim = Simulation(config, snapshot=ck.snapshot)
+    sim = _build(config, snapshot=ck.snapshot)
     trackers = build_trackers(sim, progress)
     recs = [t for t in trackers if hasattr(t, "to_dataset")]
     for i, r in enumerate(recs):  # (recorders without state may be newer than the file)

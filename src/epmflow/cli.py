@@ -68,6 +68,26 @@ def _fail(message: str, code: int = 2):
     raise typer.Exit(code)
 
 
+def _check_outputs(outputs, overwrite: bool = False, inputs=(), exists_rule: bool = True):
+    """The one output rule (:func:`epmflow.io.check_output`) for each of ``outputs``
+    (``{role: path}`` or a path), before any compute: one line and exit 2 if refused."""
+    from .io import OutputPathError, check_output
+
+    if not isinstance(outputs, dict):
+        outputs = {"output": outputs}
+    try:
+        return [check_output(p, overwrite, inputs, role, exists_rule)
+                for role, p in outputs.items()]
+    except OutputPathError as err:
+        _fail(str(err))
+
+
+def _config_inputs(config: Path | None, cfg) -> list:
+    """The files a run reads: its configuration, ``material.sites`` and
+    ``startup.initial_state``."""
+    return [config, cfg.material.sites or None, cfg.startup.initial_state or None]
+
+
 def _load(config: Path | None, overrides: list[str] | None):
     from .config import ConfigError, load_config
 
@@ -109,11 +129,16 @@ def _summary(ds, wall: float) -> str:
     return "\n".join(lines)
 
 
-def _run_and_report(fn, output: Path, checkpoint: Path, inputs=()) -> None:
+def _run_and_report(fn, output: Path, checkpoint: Path, inputs=(),
+                    checkpoint_inputs=None) -> None:
     from .api import DivergenceError, EmptyRunError
     from .checkpoints import CheckpointError
     from .io import OutputPathError, OutputWriteError, check_output_paths
 
+    _check_outputs({"output": output}, inputs=inputs, exists_rule=False)
+    _check_outputs({"checkpoint": checkpoint},
+                   inputs=inputs if checkpoint_inputs is None else checkpoint_inputs,
+                   exists_rule=False)
     try:
         check_output_paths(output, checkpoint, inputs)
     except OutputPathError as err:
@@ -129,7 +154,10 @@ def _run_and_report(fn, output: Path, checkpoint: Path, inputs=()) -> None:
     except DivergenceError as err:
         _fail(f"{err} (data so far in {output})", EXIT_DIVERGED)
     except OutputWriteError as err:
-        _fail(f"{err}; the checkpoint {checkpoint} is resumable once there is space",
+        if checkpoint.exists():
+            _fail(f"{err}; the checkpoint {checkpoint} is resumable once there is space",
+                  EXIT_WRITE_FAILED)
+        _fail(f"{err}; no checkpoint could be written either: nothing to resume",
               EXIT_WRITE_FAILED)
     wall = time.perf_counter() - t0
     typer.echo(_summary(ds, wall))
@@ -154,6 +182,12 @@ OverwriteOpt = Annotated[bool, typer.Option(
                         "would replace one is refused before it starts).")]
 
 
+ReplaceOpt = Annotated[bool, typer.Option(
+    "--overwrite", help="Replace existing output files (never an input of the command, nor "
+                        "a file of a sweep's folder); without it, a command that would "
+                        "replace one is refused before it starts.")]
+
+
 @app.command()
 def run(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None,
         checkpoint: Annotated[Path | None, typer.Option(
@@ -170,7 +204,7 @@ def run(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None,
     checkpoint = checkpoint or output.with_suffix(".ckpt.nc")
     _run_and_report(lambda output: simulate(cfg, output=output, checkpoint=checkpoint,
                                             progress=progress, overwrite=overwrite),
-                    output, checkpoint, [config])
+                    output, checkpoint, _config_inputs(config, cfg))
 
 
 @app.command()
@@ -212,7 +246,7 @@ def channel(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None
     checkpoint = checkpoint or output.with_suffix(".ckpt.nc")
     _run_and_report(lambda output: simulate(cfg, output=output, checkpoint=checkpoint,
                                             progress=progress, overwrite=overwrite),
-                    output, checkpoint, [config])
+                    output, checkpoint, _config_inputs(config, cfg))
 
 
 @app.command()
@@ -231,13 +265,14 @@ def resume(checkpoint: Annotated[Path, typer.Argument(help="Checkpoint written b
     if t_end is not None and not 0 < t_end < float("inf"):
         _fail(f"--t-end: must be a finite number > 0 (got {t_end})")
     name = checkpoint.name.removesuffix(".ckpt.nc").removesuffix(".nc")
-    output = output or checkpoint.with_name(f"{name}.nc")
-    if output.resolve() == checkpoint.resolve():  # (a checkpoint named like an output)
-        output = checkpoint.with_name(f"{name}-resumed.nc")
+    if output is None:
+        output = checkpoint.with_name(f"{name}.nc")
+        if output.resolve() == checkpoint.resolve():  # (a checkpoint named like an output)
+            output = checkpoint.with_name(f"{name}-resumed.nc")
     try:
         _run_and_report(lambda output: resume_run(checkpoint, output=output, t_end=t_end,
                                                   progress=progress, overwrite=overwrite),
-                        output, checkpoint, [checkpoint])
+                        output, checkpoint, [checkpoint], checkpoint_inputs=())
     except (ValueError, KeyError) as err:
         _fail(f"{checkpoint}: {err}")
 
@@ -281,7 +316,7 @@ def flowcurve(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = No
                   help="Keep each run's file in this folder (the sweep machinery): a second "
                        "call reuses finished runs and resumes interrupted ones.",
                   show_default=False)] = None,
-              progress: ProgressOpt = None) -> None:
+              progress: ProgressOpt = None, overwrite: ReplaceOpt = False) -> None:
     """Steady-state flow curve at imposed shear rates, with the Herschel-Bulkley fit."""
     from .io import write_dataset
     from .sweep import SweepInterrupted
@@ -289,13 +324,11 @@ def flowcurve(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = No
     cfg = _load(config, set_)
     progress = cfg.run.progress if progress is None else progress
     rate_list = _parse_rates(rates)
+    if cfg.loading.protocol != "shear_rate":
+        _fail(f"loading.protocol: the flowcurve command runs protocol shear_rate (steady "
+              f"states at imposed shear rates; got {cfg.loading.protocol!r})")
     output = output or _default_output(config, "-flowcurve.nc")
-    from .io import OutputPathError, check_output_paths
-
-    try:
-        check_output_paths(output, None, [config])
-    except OutputPathError as err:
-        _fail(str(err))
+    _check_outputs(output, overwrite, _config_inputs(config, cfg))
     t0 = time.perf_counter()
     try:
         ds = _flow_curve(cfg, rate_list, seeds, workers, progress, runs)
@@ -324,7 +357,8 @@ def plot(file: Annotated[Path, typer.Argument(help="netCDF file written by epmfl
          output: Annotated[Path | None, typer.Option(
              "--output", "-o", help="Image file, its format from its extension (png, pdf, "
                                     "svg, ...; default: FILE with .png); missing folders are "
-                                    "created.", show_default=False)] = None) -> None:
+                                    "created.", show_default=False)] = None,
+         overwrite: ReplaceOpt = False) -> None:
     """Write the standard plot of an output file as an image (PNG by default)."""
     import matplotlib
 
@@ -345,6 +379,7 @@ def plot(file: Annotated[Path, typer.Argument(help="netCDF file written by epmfl
         _fail(f"--output: {output}: is a folder")
     if any(p.exists() and not p.is_dir() for p in output.parents):
         _fail(f"--output: {output}: a parent is a file, not a folder")
+    _check_outputs(output, overwrite, [file])
     try:
         ds = open_dataset(file)
         ax = plot_dataset(ds)
@@ -355,12 +390,16 @@ def plot(file: Annotated[Path, typer.Argument(help="netCDF file written by epmfl
     typer.echo(f"wrote {output}")
 
 
+RESPONSE_MAX = 4096
+
+
 @app.command()
 def response(geometry: Annotated[str, typer.Option(
                  help="periodic or channel (no-slip walls along x).")] = "periodic",
-             lx: Annotated[int, typer.Option(help="Blocks along x.", min=2)] = 64,
-             ly: Annotated[int, typer.Option(help="Blocks along y (channel width).",
-                                             min=2)] = 64,
+             lx: Annotated[int, typer.Option(help="Blocks along x (at most 4096).", min=2)
+                           ] = 64,
+             ly: Annotated[int, typer.Option(help="Blocks along y (channel width; at most "
+                                                  "4096).", min=2)] = 64,
              row: Annotated[int | None, typer.Option(
                  help="Row of the event (default: the centre).", show_default=False)] = None,
              col: Annotated[int | None, typer.Option(
@@ -375,7 +414,7 @@ def response(geometry: Annotated[str, typer.Option(
              wall_kernel: Annotated[str, typer.Option(
                  help="Channel wall terms: continuum (default) or lattice (the kernel "
                       "before issue 11; docs/walls.md).")] = "continuum",
-             output: OutOpt = None) -> None:
+             output: OutOpt = None, overwrite: ReplaceOpt = False) -> None:
     """Elastic response to a single plastic event: strain change and displacement maps."""
     from .analysis.response import single_event_response
     from .io import write_dataset
@@ -388,15 +427,23 @@ def response(geometry: Annotated[str, typer.Option(
     for name, (value, allowed) in choices.items():
         if value not in allowed:
             _fail(f"--{name}: must be one of {', '.join(allowed)} (got {value!r})")
+    for name, value in (("lx", lx), ("ly", ly)):
+        if value > RESPONSE_MAX:
+            _fail(f"--{name}: at most {RESPONSE_MAX} blocks (got {value}): the response's maps "
+                  "are dense, refine^2 points per block")
     for name, value, size in (("row", row, ly), ("col", col, lx)):
         if value is not None and not 0 <= value < size:
             _fail(f"--{name}: must be in 0..{size - 1} (got {value})")
+    output = output or Path(f"response-{geometry}.nc")
+    _check_outputs(output, overwrite)
     try:
         ds = single_event_response(geometry, lx, ly, row, col, component, refine, walls,
                                    wall_kernel)
     except ValueError as err:
         _fail(str(err))
-    output = output or Path(f"response-{geometry}.nc")
+    except MemoryError:
+        _fail(f"--lx {lx} --ly {ly} --refine {refine}: not enough memory for this response; "
+              "choose a smaller lattice")
     write_dataset(ds, output)
     a = ds.attrs
     j, i = a["row"], a["col"]
@@ -428,7 +475,7 @@ def analyze(mode: Annotated[str, typer.Argument(
                 show_default=False)] = None,
             method: Annotated[str, typer.Option(
                 help="Inverse flow curve: interpolate (the points) or hb (the fit).")
-            ] = "interpolate") -> None:
+            ] = "interpolate", overwrite: ReplaceOpt = False) -> None:
     """Cooperativity analyses of channel runs against the bulk flow curve (paper section
     "Cooperativity in the bulk flow"); writes a Dataset and its figure (OUTPUT with .png)."""
     import matplotlib
@@ -446,6 +493,9 @@ def analyze(mode: Annotated[str, typer.Argument(
     for path in [*channels, flowcurve]:
         if not path.exists():
             _fail(f"{path}: no such file")
+    output = output or Path(f"analysis-{mode}.nc")
+    _check_outputs({"output": output, "figure": output.with_suffix(".png")}, overwrite,
+                   [*channels, flowcurve])
     from .analysis import cooperativity as coop
     from .io import open_dataset, write_dataset
     from .plotting import cooperativity as cplot
@@ -483,7 +533,6 @@ def analyze(mode: Annotated[str, typer.Argument(
                      if k.startswith("version_")})
     ds.attrs["sources"] = ", ".join(str(p) for p in channels)
     ds.attrs["flowcurve_source"] = str(flowcurve)
-    output = output or Path(f"analysis-{mode}.nc")
     write_dataset(ds, output)
     png = output.with_suffix(".png")
     ax.figure.savefig(png, dpi=110)
@@ -533,7 +582,7 @@ def calibrate(data: Annotated[Path, typer.Argument(
                        "them).", show_default=False)] = None,
               workers: Annotated[int, typer.Option(
                   help="Dask worker processes for the design (1: here).", min=1)] = 1,
-              progress: ProgressOpt = None) -> None:
+              progress: ProgressOpt = None, overwrite: ReplaceOpt = False) -> None:
     """Fit the model to a measured flow curve: stress and time scales (--fit scales) or also
     sigma_uy, x_loc, x_res (--fit full); writes a Dataset and its figure (OUTPUT .png)."""
     import matplotlib
@@ -552,13 +601,11 @@ def calibrate(data: Annotated[Path, typer.Argument(
         if not path.exists():
             _fail(f"{path}: no such file")
     from .analysis import calibration as cal
-    from .io import OutputPathError, check_output_paths, open_dataset, write_dataset
+    from .io import open_dataset, write_dataset
 
     output = output or Path(f"{data.stem}{'-' + sample if sample else ''}-calibration.nc")
-    try:
-        check_output_paths(output, None, [data])
-    except OutputPathError as err:
-        _fail(str(err))
+    _check_outputs({"output": output, "figure": output.with_suffix(".png")}, overwrite,
+                   [data, flowcurve])
     try:
         curves = cal.load_flow_curve_csv(data, sample, rate_column, stress_column,
                                          sample_column)
@@ -566,7 +613,8 @@ def calibrate(data: Annotated[Path, typer.Argument(
             _fail(f"--sample: {data} holds {len(curves)} samples; choose one of "
                   f"{', '.join(curves)}")
         measured = next(iter(curves.values()))
-        measured.window(rate_min, rate_max)
+        cal.check_determinable(measured.window(rate_min, rate_max),
+                               2 + (len(cal.NAMES) if fit == "full" else 0))
         if flowcurve is not None:
             fc = open_dataset(flowcurve)
             if fc.attrs.get("kind") != "flowcurve":
@@ -633,6 +681,20 @@ def _dataset_config_or_default(ds):
         return default_config()
 
 
+def _connect(scheduler: str):
+    """A client of the Dask scheduler at ``scheduler``, connected before any compute: one
+    line and exit 2 for a malformed address or one that does not answer in 20 s."""
+    from dask.distributed import Client
+
+    from .io import first_line
+
+    try:
+        return Client(scheduler, timeout="20s")
+    except Exception as err:  # noqa: BLE001 - ValueError, OSError, TimeoutError, ...
+        _fail(f"--scheduler {scheduler}: cannot connect ({type(err).__name__}: "
+              f"{first_line(err)})")
+
+
 def _client(workers: int):
     import contextlib
 
@@ -680,11 +742,13 @@ def sweep_run(spec: SweepArg,
     sweep = _load_sweep(spec)
     if workers is not None and scheduler is not None:
         _fail("--workers and --scheduler: choose one")
+    client_cm = _connect(scheduler) if scheduler is not None else _client(1)
     typer.echo(f"sweep {spec}: {sweep.describe()}; folder {sweep.folder}")
     t0 = time.perf_counter()
     try:
-        res = run_sweep(sweep, workers=workers, scheduler=scheduler, progress=progress,
-                        overwrite=overwrite)
+        with client_cm as client:
+            res = run_sweep(sweep, client=client, workers=workers, progress=progress,
+                            overwrite=overwrite)
     except ConfigError as err:
         _fail(str(err))
     except SweepInterrupted as err:
@@ -709,23 +773,38 @@ def sweep_status_cmd(spec: SweepArg) -> None:
     c = st["counts"]
     typer.echo(f"{sweep.folder}: {len(sweep.runs)} runs: {c['done']} done, {c['running']} "
                f"running, {c['failed']} failed, {c['pending']} pending "
-               f"({st['resumable']} with a checkpoint)")
+               f"({st['resumable']} with a checkpoint)"
+               + (f", {c['damaged']} damaged" if c["damaged"] else ""))
     for name, state in st["runs"].items():
         if state == "failed":
             typer.echo(f"failed: {name}: {st['errors'].get(name)}")
+        elif state == "damaged":
+            typer.echo(f"damaged: {name}: {st['damage'][name]} (`epmflow sweep run` sets it "
+                       "aside and runs it again)")
 
 
 @sweep_app.command("collect")
 def sweep_collect(spec: SweepArg, output: OutOpt = None,
                   mean: Annotated[bool, typer.Option(
                       "--mean", help="Also write the mean and standard error over seeds "
-                                     "(OUTPUT with -mean.nc).")] = False) -> None:
+                                     "(OUTPUT with -mean.nc).")] = False,
+                  overwrite: ReplaceOpt = False) -> None:
     """All finished runs as one netCDF file with the sweep's axes and seed as dimensions."""
     from .io import write_dataset
     from .sweep import collect_sweep, seed_mean
 
     sweep = _load_sweep(spec)
     output = output or Path(f"{spec.stem}-all.nc")
+    outputs = {"output": output}
+    if mean:
+        outputs["mean"] = output.with_name(output.stem + "-mean.nc")
+    inputs = [spec, *getattr(sweep, "inputs", ())]
+    if sweep.folder is not None:
+        inputs += [p for r in sweep.runs for p in (r.output, r.checkpoint) if p is not None]
+    _check_outputs(outputs, overwrite, inputs)
+    if sweep.folder is not None:
+        _check_outputs(outputs, True, [sweep.folder / "sweep.toml",
+                                       sweep.folder / "status.json"])
     try:
         ds = collect_sweep(sweep)
     except ValueError as err:
@@ -774,13 +853,15 @@ def paper(smoke: Annotated[bool, typer.Option(
     if workers > 1 and scheduler is not None:
         _fail("--workers and --scheduler: choose one")
     size = chosen[0] if chosen else "quick"
+    if str(output).strip() == "":
+        _fail("--output '': an empty path; give a folder")
+    if output.exists() and not output.is_dir():
+        _fail(f"--output {output}: is a file; paper writes a folder (report, figures, data, "
+              "runs): choose a folder")
+    if any(p.exists() and not p.is_dir() for p in output.parents):
+        _fail(f"--output {output}: a parent is a file, not a folder")
     if scheduler is not None:
-        from dask.distributed import Client
-
-        try:
-            client_cm = Client(scheduler, timeout="20s")
-        except OSError as err:
-            _fail(f"--scheduler {scheduler}: {err}")
+        client_cm = _connect(scheduler)
     else:
         client_cm = _client(workers)
     command = "epmflow paper " + shlex.join(sys.argv[2:]) if sys.argv[1:2] == ["paper"] \
@@ -818,13 +899,14 @@ def animate(file: Annotated[Path, typer.Argument(help="A run written with snapsh
             max_frames: Annotated[int | None, typer.Option(
                 help="At most this many frames, evenly spaced.", min=1,
                 show_default=False)] = None,
-            progress: ProgressOpt = True) -> None:
+            progress: ProgressOpt = True, overwrite: ReplaceOpt = False) -> None:
     """Movie of a run's snapshots: block stresses, plastic blocks and, for a channel, the
     velocity profile beside the fields."""
     from .io import first_line, open_dataset
     from .plotting.movie import MovieError, animate_run, movie_frames
 
     output = output or file.with_suffix(".gif")
+    _check_outputs(output, overwrite, [file])
     try:
         ds = open_dataset(file)
     except (OSError, ValueError) as err:

@@ -72,7 +72,11 @@ WallKernel = Literal[WALL_KERNELS]  # type: ignore[valid-type]
 
 
 class _Table(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_assignment=True)
+    # strict: no bool for a number (lattice.refine = true is not 1), no string or number for
+    # a bool (run.snapshots = "yes" is not true), no string for a number; an int for a float
+    # is fine
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_assignment=True,
+                              strict=True)
 
 
 class LatticeConfig(_Table):

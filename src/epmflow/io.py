@@ -38,6 +38,9 @@ __all__ = [
     "check_output_paths",
     "check_free_space",
     "check_replace",
+    "check_output",
+    "sweep_folder_of",
+    "OutputLock",
 ]
 
 
@@ -116,6 +119,185 @@ def check_output_paths(output=None, checkpoint=None, inputs=()) -> None:
     for p in inputs:
         if p is not None and resolved.get("output") == Path(p).resolve():
             raise OutputPathError(f"output {output}: would overwrite the input {p}")
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+    except OSError:
+        pass
+    return a.resolve() == b.resolve()
+
+
+def sweep_folder_of(path: str | Path) -> Path | None:
+    """The sweep folder ``path`` lies in (its folder holds the ``status.json`` of an
+    ``epmflow sweep run``), or None."""
+    import json
+
+    folder = Path(path).parent
+    status = folder / "status.json"
+    if not status.is_file():
+        return None
+    try:
+        doc = json.loads(status.read_text())
+    except (OSError, ValueError):
+        return None
+    return folder if isinstance(doc, dict) and "runs" in doc and "sweep" in doc else None
+
+
+def check_output(path, overwrite: bool = False, inputs=(), role: str = "output",
+                 exists_rule: bool = True) -> Path:
+    """The one output rule of every command that writes a file (issue 22), checked before
+    any compute; raises :class:`OutputPathError` (one line naming the path).
+
+    Refused: an empty path; a directory; a path whose nearest existing parent is not a
+    writable directory; one of the command's ``inputs`` (the same file, also through a
+    link; even with ``overwrite``); a file in a sweep's folder (:func:`sweep_folder_of`;
+    even with ``overwrite``: ``epmflow sweep run`` owns it); an existing file, unless
+    ``overwrite`` (``exists_rule=False``: the caller applies its own, as ``run`` and
+    ``resume`` do with :func:`check_replace`). Returns ``path`` as a :class:`Path`."""
+    if path is None or str(path).strip() == "":
+        raise OutputPathError(f"{role} {str(path)!r}: an empty path; give a file name")
+    path = Path(path)
+    if path.is_dir():
+        raise OutputPathError(f"{role} {path}: is a directory")
+    parent = _existing_parent(path)
+    if not parent.is_dir():
+        raise OutputPathError(f"{role} {path}: {parent} is not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputPathError(f"{role} {path}: cannot write in {parent} (permission denied "
+                              "or read-only file system)")
+    for p in inputs:
+        if p is not None and str(p) != "" and _same_file(path, Path(p)):
+            raise OutputPathError(f"{role} {path}: is an input of this command ({p}); it is "
+                                  "never replaced, even with --overwrite; choose another -o")
+    folder = sweep_folder_of(path)
+    if folder is not None:
+        raise OutputPathError(f"{role} {path}: is in the sweep folder {folder}, which `epmflow "
+                              "sweep run` owns; write elsewhere (even with --overwrite)")
+    if exists_rule and path.exists() and not overwrite:
+        raise OutputPathError(f"{role} {path}: exists; use --overwrite or another -o")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise OutputPathError(f"{role} {path}: the file is not writable")
+    return path
+
+
+def _process_start(pid: int) -> str | None:
+    """When process ``pid`` started (Linux: field 22 of /proc/PID/stat), to tell a live
+    owner from a later process that reuses its pid; None where unknown."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+        return text.rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return None
+
+
+def _lock_owner_alive(info: dict) -> bool | None:
+    """Whether the process that wrote a lock is alive: True, False, or None where it cannot
+    be told (another host)."""
+    if info.get("host") != socket.gethostname():
+        return None
+    try:
+        pid = int(info["pid"])
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        pass
+    except (KeyError, TypeError, ValueError, OSError):
+        return False  # (an unreadable lock of this host: not a live owner's)
+    start = info.get("start")
+    return start is None or _process_start(pid) in (None, start)
+
+
+class OutputLock:
+    """Exclusive claim of a run's output and checkpoint paths while it runs (issue 22):
+    a lock file ``PATH.lock`` beside each, made with ``O_CREAT | O_EXCL`` (atomic, also on
+    NFS and other shared file systems), holding the host, pid and start time of its owner,
+    removed when the run ends, whatever way. A second run on the same path is refused at
+    once (:class:`OutputPathError`); a lock whose process is gone (SIGKILL, a node that
+    rebooted) is recognised on its host and taken over; one of another host is reported
+    with its owner (delete the lock file if that run is gone).
+
+    ``paths``: ``{role: path}`` (``None`` paths are skipped)."""
+
+    def __init__(self, paths: dict[str, Any]):
+        self.paths = {role: Path(p) for role, p in paths.items() if p is not None}
+        self.held: list[tuple[Path, str]] = []
+
+    @staticmethod
+    def lock_file(path: str | Path) -> Path:
+        path = Path(path)
+        return path.with_name(path.name + ".lock")
+
+    def __enter__(self):
+        try:
+            for role, path in self.paths.items():
+                self._claim(role, path)
+        except BaseException:
+            self.release()
+            raise
+        return self
+
+    def __exit__(self, *exc):
+        self.release()
+
+    def _claim(self, role: str, path: Path) -> None:
+        import json
+
+        lock = self.lock_file(path)
+        if any(lock == held for held, _ in self.held):
+            return
+        me = {"host": socket.gethostname(), "pid": os.getpid(),
+              "start": _process_start(os.getpid()), "time": _now(), "path": str(path)}
+        text = json.dumps(me)
+        lock.parent.mkdir(parents=True, exist_ok=True)
+        for _ in range(3):
+            try:
+                fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                try:
+                    info = json.loads(lock.read_text())
+                except (OSError, ValueError):
+                    info = {}
+                if not isinstance(info, dict):
+                    info = {}
+                alive = _lock_owner_alive(info) if info else False
+                if alive is False:  # stale: its process is gone
+                    lock.unlink(missing_ok=True)
+                    continue
+                where = f"pid {info.get('pid')} on {info.get('host')}"
+                since = f" since {info['time']}" if info.get("time") else ""
+                gone = "" if alive else " (if that run is gone, delete the lock file)"
+                raise OutputPathError(f"{role} {path}: in use by another run ({where}{since}, "
+                                      f"lock file {lock}){gone}; wait for it or choose "
+                                      "another path") from None
+            except OSError as err:
+                raise OutputPathError(f"{role} {path}: cannot make the lock file {lock} "
+                                      f"({err.strerror or first_line(err)})") from None
+            with os.fdopen(fd, "w") as fh:
+                fh.write(text)
+            self.held.append((lock, text))
+            return
+        raise OutputPathError(f"{role} {path}: could not claim it (lock file {lock} keeps "
+                              "being replaced)")
+
+    def release(self) -> None:
+        """Remove the lock files this claim made (and still owns)."""
+        for lock, text in self.held:
+            try:
+                if lock.read_text() == text:
+                    lock.unlink()
+            except OSError:
+                pass
+        self.held = []
+
+
+def _now() -> str:
+    import time
+
+    return time.strftime("%Y-%m-%dT%H:%M:%S")
 
 
 _RUN_LENGTH = ("t_end", "max_steps", "wall_time", "progress", "checkpoint_interval",

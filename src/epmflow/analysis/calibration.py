@@ -83,6 +83,29 @@ class MeasuredFlowCurve:
         return MeasuredFlowCurve(self.rate[keep], self.stress[keep], self.sample, self.source)
 
 
+MIN_DECADES = 1.0
+"""The shortest span of measured rates a calibration fits (decades): over less, the stress
+and time scales trade off along the curve's local power law and are not determined (a fit
+would still return small error bars, from the curvature of noise)."""
+
+
+def check_determinable(data: MeasuredFlowCurve, n_params: int) -> None:
+    """Refuse (:class:`ValueError`, one line saying why) data that cannot determine
+    ``n_params`` parameters: fewer distinct rates than ``n_params + 1`` (one rate measured
+    many times determines nothing about the curve's shape), or a span under
+    :data:`MIN_DECADES`."""
+    rates = np.unique(np.round(np.log10(data.rate), 9))
+    what = f"sample {data.sample}" if data.sample else "the data"
+    if rates.size < n_params + 1:
+        raise ValueError(f"{what} holds {rates.size} distinct shear rate(s) in the window; "
+                         f"fitting {n_params} parameters needs at least {n_params + 1}")
+    span = float(rates[-1] - rates[0])
+    if span < MIN_DECADES:
+        raise ValueError(f"{what} spans {span:.2f} decades of shear rate in the window; the "
+                         f"fit needs at least {MIN_DECADES:g} (over less, the stress and time "
+                         "scales are not determined)")
+
+
 def measured_flow_curve(rate, stress, sample: str | None = None) -> MeasuredFlowCurve:
     """A measured flow curve from two arrays (shear rate in 1/s, stress in Pa)."""
     return MeasuredFlowCurve(rate, stress, sample)
@@ -237,6 +260,7 @@ def fit_scales(simulated, measured: MeasuredFlowCurve, rate_min: float | None = 
     from scipy.optimize import least_squares
 
     data = measured.window(rate_min, rate_max)
+    check_determinable(data, 2)
     curve = _Curve(*_simulated(simulated))
     x, y = np.log(data.rate), np.log(data.stress)
     sd = data_scatter(data) if scatter is None else float(scatter)
@@ -492,6 +516,7 @@ def calibrate(measured: MeasuredFlowCurve, base=None, rate_min: float | None = N
     t0 = time.perf_counter()
     base = (base or default_config()).replace(lattice={"lx": lattice, "ly": lattice})
     data = measured.window(rate_min, rate_max)
+    check_determinable(data, 2 + len(NAMES))
     sd = data_scatter(data) if scatter is None else float(scatter)
     rates = np.asarray(rates, float)
     box = dict(BOX)

@@ -40,6 +40,7 @@ __all__ = ["Oscillatory"]
 class Oscillatory(SimpleShear):
     name = "oscillatory"
     summary = "oscillatory shear, strain gamma_0 sin(omega t)"
+    own_fields = ("oscillatory", "loading.strain_amplitude", "loading.angular_frequency")
     mean_mode = "strain"
     strain_controlled = True
 

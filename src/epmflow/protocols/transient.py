@@ -48,6 +48,7 @@ class _TwoStages(SimpleShear):
 class Startup(_TwoStages):
     name = "startup"
     summary = "start-up shear at shear_rate after a rest"
+    own_fields = ("startup",)
 
     def __init__(self, config):
         super().__init__(config)
@@ -86,6 +87,7 @@ class Startup(_TwoStages):
 class Relaxation(_TwoStages):
     name = "relaxation"
     summary = "relaxation: shear at shear_rate, then rate 0"
+    own_fields = ("relaxation",)
 
     def __init__(self, config):
         super().__init__(config)

@@ -68,6 +68,34 @@ def _stored_config(path: Path):
     return dataset_config(file_attrs(path))
 
 
+def damage(path: Path) -> str | None:
+    """Why a run file (output or checkpoint) of a sweep cannot be used (one line: truncated,
+    not netCDF, no configuration), or None if its configuration reads."""
+    from ..io import first_line
+
+    try:
+        _stored_config(path)
+    except Exception as err:  # noqa: BLE001 - whatever it is, it is damaged
+        return f"{type(err).__name__}: {first_line(err)}"
+    return None
+
+
+def set_aside(path: Path) -> Path:
+    """Move a damaged run file (and a checkpoint's data folder) aside, never deleting it:
+    ``NAME.damaged`` (``NAME.damaged-2``, ... if taken). Returns the new path."""
+    from ..checkpoints import data_dir
+
+    k, target = 1, path.with_name(path.name + ".damaged")
+    while target.exists():
+        k += 1
+        target = path.with_name(f"{path.name}.damaged-{k}")
+    os.replace(path, target)
+    folder = data_dir(path)
+    if path.name.endswith(".ckpt.nc") and folder.is_dir():
+        os.replace(folder, target.with_name(target.name + ".data"))
+    return target
+
+
 def execute_run(run: RunSpec, reduce: Callable | None = None,
                 keep_checkpoint: bool = False) -> dict[str, Any]:
     """Do one run of a sweep (on a worker or here): resume it from its checkpoint if there is
@@ -77,12 +105,20 @@ def execute_run(run: RunSpec, reduce: Callable | None = None,
 
     t0 = time.perf_counter()
     resumed_from = 0
+    from ..checkpoints import CheckpointError
+
     ck = run.checkpoint
+    if ck is not None and ck.exists() and damage(ck) is not None:
+        set_aside(ck)
     attrs = file_attrs(ck) if ck is not None and ck.exists() else None
+    ds = None
     if attrs is not None and dataset_config(attrs) == run.config:
-        resumed_from = int(attrs["checkpoint_step"])
-        ds = resume(ck, progress=False, checkpoint_at_end=keep_checkpoint)
-    else:
+        try:
+            ds = resume(ck, progress=False, checkpoint_at_end=keep_checkpoint)
+            resumed_from = int(attrs["checkpoint_step"])
+        except CheckpointError:  # damaged inside (checksum, segments): kept aside, redone
+            set_aside(ck)
+    if ds is None:
         ds = simulate(run.config, checkpoint=ck, progress=False,
                       checkpoint_at_end=keep_checkpoint)
     reason = ds.attrs.get("stop_reason")
@@ -262,7 +298,7 @@ class _Status:
 
 
 def _counts(states) -> dict[str, int]:
-    out = dict.fromkeys(("done", "running", "failed", "pending"), 0)
+    out = dict.fromkeys(("done", "running", "failed", "pending", "damaged"), 0)
     for state in states:
         out[state] += 1
     return out
@@ -287,18 +323,27 @@ def _alive(pid, host) -> bool:
 
 def sweep_status(sweep: Sweep) -> dict[str, Any]:
     """Where every run stands, from the files in the sweep's folder: ``done`` (its file
-    exists), ``running`` (a live sweep process has it), ``failed`` (its attempts are spent),
-    ``pending`` (of which ``resumable``: with a checkpoint). Returns counts and per-run
-    states."""
+    exists and reads), ``damaged`` (its file or checkpoint exists but does not read: the next
+    ``sweep run`` sets it aside and runs it again), ``running`` (a live sweep process has
+    it), ``failed`` (its attempts are spent), ``pending`` (of which ``resumable``: with a
+    checkpoint). Returns counts, per-run states and ``damage`` (why, per damaged run)."""
     if sweep.folder is None:
         raise ValueError("a sweep without a folder has no status")
     doc = _read_status(sweep.folder)
     live = _alive(doc.get("pid"), doc.get("host"))
     known = doc.get("runs", {})
-    states = {}
+    states, damaged = {}, {}
     for r in sweep.runs:
         prev = known.get(r.name, {}).get("state")
-        if r.output.exists():
+        why = damage(r.output) if r.output.exists() else None
+        if why is None and not (r.output.exists() or (prev == "running" and live)) \
+                and r.checkpoint.exists():
+            why = damage(r.checkpoint)
+            why = why and f"checkpoint {r.checkpoint.name}: {why}"
+        if why is not None:
+            states[r.name] = "damaged"
+            damaged[r.name] = why
+        elif r.output.exists():
             states[r.name] = "done"
         elif prev == "running" and live:
             states[r.name] = "running"
@@ -309,7 +354,7 @@ def sweep_status(sweep: Sweep) -> dict[str, Any]:
     counts = _counts(states.values())
     resumable = sum(1 for r in sweep.runs if states[r.name] == "pending"
                     and r.checkpoint.exists())
-    return {"counts": counts, "resumable": resumable, "runs": states,
+    return {"counts": counts, "resumable": resumable, "runs": states, "damage": damaged,
             "driver_alive": live, "errors": {k: v.get("error") for k, v in known.items()
                                              if v.get("error")}}
 
@@ -326,6 +371,10 @@ def _prepare_folder(sweep: Sweep, overwrite: bool) -> tuple[list[RunSpec], list[
         tmp.unlink(missing_ok=True)
     todo, done = [], []
     for run in sweep.runs:
+        if run.output.exists() and damage(run.output) is not None:
+            set_aside(run.output)  # (a damaged output: kept aside, the run done again)
+        if run.checkpoint.exists() and damage(run.checkpoint) is not None:
+            set_aside(run.checkpoint)
         if run.output.exists():
             if overwrite:
                 run.output.unlink()

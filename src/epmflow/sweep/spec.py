@@ -177,6 +177,7 @@ class Sweep:
         self.axes = {k: list(v) for k, v in axes.items()}
         self.table = table
         self.folder = folder
+        self.inputs: tuple[Path, ...] = ()  # files the sweep reads (a base file)
         self.source = source
         if table.mode == "zip" and len({len(v) for v in self.axes.values()}) > 1:
             lengths = ", ".join(f"{k} {len(v)}" for k, v in self.axes.items())
@@ -251,12 +252,19 @@ class Sweep:
             run["checkpoint_interval"] = (self.table.checkpoint_interval
                                           or base_run.checkpoint_interval or t_end / 100)
             run["checkpoint_min_seconds"] = self.table.checkpoint_min_seconds
+        from ..config import check_protocol_fields
+
+        where = ", ".join(f"{k} = {_value_text(v)}" for k, v in point.items())
         try:
-            return self.base.replace(run=run, **tables)
+            config = self.base.replace(run=run, **tables)
         except ValidationError as err:
-            where = ", ".join(f"{k} = {_value_text(v)}" for k, v in point.items())
             raise ConfigError(f"point {where or '(base)'}: "
                               f"{_config_error(err)}") from None
+        try:  # (an axis the point's protocol would ignore: refused up front)
+            check_protocol_fields(config, tables)
+        except ConfigError as err:
+            raise ConfigError(f"axes: point {where or '(base)'}: {err}") from None
+        return config
 
     def _make_runs(self) -> list[RunSpec]:
         runs = []
@@ -322,5 +330,15 @@ def load_sweep(path: str | Path) -> Sweep:
         except ConfigError as err:
             raise ConfigError(f"base.{err}") from None
     folder = path.parent / (spec.sweep.output or path.stem)
-    return Sweep(base, spec.axes, spec.sweep, folder.resolve(), source=path.read_text())
+    if not isinstance(spec.base, str):
+        from ..config import check_protocol_fields
+
+        try:
+            check_protocol_fields(base, spec.base)
+        except ConfigError as err:
+            raise ConfigError(f"base.{err}") from None
+    sweep = Sweep(base, spec.axes, spec.sweep, folder.resolve(), source=path.read_text())
+    if isinstance(spec.base, str):
+        sweep.inputs = (base_path,)
+    return sweep
 
