@@ -152,6 +152,113 @@ CASES = [
     case("response-geometry", ["response", "--geometry", "torus"], "--geometry: must be one of"),
 ]
 
+# issue 22: the probe's cases (a careful cluster user), each one line and exit 2, no file
+# written or replaced (tests/test_data_safety.py holds those that need real runs)
+SPEC = ('[base]\nlattice = {lx = 16, ly = 16}\nrun = {t_end = 1.0, record_interval = 0.5}\n'
+        '[axes]\n"loading.shear_rate" = [0.1]\n')
+ONE_RATE = "shear_rate_1/s,stress_Pa\n" + "".join(f"1.0,{10 + i}\n" for i in range(6))
+SHORT_SPAN = "shear_rate_1/s,stress_Pa\n1.0,10\n1.5,11\n2.0,12\n2.5,13\n"
+SWEEP_RUNS = {"s.toml": SPEC + '[sweep]\noutput = "runs"\n',
+              "runs/status.json": '{"sweep": "1 run", "runs": {}}',
+              "runs/r.nc": b"a run of the sweep"}
+CASES += [
+    case("probe-strain-amplitude-in-shear-rate", ["run", *SMALL, "--set",
+                                                  "loading.strain_amplitude=0.1"],
+         "loading.strain_amplitude: only used by protocol oscillatory (this run: shear_rate)"),
+    case("probe-angular-frequency-in-shear-rate", ["run", *SMALL, "--set",
+                                                   "loading.angular_frequency=0.2"],
+         "loading.angular_frequency: only used by protocol oscillatory"),
+    case("probe-waiting-time-in-shear-rate", ["run", *SMALL, "--set", "startup.waiting_time=5"],
+         "startup.waiting_time: only used by protocol startup (this run: shear_rate)"),
+    case("probe-preshear-in-shear-rate", ["run", *SMALL, "--set",
+                                          "relaxation.preshear_strain=2"],
+         "relaxation.preshear_strain: only used by protocol relaxation (this run: shear_rate)"),
+    case("probe-oscillatory-table-in-shear-rate", ["run", "c.toml", *SMALL],
+         "oscillatory.samples_per_cycle: only used by protocol oscillatory",
+         {"c.toml": "[oscillatory]\nsamples_per_cycle = 32\n"}),
+    case("probe-sweep-axis-unused", ["sweep", "status", "s.toml"],
+         "axes: point loading.strain_amplitude = 0.1: loading.strain_amplitude: only used by "
+         "protocol oscillatory", {"s.toml": SPEC.replace("shear_rate", "strain_amplitude")}),
+    case("probe-sweep-base-table-unused", ["sweep", "status", "s.toml"],
+         "base.startup.waiting_time: only used by protocol startup",
+         {"s.toml": SPEC + "[base.startup]\nwaiting_time = 3.0\n"}),
+    case("probe-flowcurve-channel", ["flowcurve", *SMALL, "--set", 'loading.protocol="channel"'],
+         "loading.protocol: the flowcurve command runs protocol shear_rate"),
+    case("probe-flowcurve-shear-stress", ["flowcurve", *SMALL, "--set",
+                                          'loading.protocol="shear_stress"'],
+         "loading.protocol: the flowcurve command runs protocol shear_rate"),
+    case("probe-refine-bool", ["run", *SMALL, "--set", "lattice.refine=true"],
+         "lattice.refine: Input should be a valid integer (got True)"),
+    case("probe-snapshots-string", ["run", *SMALL, "--set", 'run.snapshots="yes"'],
+         "run.snapshots: Input should be a valid boolean (got 'yes')"),
+    case("probe-calibrate-one-rate", ["calibrate", "d.csv"], "1 distinct shear rate(s)",
+         {"d.csv": ONE_RATE}),
+    case("probe-calibrate-short-span", ["calibrate", "d.csv"], "spans 0.40 decades",
+         {"d.csv": SHORT_SPAN}),
+    case("probe-calibrate-full-short-span", ["calibrate", "d.csv", "--fit", "full"],
+         "fitting 5 parameters needs at least 6", {"d.csv": SHORT_SPAN}),
+    case("probe-sites-not-netcdf", ["run", *SMALL, "--set", 'material.sites="s.nc"'],
+         "material.sites: s.nc: not a readable netCDF file", {"s.nc": b"junk"}),
+    case("probe-initial-state-not-a-checkpoint", ["run", *SMALL, "--set",
+                                                  'loading.protocol="startup"', "--set",
+                                                  'startup.initial_state="i.nc"'],
+         "startup.initial_state: i.nc is not a readable epmflow checkpoint", {"i.nc": b"junk"}),
+    case("probe-response-huge", ["response", "--lx", "100000", "--ly", "100000"],
+         "--lx: at most 4096 blocks (got 100000)"),
+    case("probe-response-output-folder", ["response", "--lx", "8", "--ly", "8", "-o", ""],
+         "output .: is a directory"),
+    case("probe-run-output-empty", ["run", *SMALL, "-o", ""], "output .: is a directory"),
+    case("probe-paper-output-a-file", ["paper", "--smoke", "-o", "p.txt"],
+         "--output p.txt: is a file; paper writes a folder", {"p.txt": "x"}),
+    case("probe-scheduler-malformed", ["sweep", "run", "s.toml", "--scheduler", "garbage"],
+         "--scheduler garbage: cannot connect (ValueError: missing port number",
+         {"s.toml": SPEC}),
+    case("probe-paper-scheduler-malformed", ["paper", "--smoke", "-o", "p", "--scheduler",
+                                             "nope://x:1"],
+         "--scheduler nope://x:1: cannot connect (ValueError: unknown address scheme"),
+    case("probe-resume-onto-its-checkpoint", ["resume", "x.ckpt.nc", "-o", "x.ckpt.nc"],
+         "output x.ckpt.nc: is an input of this command", {"x.ckpt.nc": b"not read"}),
+    case("probe-run-onto-its-config", ["run", "c.toml", *SMALL, "-o", "c.toml", "--overwrite"],
+         "output c.toml: is an input of this command", {"c.toml": "[run]\nseed = 1\n"}),
+    case("probe-run-checkpoint-onto-its-config", ["run", "c.toml", *SMALL, "--checkpoint",
+                                                  "c.toml"],
+         "checkpoint c.toml: is an input of this command", {"c.toml": "[run]\nseed = 1\n"}),
+    case("probe-run-onto-its-sites", ["run", *SMALL, "--set", 'material.sites="s.nc"', "-o",
+                                      "s.nc", "--overwrite"],
+         "output s.nc: is an input of this command", {"s.nc": b"sites"}),
+    case("probe-flowcurve-onto-a-run", ["flowcurve", *SMALL, "-o", "r.nc"],
+         "output r.nc: exists; use --overwrite or another -o", {"r.nc": b"a finished run"}),
+    case("probe-response-onto-a-file", ["response", "--lx", "8", "--ly", "8", "-o", "r.nc"],
+         "output r.nc: exists; use --overwrite", {"r.nc": b"a result"}),
+    case("probe-analyze-onto-its-channel", ["analyze", "bulk", "ch.nc", "--flowcurve", "fc.nc",
+                                            "-o", "ch.nc", "--overwrite"],
+         "output ch.nc: is an input of this command",
+         {"ch.nc": b"channel run", "fc.nc": b"flow curve"}),
+    case("probe-analyze-existing", ["analyze", "bulk", "ch.nc", "--flowcurve", "fc.nc", "-o",
+                                    "a.nc"], "output a.nc: exists",
+         {"ch.nc": b"channel run", "fc.nc": b"flow curve", "a.nc": b"old"}),
+    case("probe-calibrate-onto-its-flowcurve", ["calibrate", "d.csv", "--flowcurve", "fc.nc",
+                                                "-o", "fc.nc", "--overwrite"],
+         "output fc.nc: is an input of this command", {"d.csv": ONE_RATE, "fc.nc": b"fc"}),
+    case("probe-collect-onto-a-run-of-the-sweep", ["sweep", "collect", "s.toml", "-o",
+                                                   "runs/r.nc", "--overwrite"],
+         "output runs/r.nc: is in the sweep folder", SWEEP_RUNS),
+    case("probe-collect-into-the-sweep-folder", ["sweep", "collect", "s.toml", "-o",
+                                                 "runs/all.nc", "--overwrite"],
+         "is in the sweep folder", SWEEP_RUNS),
+    case("probe-collect-onto-its-spec", ["sweep", "collect", "s.toml", "-o", "s.toml",
+                                         "--overwrite"],
+         "output s.toml: is an input of this command", {"s.toml": SPEC}),
+    case("probe-collect-existing", ["sweep", "collect", "s.toml", "-o", "all.nc"],
+         "output all.nc: exists", {"s.toml": SPEC, "all.nc": b"old"}),
+    case("probe-run-into-a-sweep-folder", ["run", *SMALL, "-o", "runs/x.nc"],
+         "is in the sweep folder", SWEEP_RUNS),
+    case("probe-plot-existing", ["plot", "r.nc", "-o", "r.png"], "output r.png: exists",
+         {**PLOTTABLE, "r.png": b"old"}),
+    case("probe-animate-existing", ["animate", "r.nc", "-o", "r.gif"], "output r.gif: exists",
+         {"r.nc": b"run", "r.gif": b"old"}),
+]
+
 MALFORMED_SET = ["lattice.lx", "=1", "lattice=1", "lattice.lx.y=1", ".lx=1", "lattice.=1",
                  "nope.lx=1", "run"]
 CASES += [case(f"set-malformed-{i}", ["run", *SMALL, "--set", s], "--set ")
@@ -224,12 +331,16 @@ def test_bad_input(tmp_path, monkeypatch, args, files, code, substring):
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("EPMFLOW_GPU_XP", raising=False)
     for name, text in files.items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / name).write_bytes(text if isinstance(text, bytes) else text.encode())
     res = runner.invoke(app, args)
     assert res.exit_code == code, res.output
     line = _one_error_line(res.output)
     assert substring in line, line
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(files)  # nothing written
+    on_disk = {p.relative_to(tmp_path).as_posix(): p.read_bytes()
+               for p in tmp_path.rglob("*") if p.is_file()}
+    assert on_disk == {k: v if isinstance(v, bytes) else v.encode()  # nothing written or
+                       for k, v in files.items()}                    # replaced
 
 
 def test_the_table_is_broad():

@@ -436,3 +436,31 @@ def test_a_damaged_run_file_of_a_sweep_is_marked_set_aside_and_run_again(tmp_pat
     assert "2 done" in res.output and not re.search(r"\d damaged|damaged: ", res.output), \
         res.output
     assert open_dataset(outs[0]).attrs["stop_reason"] == "t_end"
+
+
+# -- 5. inputs --------------------------------------------------------------------------
+
+def test_simulate_takes_a_dict_of_tables_and_refuses_a_bad_one_in_one_line():
+    """Before, simulate({...}) failed with an AttributeError traceback."""
+    from epmflow.config import ConfigError
+
+    ds = epmflow.simulate({"lattice": {"lx": 8, "ly": 8}, "run": {
+        "t_end": 1.0, "record_interval": 0.5, "progress": False}})
+    assert ds.sizes["x"] == 8
+    with pytest.raises(ConfigError, match=r"^lattice\.refine: Input should be a valid integer"):
+        epmflow.simulate({"lattice": {"refine": True}})
+    with pytest.raises(ConfigError, match="must be an epmflow Config or a dict"):
+        epmflow.simulate("c.toml")
+
+
+def test_the_owner_of_every_protocol_field_is_declared_by_its_protocol():
+    """Every [loading] field but the protocol and the shared shear_rate, and every
+    protocol's table, is owned (Protocol.own_fields): a field added for a new protocol
+    without its owner fails here."""
+    from epmflow.config import LoadingConfig
+    from epmflow.protocols import PROTOCOLS
+
+    owned = {key for cls in PROTOCOLS.values() for key in cls.own_fields}
+    shared = {"protocol", "shear_rate"}
+    assert {f"loading.{k}" for k in LoadingConfig.model_fields if k not in shared} <= owned
+    assert {"channel", "oscillatory", "startup", "relaxation"} <= owned

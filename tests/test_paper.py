@@ -111,12 +111,15 @@ def test_animate_gif_frames_and_errors(smoke, tmp_path):
     with open_dataset(run) as ds:
         n = ds.sizes["time"]
     res = runner.invoke(app, ["animate", str(run), "-o", str(gif), "--no-progress"])
+    assert res.exit_code == 2 and "exists; use --overwrite" in res.output  # (issue 22)
+    res = runner.invoke(app, ["animate", str(run), "-o", str(gif), "--no-progress",
+                              "--overwrite"])
     with Image.open(gif) as im:
         assert im.n_frames == n
     res = runner.invoke(app, ["animate", str(run), "-o", str(tmp_path / "m.avi")])
     assert res.exit_code == 2 and "unknown movie format" in res.output
     without = next((out / "runs" / "smoke" / "channels").glob("*.nc"))
-    res = runner.invoke(app, ["animate", str(without), "-o", str(gif)])
+    res = runner.invoke(app, ["animate", str(without), "-o", str(tmp_path / "w.gif")])
     assert res.exit_code == 2 and "no snapshots" in res.output
 
 

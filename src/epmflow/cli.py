@@ -19,6 +19,12 @@ planning; or while its output is written) prints one line ``interrupted (SIGINT)
 exits with 130 (in the first few tens of milliseconds, before Python has imported this
 module, it is Python's own traceback). A finished run exits with 0.
 
+Outputs (docs/reliability.md, "one output rule"): every command that writes checks its
+outputs before any compute with :func:`epmflow.io.check_output`: an existing file is replaced
+only with ``--overwrite``; an input of the command or a file of a sweep's folder never. A run
+claims its output and checkpoint while it runs (:class:`epmflow.io.OutputLock`): a second run
+on the same path is refused at once.
+
 Exit statuses of ``run``, ``channel`` and ``resume`` (docs/reliability.md): 0 finished; 2
 bad input or a path, checkpoint or existing result refused before any compute (``--overwrite``
 replaces an existing output or checkpoint); 3 the run diverged (NaN or runaway stress; the
@@ -201,6 +207,7 @@ def run(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None,
 
     cfg = _load(config, set_)
     output = output or _default_output(config, ".nc")
+    _check_outputs(output, exists_rule=False)  # (before a checkpoint name is made of it)
     checkpoint = checkpoint or output.with_suffix(".ckpt.nc")
     _run_and_report(lambda output: simulate(cfg, output=output, checkpoint=checkpoint,
                                             progress=progress, overwrite=overwrite),
@@ -243,6 +250,7 @@ def channel(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None
         _fail("--wall-stress: not used when loading.grad_p is set (grad_p gives the wall "
               "stress); set one of them")
     output = output or _default_output(config, "-channel.nc")
+    _check_outputs(output, exists_rule=False)  # (before a checkpoint name is made of it)
     checkpoint = checkpoint or output.with_suffix(".ckpt.nc")
     _run_and_report(lambda output: simulate(cfg, output=output, checkpoint=checkpoint,
                                             progress=progress, overwrite=overwrite),
