@@ -160,6 +160,7 @@ def check_output(path, overwrite: bool = False, inputs=(), role: str = "output",
     if path is None or str(path).strip() == "":
         raise OutputPathError(f"{role} {str(path)!r}: an empty path; give a file name")
     path = Path(path)
+    other = "another --checkpoint" if role == "checkpoint" else "another -o"
     if path.is_dir():
         raise OutputPathError(f"{role} {path}: is a directory")
     parent = _existing_parent(path)
@@ -171,13 +172,13 @@ def check_output(path, overwrite: bool = False, inputs=(), role: str = "output",
     for p in inputs:
         if p is not None and str(p) != "" and _same_file(path, Path(p)):
             raise OutputPathError(f"{role} {path}: is an input of this command ({p}); it is "
-                                  "never replaced, even with --overwrite; choose another -o")
+                                  f"never replaced, even with --overwrite; choose {other}")
     folder = sweep_folder_of(path)
     if folder is not None:
-        raise OutputPathError(f"{role} {path}: is in the sweep folder {folder}, which `epmflow "
-                              "sweep run` owns; write elsewhere (even with --overwrite)")
+        raise OutputPathError(f"{role} {path}: is in the sweep folder {folder}, which epmflow "
+                              "sweep run owns; write elsewhere (even with --overwrite)")
     if exists_rule and path.exists() and not overwrite:
-        raise OutputPathError(f"{role} {path}: exists; use --overwrite or another -o")
+        raise OutputPathError(f"{role} {path}: exists; use --overwrite or {other}")
     if path.exists() and not os.access(path, os.W_OK):
         raise OutputPathError(f"{role} {path}: the file is not writable")
     return path
