@@ -464,3 +464,28 @@ def test_the_owner_of_every_protocol_field_is_declared_by_its_protocol():
     shared = {"protocol", "shear_rate"}
     assert {f"loading.{k}" for k in LoadingConfig.model_fields if k not in shared} <= owned
     assert {"channel", "oscillatory", "startup", "relaxation"} <= owned
+
+
+def test_a_checkpoint_of_format_3_still_resumes_and_its_pickle_is_not_read(tmp_path):
+    """Format 3 (the version before this one): its checksum covered a list of attributes,
+    its wisdom was a base64 pickle, its journal named the folder it was written with. It is
+    read with its own checksum, its wisdom ignored (never unpickled), its segments found in
+    the folder it names (here under another name: the copy adopts them), and it resumes to
+    the uninterrupted run's numbers."""
+    a, full = _segmented(tmp_path)
+    marker = tmp_path / "ran"
+    with h5netcdf.File(a, "r+") as f:
+        f.attrs["checkpoint_format"] = 3
+        f.attrs["fftw_wisdom"] = base64.b64encode(_evil(marker)).decode()
+        attrs = dict(f.attrs)
+        arrays = {k: v[...] for k, v in f.variables.items()
+                  if k.startswith(("state_", "part_"))}
+        f.attrs["checkpoint_sha256"] = checkpoints._checkpoint_digest(arrays, attrs, 3)
+    old = tmp_path / "old.ckpt.nc"
+    os.replace(a, old)  # (its journal still names a.ckpt.data)
+    ck = load_checkpoint(old)
+    assert ck.journal.folder == data_dir(old)
+    np.testing.assert_array_equal(epmflow.resume(old, t_end=40.0).mean_stress_xy.values, full)
+    assert not marker.exists()
+    with h5netcdf.File(old, "r") as f:
+        assert f.attrs["checkpoint_format"] == checkpoints.CHECKPOINT_FORMAT  # rewritten
