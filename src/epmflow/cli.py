@@ -692,13 +692,21 @@ def _dataset_config_or_default(ds):
 def _connect(scheduler: str):
     """A client of the Dask scheduler at ``scheduler``, connected before any compute: one
     line and exit 2 for a malformed address or one that does not answer in 20 s."""
+    import copy
+
+    import dask
     from dask.distributed import Client
 
     from .io import first_line
 
+    saved = copy.deepcopy(dask.config.config)
     try:
         return Client(scheduler, timeout="20s")
     except Exception as err:  # noqa: BLE001 - ValueError, OSError, TimeoutError, ...
+        # (a client that failed to start has already made itself dask's scheduler: undone,
+        # or every later compute of this process asks for a client that is not there)
+        dask.config.config.clear()
+        dask.config.config.update(saved)
         _fail(f"--scheduler {scheduler}: cannot connect ({type(err).__name__}: "
               f"{first_line(err)})")
 
