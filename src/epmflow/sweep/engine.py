@@ -101,12 +101,11 @@ def execute_run(run: RunSpec, reduce: Callable | None = None,
     """Do one run of a sweep (on a worker or here): resume it from its checkpoint if there is
     one, else start it; write its output when it finishes. Returns a small summary."""
     from ..api import resume, simulate
+    from ..checkpoints import CheckpointError
     from ..io import dataset_config, file_attrs, write_dataset
 
     t0 = time.perf_counter()
     resumed_from = 0
-    from ..checkpoints import CheckpointError
-
     ck = run.checkpoint
     if ck is not None and ck.exists() and damage(ck) is not None:
         set_aside(ck)
