@@ -13,8 +13,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import epmflow
-from epmflow.protocols import PROTOCOLS
-
 from epmflow.ledger import SUMS as TOTALS  # the step ledger's running sums, by name
 
 __all__ = ["whole_state", "assert_states_equal", "Case", "CASES", "case", "small_config",

@@ -1,8 +1,8 @@
 """Per-streamline totals of a simple-shear run: yields and convection shifts of each row.
 
-Recorded once, at the end of the run (running sums that the steppers keep: the yield angles
-of the run's :class:`~epmflow.ledger.Ledger`, the shift counts of the convection hook): ``yield_count``
-(dim ``y``: blocks of the row that yielded since t = 0), ``yield_angle_mean``,
+Recorded once, at the end of the run (running sums that the steppers keep: the yield angles of
+the run's :class:`~epmflow.ledger.Ledger`, the shift counts of the convection hook):
+``yield_count`` (dim ``y``: blocks of the row that yielded since t = 0), ``yield_angle_mean``,
 ``yield_angle_std`` (principal direction at yield, degrees) and, with convection,
 ``row_shift_count``. Plastic activity per streamline shows whether some lines concentrate it
 (the paper's artificial pinning, section "Coarse-grained convection").
