@@ -27,10 +27,10 @@ def test_run_writes_output_and_prints_summary(tmp_path):
     out = tmp_path / "r.nc"
     res = runner.invoke(app, ["run", "-o", str(out), *SMALL])
     assert res.exit_code == 0, res.output
-    assert "second half: <sigma_xy> =" in res.output and "stopped by t_end" in res.output
+    assert "second half: <sigma_xy> =" in res.output and "reached run.t_end" in res.output
     ds = open_dataset(out)
     assert ds.sizes["time"] == 4 and ds.sizes["x"] == 16
-    assert (tmp_path / "r.ckpt.nc").exists()
+    assert not (tmp_path / "r.ckpt.nc").exists()  # finished: no checkpoint kept
 
 
 @pytest.mark.parametrize("bad", [["--set", "run.dt=0.5"], ["--set", "lattice.lx=0"],
@@ -149,7 +149,7 @@ def test_ctrl_c_writes_data_and_checkpoint_then_resume_equals_straight_run(tmp_p
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr
-    assert "stopped by interrupted" in stdout and "epmflow resume" in stderr
+    assert "interrupted by SIGINT" in stdout and "epmflow resume" in stderr
     ds = open_dataset(out)
     assert ds.attrs["stop_reason"] == "interrupted" and ds.sizes["time"] > 2
     ckpt = tmp_path / "long.ckpt.nc"
@@ -260,7 +260,8 @@ def test_runs_that_would_record_nothing_are_refused(tmp_path):
         assert res.exit_code == 2 and message in res.output, res.output
         assert not out.exists() and not out.with_suffix(".ckpt.nc").exists()
     out = tmp_path / "r.nc"
-    res = runner.invoke(app, ["run", "-o", str(out), "--set", "run.t_end=30", *small])
+    res = runner.invoke(app, ["run", "-o", str(out), "--set", "run.t_end=30", *small,
+                              "--keep-checkpoint"])
     assert res.exit_code == 0, res.output
     ck = tmp_path / "r.ckpt.nc"
     before = ck.read_bytes()

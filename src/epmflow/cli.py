@@ -47,20 +47,48 @@ EXIT_DIVERGED = 3  # the divergence guard stopped the run (NaN or runaway stress
 EXIT_WRITE_FAILED = 74  # EX_IOERR: the output could not be written (full disk, quota)
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  rich_markup_mode=None,
                   help="Elastoplastic lattice model of soft amorphous solids "
                        "(Nicolas & Barrat, Soft Matter 2013).")
 
 ConfigArg = Annotated[Path | None, typer.Argument(
     help="TOML configuration; omitted: the embedded default (simple shear, paper's "
          "parameters).", show_default=False)]
+ChannelConfigArg = Annotated[Path | None, typer.Argument(
+    help="TOML configuration; omitted: the embedded channel job (pressure-driven flow "
+         "between no-slip walls, width 16, wall stress 0.48, paper's parameters).",
+    show_default=False)]
 SetOpt = Annotated[list[str] | None, typer.Option(
-    "--set", "-s", help="Override a field, e.g. --set lattice.lx=32 (repeatable; values in "
-                        "TOML syntax).", show_default=False)]
+    "--set", "-s", help="Override a field, e.g. --set lattice.lx=32, or a nested table's by its "
+                        "dotted path, e.g. --set material.rows.sigma_y=[1.2,1,1] (repeatable; "
+                        "values in TOML syntax).", show_default=False)]
 OutOpt = Annotated[Path | None, typer.Option("--output", "-o", help="Output netCDF file.",
                                              show_default=False)]
 ProgressOpt = Annotated[bool | None, typer.Option(
     "--progress/--no-progress", help="Show a progress bar (default: run.progress).",
     show_default=False)]
+
+
+def _version(value: bool) -> None:
+    if value:
+        from importlib import metadata
+
+        from . import __version__
+
+        try:
+            version = metadata.version("epmflow")
+        except metadata.PackageNotFoundError:  # (sources on the path, not installed)
+            version = __version__
+        typer.echo(f"epmflow {version}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(version: Annotated[bool, typer.Option(
+        "--version", callback=_version, is_eager=True,
+        help="Print the package's version and exit.")] = False) -> None:
+    """Elastoplastic lattice model of soft amorphous solids (Nicolas & Barrat, Soft Matter
+    2013). Every command takes --help; cite it with CITATION.cff."""
 
 
 def _fail(message: str, code: int = 2):
@@ -88,7 +116,7 @@ def _summary(ds, wall: float) -> str:
     lines = [f"{a.get('protocol_description', a.get('protocol'))} on {ds.sizes.get('x')} x "
              f"{ds.sizes.get('y')} blocks (refine {a.get('propagator_refine')}), "
              f"dt = {a.get('dt')}",
-             f"stopped by {a.get('stop_reason')} at t = {a.get('time_final'):.6g} tau, strain "
+             f"{_stop_words(a)} at t = {a.get('time_final'):.6g} tau, strain "
              f"{a.get('strain_final'):.4g}, after {steps} steps in {wall:.1f} s "
              f"({steps * n_sites / max(wall, 1e-9):.3g} block updates/s)"]
     if a.get("protocol") == "channel":
@@ -101,6 +129,8 @@ def _summary(ds, wall: float) -> str:
                          f"{float(ds.shear_rate_fluctuation[pf.size // 2]):.3g}")
         else:
             lines.append("the run ended before channel.transient: no time-averaged profiles")
+    elif a.get("protocol") in _PROTOCOL_SUMMARIES and ds.sizes.get("time", 0) >= 2:
+        lines.append(_protocol_summary(ds))
     elif ds.sizes.get("time", 0) >= 2 and "mean_stress_xy" in ds:
         tail = ds.isel(time=slice(ds.sizes["time"] // 2, None))
         lines.append(f"second half: <sigma_xy> = {float(tail.mean_stress_xy.mean()):.4f}, "
@@ -109,7 +139,76 @@ def _summary(ds, wall: float) -> str:
     return "\n".join(lines)
 
 
-def _run_and_report(fn, output: Path, checkpoint: Path, inputs=()) -> None:
+_STOP_WORDS = {"t_end": "reached run.t_end", "max_steps": "reached the step limit",
+               "wall_time": "stopped by run.wall_time", "diverged": "diverged",
+               "error": "stopped by an error"}
+
+
+def _stop_words(attrs) -> str:
+    """The run's stop reason in words ("interrupted by SIGINT", "reached run.t_end")."""
+    reason = attrs.get("stop_reason")
+    if reason == "interrupted":
+        return f"interrupted by {attrs.get('stop_signal', 'SIGINT')}"
+    return _STOP_WORDS.get(reason, f"stopped ({reason})")
+
+
+def _oscillatory_line(ds) -> str:
+    from .analysis.oscillatory import oscillatory_moduli
+
+    m = oscillatory_moduli(ds)
+    return (f"G' = {float(m.storage_modulus):.4g} +- {float(m.storage_modulus_sem):.2g}, "
+            f"G'' = {float(m.loss_modulus):.4g} +- {float(m.loss_modulus_sem):.2g} sigma_y "
+            f"(first harmonic, {int(m.n_cycles)} cycles at strain amplitude "
+            f"{ds.attrs.get('strain_amplitude'):g}), phase angle "
+            f"{float(m.phase_angle):.1f} deg")
+
+
+def _startup_line(ds) -> str:
+    from .analysis.transients import startup_overshoot
+
+    o = startup_overshoot(ds)
+    return (f"stress overshoot: peak {float(o.peak_stress):.4f} at strain "
+            f"{float(o.peak_strain):.3g}, steady {float(o.steady_stress):.4f} +- "
+            f"{float(o.steady_stress_sem):.2g} sigma_y, overshoot peak/steady - 1 = "
+            f"{float(o.overshoot):.3f}")
+
+
+def _relaxation_line(ds) -> str:
+    from .analysis.transients import relaxation_analysis
+
+    r = relaxation_analysis(ds)
+    return (f"after cessation: stress {float(r.stress_before):.4f} -> residual "
+            f"{float(r.residual_stress):.4f} +- {float(r.residual_stress_sem):.2g} sigma_y, "
+            f"half time {float(r.half_time):.4g} tau")
+
+
+def _creep_line(ds) -> str:
+    from .analysis.transients import creep_analysis
+
+    c = creep_analysis(ds)
+    fate = (f"flows (fluidised at t = {float(c.fluidisation_time):.4g} tau)"
+            if bool(c.flowing) else "arrested")
+    return (f"creep at stress {ds.attrs.get('shear_stress'):g}: {fate}, final shear rate "
+            f"{float(c.final_rate):.4g} +- {float(c.final_rate_sem):.2g} 1/tau, final strain "
+            f"{float(c.final_strain):.4g}")
+
+
+_PROTOCOL_SUMMARIES = {"oscillatory": _oscillatory_line, "startup": _startup_line,
+                       "relaxation": _relaxation_line, "shear_stress": _creep_line}
+
+
+def _protocol_summary(ds) -> str:
+    """One line of what the protocol's analysis gives (moduli, overshoot, residual stress,
+    creep fate), or why it cannot be computed (a run too short for it)."""
+    protocol = ds.attrs.get("protocol")
+    try:
+        return _PROTOCOL_SUMMARIES[protocol](ds)
+    except (ValueError, KeyError, IndexError) as err:
+        return f"no {protocol} analysis: {err}"
+
+
+def _run_and_report(fn, output: Path, checkpoint: Path, inputs=(),
+                    remove_finished: bool = False) -> None:
     from .api import DivergenceError, EmptyRunError
     from .checkpoints import CheckpointError
     from .io import OutputPathError, OutputWriteError, check_output_paths
@@ -133,11 +232,18 @@ def _run_and_report(fn, output: Path, checkpoint: Path, inputs=()) -> None:
               EXIT_WRITE_FAILED)
     wall = time.perf_counter() - t0
     typer.echo(_summary(ds, wall))
-    typer.echo(f"wrote {output} (checkpoint {checkpoint})")
+    reason = ds.attrs.get("stop_reason")
+    if remove_finished and reason in ("t_end", "max_steps"):
+        from .checkpoints import remove_checkpoint
+
+        remove_checkpoint(checkpoint)  # (a finished run: its data is the output)
+        typer.echo(f"wrote {output} (the run finished: no checkpoint kept; "
+                   "--keep-checkpoint keeps one to extend it with epmflow resume)")
+    else:
+        typer.echo(f"wrote {output} (checkpoint {checkpoint})")
     if ds.attrs.get("checkpoint_failures"):
         typer.echo(f"warning: {ds.attrs['checkpoint_failures']} checkpoint(s) could not be "
                    "written (see above)", err=True)
-    reason = ds.attrs.get("stop_reason")
     if reason == "interrupted":
         name = ds.attrs.get("stop_signal", "SIGINT")
         typer.echo(f"interrupted ({name}): continue with `epmflow resume {checkpoint}`",
@@ -149,6 +255,11 @@ def _run_and_report(fn, output: Path, checkpoint: Path, inputs=()) -> None:
         raise typer.Exit(EXIT_WALL_TIME)
 
 
+KeepCheckpointOpt = Annotated[bool, typer.Option(
+    "--keep-checkpoint", help="Keep the checkpoint of a run that finishes (to extend it with "
+                              "epmflow resume --t-end); without it a finished run removes "
+                              "its default checkpoint (a stopped one always keeps it; "
+                              "--checkpoint PATH keeps it too).")]
 OverwriteOpt = Annotated[bool, typer.Option(
     "--overwrite", help="Replace an existing output or checkpoint (without it, a run that "
                         "would replace one is refused before it starts).")]
@@ -159,22 +270,26 @@ def run(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None,
         checkpoint: Annotated[Path | None, typer.Option(
             help="Checkpoint file (default: OUTPUT with .ckpt.nc; its data in the folder "
                  "OUTPUT.ckpt.data beside it); written every run.checkpoint_wall_interval "
-                 "seconds, at the end and when stopped.",
+                 "seconds and when stopped; a finished run removes the default one "
+                 "(--keep-checkpoint), never one named here.",
             show_default=False)] = None,
-        progress: ProgressOpt = None, overwrite: OverwriteOpt = False) -> None:
+        progress: ProgressOpt = None, overwrite: OverwriteOpt = False,
+        keep_checkpoint: KeepCheckpointOpt = False) -> None:
     """Run one simulation (no CONFIG: the embedded default job) and print a summary."""
     from .api import simulate
 
     cfg = _load(config, set_)
     output = output or _default_output(config, ".nc")
+    keep = keep_checkpoint or checkpoint is not None
     checkpoint = checkpoint or output.with_suffix(".ckpt.nc")
     _run_and_report(lambda output: simulate(cfg, output=output, checkpoint=checkpoint,
-                                            progress=progress, overwrite=overwrite),
-                    output, checkpoint, [config])
+                                            progress=progress, overwrite=overwrite,
+                                            checkpoint_at_end=keep),
+                    output, checkpoint, [config], remove_finished=not keep)
 
 
 @app.command()
-def channel(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None,
+def channel(config: ChannelConfigArg = None, output: OutOpt = None, set_: SetOpt = None,
             wall_stress: Annotated[float | None, typer.Option(
                 "--wall-stress", help="Shear stress at the walls (sigma_y).",
                 show_default=False)] = None,
@@ -184,7 +299,8 @@ def channel(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None
             checkpoint: Annotated[Path | None, typer.Option(
                 help="Checkpoint file (default: OUTPUT with .ckpt.nc).",
                 show_default=False)] = None,
-            progress: ProgressOpt = None, overwrite: OverwriteOpt = False) -> None:
+            progress: ProgressOpt = None, overwrite: OverwriteOpt = False,
+            keep_checkpoint: KeepCheckpointOpt = False) -> None:
     """Pressure-driven flow between no-slip walls (no CONFIG: the embedded channel job)."""
     from .api import simulate
     from .config import ConfigError, default_config, load_config
@@ -209,10 +325,12 @@ def channel(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = None
         _fail("--wall-stress: not used when loading.grad_p is set (grad_p gives the wall "
               "stress); set one of them")
     output = output or _default_output(config, "-channel.nc")
+    keep = keep_checkpoint or checkpoint is not None
     checkpoint = checkpoint or output.with_suffix(".ckpt.nc")
     _run_and_report(lambda output: simulate(cfg, output=output, checkpoint=checkpoint,
-                                            progress=progress, overwrite=overwrite),
-                    output, checkpoint, [config])
+                                            progress=progress, overwrite=overwrite,
+                                            checkpoint_at_end=keep),
+                    output, checkpoint, [config], remove_finished=not keep)
 
 
 @app.command()
@@ -577,7 +695,7 @@ def calibrate(data: Annotated[Path, typer.Argument(
 
     t0 = time.perf_counter()
     config = default_config().replace(lattice={"lx": lattice, "ly": lattice})
-    show = bool(progress)
+    show = config.run.progress if progress is None else progress  # (the help's default)
     try:
         if fit == "full":
             client_cm = _client(workers)
@@ -644,7 +762,8 @@ def _client(workers: int):
 
 
 sweep_app = typer.Typer(no_args_is_help=True, help="Parameter sweeps that resume: run, "
-                                                    "status, collect (docs/sweeps.md).")
+                                                    "status, collect (docs/sweeps.md).",
+                        rich_markup_mode=None)
 app.add_typer(sweep_app, name="sweep")
 SweepArg = Annotated[Path, typer.Argument(help="Sweep TOML file: [base], [axes], [sweep].")]
 
@@ -672,8 +791,9 @@ def sweep_run(spec: SweepArg,
               progress: ProgressOpt = True) -> None:
     """Run every unfinished run of a sweep (finished ones are kept, interrupted ones resume).
 
-    Exit status: 0 all runs done; 1 some failed (see the folder's *.error.txt); 2 bad input;
-    130 / 143 / 138 stopped by SIGINT / SIGTERM / SIGUSR1 (run it again to continue)."""
+    Exit status: 0 all runs done; 1 some failed (see the .error.txt files in the sweep's
+    folder); 2 bad input; 130 / 143 / 138 stopped by SIGINT / SIGTERM / SIGUSR1 (run it again
+    to continue)."""
     from .config import ConfigError
     from .sweep import SweepInterrupted, run_sweep
 
@@ -839,10 +959,32 @@ def animate(file: Annotated[Path, typer.Argument(help="A run written with snapsh
 
 
 @app.command("config")
-def show_config(config: ConfigArg = None, set_: SetOpt = None) -> None:
-    """Print the full configuration (default, or CONFIG with overrides) as TOML."""
-    cfg = _load(config, set_)
-    typer.echo(cfg.to_toml(), nl=False)
+def show_config(config: ConfigArg = None, set_: SetOpt = None,
+                protocol: Annotated[str | None, typer.Option(
+                    help="Write a configuration of this protocol (loading.protocol), with "
+                         "only the tables and [loading] fields it reads (a value of "
+                         "loading.protocol; without CONFIG a wall-bounded one starts from "
+                         "the embedded channel job).", show_default=False)] = None,
+                bare: Annotated[bool, typer.Option(
+                    "--bare", help="Without the comments.")] = False) -> None:
+    """Print the configuration (default, or CONFIG with overrides) as TOML, every field with
+    its description, units, allowed values and default as comments (it reads back as is)."""
+    from .config import ConfigError, commented_toml, default_config, load_config
+    from .protocols import PROTOCOLS
+
+    if protocol is not None and protocol not in PROTOCOLS:
+        _fail(f"--protocol: must be one of {', '.join(PROTOCOLS)} (got {protocol!r})")
+    overrides = list(set_ or [])
+    base = None
+    if protocol is not None:
+        overrides.insert(0, f"loading.protocol={protocol!r}".replace("'", '"'))
+        if config is None and PROTOCOLS[protocol].geometry == "channel":
+            base = default_config("channel")
+    try:
+        cfg = load_config(config, overrides, base=base)
+    except ConfigError as err:
+        _fail(str(err))
+    typer.echo(cfg.to_toml() if bare else commented_toml(cfg, protocol), nl=False)
 
 
 def main() -> None:  # pragma: no cover - entry point (tests: tests/test_bad_input.py)

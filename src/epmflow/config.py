@@ -63,6 +63,9 @@ __all__ = [
     "ConfigError",
     "PROTOCOLS",
     "check_protocol_fields",
+    "commented_toml",
+    "protocol_tables",
+    "FIELD_UNITS",
 ]
 
 PROTOCOLS = tuple(_PROTOCOL_REGISTRY)  # the registry's names (epmflow.protocols)
@@ -522,21 +525,33 @@ def _parse_value(text: str) -> Any:
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str] | None) -> dict[str, Any]:
-    """Apply ``table.field=value`` strings (values in TOML syntax; bare words are strings)."""
+    """Apply ``table.field=value`` strings (values in TOML syntax; bare words are strings).
+
+    A longer dotted path sets a key of a nested table, as TOML's dotted keys do:
+    ``material.rows.sigma_y=[0.5, 1.0]`` is ``[material] rows = { sigma_y = [0.5, 1.0] }``
+    (the other keys of ``rows`` are kept).
+    """
     for item in overrides or []:
         if "=" not in item:
             raise ConfigError(f"--set {item!r}: expected table.field=value")
         key, value = item.split("=", 1)
-        parts = key.strip().split(".")
-        if len(parts) != 2 or not all(parts):
+        parts = [p.strip() for p in key.strip().split(".")]
+        if len(parts) < 2 or not all(parts):
             raise ConfigError(f"--set {item!r}: expected table.field=value")
-        table, name = parts
+        table, *inner, name = parts
         if table not in Config.model_fields:
             raise ConfigError(f"--set {key}: unknown table; allowed: "
                               f"{', '.join(Config.model_fields)}")
         section = data.setdefault(table, {})
         if not isinstance(section, dict):  # (a file's `lattice = 3`)
             raise ConfigError(f"{table}: must be a table (got {_short(section)})")
+        path = table
+        for part in inner:  # (nested tables by dotted path: material.rows.sigma_y)
+            path = f"{path}.{part}"
+            section = section.setdefault(part, {})
+            if not isinstance(section, dict):
+                raise ConfigError(f"--set {key.strip()}: {path} is not a table (got "
+                                  f"{_short(section)})")
         section[name] = _parse_value(value.strip())
     return data
 
@@ -613,3 +628,170 @@ def check_protocol_fields(config: Config, given: dict[str, Any]) -> None:
     if ("loading", "wall_stress") in changed and config.loading.grad_p is not None:
         raise ConfigError("loading.wall_stress: not used when loading.grad_p is set (grad_p "
                           "gives the wall stress |grad_p| * width / 2); set one of them")
+
+
+# -- the commented configuration (``epmflow config``) --------------------------------------
+
+FIELD_UNITS: dict[str, str] = {
+    "lattice.lx": "blocks", "lattice.ly": "blocks", "lattice.refine": "subblocks per edge",
+    "material.mu": "sigma_y (stress)", "material.tau": "tau (time)",
+    "material.sigma_y": "sigma_y (stress)", "material.sigma_uy": "sigma_y (stress)",
+    "material.x_loc": "sigma_y (stress)", "material.x_res": "sigma_y (stress)",
+    "material.rows": "as the scalars", "material.sites": "file path",
+    "loading.protocol": "-", "loading.shear_rate": "1/tau", "loading.shear_stress": "sigma_y",
+    "loading.wall_stress": "sigma_y", "loading.grad_p": "sigma_y per block",
+    "loading.strain_amplitude": "strain (1)", "loading.angular_frequency": "1/tau",
+    "loading.wall_velocity": "blocks/tau",
+    "run.dt": "tau", "run.t_end": "tau", "run.seed": "-", "run.max_steps": "steps",
+    "run.wall_time": "s (wall clock)", "run.record_interval": "tau", "run.snapshots": "-",
+    "run.checkpoint_interval": "tau", "run.checkpoint_wall_interval": "s (wall clock)",
+    "run.checkpoint_min_seconds": "s (wall clock)", "run.progress": "-",
+    "run.fft_backend": "-", "run.fft_threads": "threads", "run.sparse_max_plastic": "blocks",
+    "run.thinned_max_plastic": "blocks", "run.event_driven": "-", "run.backend": "-",
+    "convection.enabled": "-", "convection.random_offset": "-",
+    "convection.offset_interval": "tau",
+    "channel.walls": "-", "channel.wall_kernel": "-", "channel.shear_rate_window": "tau",
+    "channel.transient": "tau", "channel.restore_homogeneity": "-",
+    "channel.fluidity_min_stress": "sigma_y", "channel.noise_fraction": "fraction (1)",
+    "channel.noise_amplitude": "sigma_y/tau", "channel.noise_reshuffle_interval": "tau",
+    "oscillatory.samples_per_cycle": "samples", "oscillatory.transient_cycles": "periods",
+    "oscillatory.harmonics": "orders n",
+    "startup.initial_state": "file path", "startup.waiting_time": "tau",
+    "startup.sample_strain": "strain (1)",
+    "relaxation.preshear_strain": "strain (1)", "relaxation.sample_interval": "tau",
+    "flowcurve.rates": "1/tau", "flowcurve.seeds": "runs",
+    "flowcurve.strain_total": "strain (1)", "flowcurve.strain_transient": "strain (1)",
+    "flowcurve.samples": "samples", "flowcurve.min_duration": "tau",
+    "flowcurve.fit_rate_min": "1/tau", "flowcurve.fit_rate_max": "1/tau",
+}
+"""Units of every field (``table.field``), in model units: stress in sigma_y, time in tau,
+length in blocks; ``-`` for switches, names and counts without a unit."""
+
+PROTOCOL_LOADING_FIELDS: dict[str, tuple[str, ...]] = {
+    "shear_rate": ("shear_rate",), "shear_stress": ("shear_stress",),
+    "oscillatory": ("strain_amplitude", "angular_frequency"), "startup": ("shear_rate",),
+    "relaxation": ("shear_rate",), "channel": ("wall_stress", "grad_p"),
+    "couette": ("wall_velocity",),
+}
+"""The ``[loading]`` fields each protocol reads besides ``protocol``."""
+
+
+def protocol_tables(protocol: str) -> tuple[str, ...]:
+    """The tables a run of ``protocol`` reads: lattice, material, loading, run, convection,
+    and its own table (``[channel]`` for the wall-bounded ones, ``[oscillatory]``,
+    ``[startup]``, ``[relaxation]``)."""
+    own = "channel" if _PROTOCOL_REGISTRY[protocol].geometry == "channel" else protocol
+    tables = ["lattice", "material", "loading", "run", "convection"]
+    return tuple(tables + ([own] if own in Config.model_fields else []))
+
+
+def _inline(value: Any) -> str:
+    """A value as one line of TOML (inline tables and arrays)."""
+    if isinstance(value, dict):
+        if not value:
+            return "{}"
+        return "{ " + ", ".join(f"{k} = {_inline(v)}" for k, v in value.items()) + " }"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_inline(v) for v in value) + "]"
+    return tomli_w.dumps({"v": value})[4:].strip()
+
+
+def _allowed(info) -> str:
+    """The allowed values of a field, in words, from its type and constraints."""
+    import types
+    import typing
+
+    ann = info.annotation
+    args = [a for a in typing.get_args(ann) if a is not type(None)] \
+        if isinstance(ann, types.UnionType) or typing.get_origin(ann) is typing.Union \
+        else [ann]
+    words = []
+    for a in args:
+        if typing.get_origin(a) is Literal:
+            words.append(", ".join(f'"{v}"' for v in typing.get_args(a)))
+        elif a is bool:
+            words.append("true or false")
+        elif a is int:
+            words.append("an integer")
+        elif a is float:
+            words.append("a number")
+        elif a is str:
+            words.append("a string")
+        elif typing.get_origin(a) is list:
+            inner = typing.get_args(a)[0]
+            words.append(f"a list of {'integers' if inner is int else 'numbers'}")
+        elif typing.get_origin(a) is dict:
+            words.append("a table of lists of numbers")
+        else:
+            words.append(getattr(a, "__name__", str(a)))
+    text = " or ".join(words)
+    bounds = []
+    for m in info.metadata:
+        for attr, sign in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
+            if getattr(m, attr, None) is not None:
+                bound = getattr(m, attr)
+                bounds.append(f"{sign} {'2**63' if bound == 2**63 else bound}")
+        if getattr(m, "min_length", None):
+            bounds.append(f"at least {m.min_length} value(s)")
+    return text + (f" {' and '.join(bounds)}" if bounds else "")
+
+
+def _comment(text: str, indent: str = "") -> list[str]:
+    import textwrap
+
+    return [f"# {indent}{line}" for line in textwrap.wrap(text, 92 - len(indent),
+                                                         subsequent_indent=indent)] or ["#"]
+
+
+def commented_toml(config: Config, protocol: str | None = None) -> str:
+    """``config`` as TOML with every field's description, units and allowed values as
+    comments (``epmflow config``); :func:`load_config` reads it back to ``config``.
+
+    ``protocol``: write only the tables and ``[loading]`` fields that this protocol reads
+    (:func:`protocol_tables`, :data:`PROTOCOL_LOADING_FIELDS`), and any other field whose
+    value is not its default (so that the file still reads back to ``config``). Fields
+    without a value (``None``: TOML has no null) are written as commented-out lines.
+    """
+    from . import __version__
+
+    lines = [f"# epmflow {__version__} configuration"
+             + (f" of protocol {protocol!r}" if protocol else ""),
+             "# Model units: stress in sigma_y, time in tau, lengths in blocks (docs/model.md,",
+             "# docs/calibration.md for Pa and s). Every field may be omitted (its default,",
+             "# from the paper where it gives one); `--set table.field=value` overrides one.",
+             "# Each field: its description, then its units, allowed values and default.",
+             ""]
+    tables = protocol_tables(protocol) if protocol else tuple(Config.model_fields)
+    for table in Config.model_fields:
+        model = getattr(config, table)
+        cls = type(model)
+        default = cls()
+        keep = []
+        for name, info in cls.model_fields.items():
+            value, dflt = getattr(model, name), getattr(default, name)
+            used = table in tables and (table != "loading" or protocol is None
+                                        or name == "protocol"
+                                        or name in PROTOCOL_LOADING_FIELDS[protocol])
+            if used or value != dflt:
+                keep.append((name, info, value, dflt))
+        if not keep:
+            continue
+        doc = " ".join((cls.__doc__ or "").strip().split("\n\n")[0].split())
+        lines.append(f"[{table}]")
+        lines.extend(_comment(doc.replace("``", "`").removeprefix(f"`[{table}]`: ")))
+        lines.append("")
+        for name, info, value, dflt in keep:
+            unit = FIELD_UNITS.get(f"{table}.{name}", "-")
+            desc = info.description or ""
+            if table == "loading" and name == "protocol":
+                desc = "the loading, one of: " + "; ".join(
+                    f"{k} ({v.summary})" for k, v in _PROTOCOL_REGISTRY.items())
+            lines.extend(_comment(f"{name}: {desc}"))
+            lines.extend(_comment(f"units: {unit}; allowed: {_allowed(info)}; default: "
+                                  f"{'unset' if dflt is None else _inline(dflt)}", "  "))
+            if value is None:
+                lines.append(f"# (unset: write `{name} = VALUE` here to set it)")
+            else:
+                lines.append(f"{name} = {_inline(value)}")
+        lines.append("")
+    return "\n".join(lines)

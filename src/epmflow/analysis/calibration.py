@@ -262,6 +262,10 @@ def fit_scales(simulated, measured: MeasuredFlowCurve, rate_min: float | None = 
                         x_scale=[1.0, 1.0])
     cov, chi2r = _covariance(fit.jac, fit.fun, n_params=2)
     ls, lt = fit.x
+    # the bounds are widened by eps for the optimiser only: a fit at a bound puts the edge
+    # point exactly on the simulated window's edge, not eps outside it (where it would have
+    # no model value, a NaN residual, yet count as used)
+    lt = float(min(max(lt, lo), hi))
     err = np.sqrt(np.diag(cov))
     corr = float(cov[0, 1] / (err[0] * err[1])) if err.all() else float("nan")
     res = y - ls - curve.g(x + lt)
@@ -566,12 +570,12 @@ def calibration_dataset(measured: MeasuredFlowCurve, scales: ScaleFit, model_rat
 
     g = PchipInterpolator(np.log(phys_rate), np.log(phys_stress))
     lo, hi = phys_rate.min() * (1 - 1e-9), phys_rate.max() * (1 + 1e-9)
-    inside = (rate >= lo) & (rate <= hi)
+    used = (rate >= scales.rate_min) & (rate <= scales.rate_max)
+    inside = (rate >= lo) & (rate <= hi) | used  # (the fit keeps its points in the window)
     fitted = np.where(inside, np.exp(g(np.log(np.clip(rate, phys_rate.min(),
                                                       phys_rate.max())))), np.nan)
     # the model's curve as the fit saw it (the interpolant), finely sampled
     fine = np.geomspace(phys_rate.min(), phys_rate.max(), 200)
-    used = (rate >= scales.rate_min) & (rate <= scales.rate_max)
     ds = xr.Dataset(
         {
             "stress_measured": ("point", stress, {"units": "Pa",
