@@ -24,6 +24,16 @@ def test_setup_commands_are_the_ci_script():
         assert line in ci
 
 
+def test_docs_build_line_is_in_ci():
+    """The README's docs line starts with the build tool through the venv, and CI runs it."""
+    docs = [b for b in blocks("bash") if "sphinx-build" in b]
+    assert len(docs) == 1
+    line = docs[0].strip().split("#")[0].strip()
+    assert line.startswith(".venv/bin/sphinx-build -W ")
+    assert line in (README.parent / ".ci" / "run").read_text()
+    assert (README.parent / "docs" / "conf.py").exists()
+
+
 def test_quickstart_five_lines(tmp_path, monkeypatch):
     code = blocks("python")[0]
     assert len(code.strip().splitlines()) == 5
@@ -49,17 +59,16 @@ def test_cli_examples(tmp_path):
                          "channel.transient=10", "--no-progress"],
              "response": ["--lx", "24"],
              "animate": ["--max-frames", "3", "--no-progress"]}
-    (tmp_path / "sweep.toml").write_text(  # a tiny sweep for the sweep lines
-        '[base]\nlattice = { lx = 12, ly = 12 }\nrun = { t_end = 20.0 }\n'
-        '[axes]\n"loading.shear_rate" = [0.05, 0.1]\n[sweep]\nseeds = 2\n')
     import shutil
-    from importlib import resources
 
-    shutil.copy(str(resources.files("rheodata.datasets") / "mason1996_fig5" / "data.csv"),
-                tmp_path / "emulsion.csv")  # (rheopy-rheodata: the test extra)
     small["calibrate"] = ["--no-progress"]
     for line in lines:
         words = line.split(">")[0].split()
+        if words[0] == "cp":  # the shipped example files (examples/sweep.toml, emulsion.csv)
+            assert words[-1] == "."
+            for name in words[1:-1]:
+                shutil.copy(README.parent / name, tmp_path)
+            continue
         assert words[0] == "epmflow"
         cmd = words[1]
         args = words[2:]
@@ -80,6 +89,7 @@ def test_cli_examples(tmp_path):
             res = subprocess.run(full, cwd=tmp_path, capture_output=True, text=True,
                                  timeout=300)
         assert res.returncode == 0, (line, res.stderr)
+    assert not any(tmp_path.glob("channel.ckpt*"))  # a finished run keeps no checkpoint
     for name in ("shear.toml", "shear.nc", "shear.ckpt.nc", "flowcurve.nc", "flowcurve.png",
                  "shear.gif", "channel.nc", "event.nc", "fluidity.nc", "fluidity.png",
                  "sweep/status.json", "all.nc", "all-mean.nc"):
