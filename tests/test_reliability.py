@@ -278,8 +278,9 @@ def test_a_file_size_limit_is_an_ordinary_error_not_a_crash(tmp_path):
 
 def test_existing_results_are_not_replaced_without_overwrite(tmp_path):
     out = tmp_path / "r.nc"
-    args = ["run", "--set", "lattice.lx=16", "--set", "lattice.ly=16", "--set",
-            "run.t_end=4", "--set", "run.record_interval=1", "-o", str(out), "--no-progress"]
+    args = ["run", "--keep-checkpoint", "--set", "lattice.lx=16", "--set", "lattice.ly=16",
+            "--set", "run.t_end=4", "--set", "run.record_interval=1", "-o", str(out),
+            "--no-progress"]
     assert runner.invoke(app, args).exit_code == 0
     stamp = out.stat().st_mtime_ns
     res = runner.invoke(app, args)  # a re-run: refused before it starts

@@ -55,6 +55,8 @@ COMMANDS = [["run"], ["channel"], ["resume"], ["flowcurve"], ["plot"], ["respons
 def test_help_shows_no_bool_metavar_and_keeps_brackets(words):
     text = _help(*words)
     assert "<bool>" not in text
+    if words[0] in ("paper", "animate", "sweep") and "--progress" in text:  # (on by default)
+        assert "default: run.progress" not in " ".join(text.split())
     if words[0] == "sweep":  # (rich markup ate "[base], [axes], [sweep]")
         assert "Sweep TOML file: [base], [axes], [sweep]." in " ".join(text.split())
 

@@ -67,6 +67,8 @@ OutOpt = Annotated[Path | None, typer.Option("--output", "-o", help="Output netC
 ProgressOpt = Annotated[bool | None, typer.Option(
     "--progress/--no-progress", help="Show a progress bar (default: run.progress).",
     show_default=False)]
+ProgressOnOpt = Annotated[bool, typer.Option(
+    "--progress/--no-progress", help="Show a progress bar (default: on).", show_default=False)]
 
 
 def _version(value: bool) -> None:
@@ -788,7 +790,7 @@ def sweep_run(spec: SweepArg,
                   show_default=False)] = None,
               overwrite: Annotated[bool, typer.Option(
                   help="Redo runs whose file exists.")] = False,
-              progress: ProgressOpt = True) -> None:
+              progress: ProgressOnOpt = True) -> None:
     """Run every unfinished run of a sweep (finished ones are kept, interrupted ones resume).
 
     Exit status: 0 all runs done; 1 some failed (see the .error.txt files in the sweep's
@@ -877,7 +879,7 @@ def paper(smoke: Annotated[bool, typer.Option(
           scheduler: Annotated[str | None, typer.Option(
               help="Address of a running Dask scheduler, e.g. tcp://host:8786.",
               show_default=False)] = None,
-          progress: ProgressOpt = True) -> None:
+          progress: ProgressOnOpt = True) -> None:
     """Reproduce the paper: run (or reuse) every figure's runs, write figures/figNN.png and
     .pdf, data/, report.html and report.md (docs/paper.md). A killed call resumes.
 
@@ -938,7 +940,7 @@ def animate(file: Annotated[Path, typer.Argument(help="A run written with snapsh
             max_frames: Annotated[int | None, typer.Option(
                 help="At most this many frames, evenly spaced.", min=1,
                 show_default=False)] = None,
-            progress: ProgressOpt = True) -> None:
+            progress: ProgressOnOpt = True) -> None:
     """Movie of a run's snapshots: block stresses, plastic blocks and, for a channel, the
     velocity profile beside the fields."""
     from .io import first_line, open_dataset
