@@ -80,7 +80,7 @@ def test_stop_reasons_read_as_words():
 
 SUMMARIES = {
     "oscillatory": (["loading.angular_frequency=1.0", "loading.strain_amplitude=0.3",
-                     "run.t_end=40"], r"G' = [0-9.]+ \+- .*, G'' = [0-9.]+ \+- "),
+                     "run.t_end=40"], r"G' = [0-9.]+( \+- [0-9.e-]+)?, G'' = [0-9.]+"),
     "startup": (["loading.shear_rate=0.1", "run.t_end=30"],
                 r"stress overshoot: peak [0-9.]+ at strain .*overshoot peak/steady - 1 = "),
     "relaxation": (["loading.shear_rate=0.1", "relaxation.preshear_strain=0.5",
@@ -101,6 +101,7 @@ def test_run_summary_prints_what_the_protocol_measures(protocol, tmp_path):
     assert res.exit_code == 0, res.output
     assert re.search(pattern, res.output), res.output
     assert "<sigma_xy>" not in res.output  # (the simple-shear line means nothing here)
+    assert "+- nan" not in res.output  # (a short run's error is left out, not printed NaN)
 
 
 # -- 3. a finished run's checkpoint, git status ----------------------------------------------

@@ -154,12 +154,20 @@ def _stop_words(attrs) -> str:
     return _STOP_WORDS.get(reason, f"stopped ({reason})")
 
 
+def _pm(value, err, fmt: str = ".4g") -> str:
+    """``value +- err``, or ``value`` alone when the error is not finite (too few samples)."""
+    import math
+
+    text = format(float(value), fmt)
+    return f"{text} +- {float(err):.2g}" if math.isfinite(float(err)) else text
+
+
 def _oscillatory_line(ds) -> str:
     from .analysis.oscillatory import oscillatory_moduli
 
     m = oscillatory_moduli(ds)
-    return (f"G' = {float(m.storage_modulus):.4g} +- {float(m.storage_modulus_sem):.2g}, "
-            f"G'' = {float(m.loss_modulus):.4g} +- {float(m.loss_modulus_sem):.2g} sigma_y "
+    return (f"G' = {_pm(m.storage_modulus, m.storage_modulus_sem)}, "
+            f"G'' = {_pm(m.loss_modulus, m.loss_modulus_sem)} sigma_y "
             f"(first harmonic, {int(m.n_cycles)} cycles at strain amplitude "
             f"{ds.attrs.get('strain_amplitude'):g}), phase angle "
             f"{float(m.phase_angle):.1f} deg")
@@ -170,8 +178,8 @@ def _startup_line(ds) -> str:
 
     o = startup_overshoot(ds)
     return (f"stress overshoot: peak {float(o.peak_stress):.4f} at strain "
-            f"{float(o.peak_strain):.3g}, steady {float(o.steady_stress):.4f} +- "
-            f"{float(o.steady_stress_sem):.2g} sigma_y, overshoot peak/steady - 1 = "
+            f"{float(o.peak_strain):.3g}, steady {_pm(o.steady_stress, o.steady_stress_sem, '.4f')}"
+            f" sigma_y, overshoot peak/steady - 1 = "
             f"{float(o.overshoot):.3f}")
 
 
@@ -180,7 +188,7 @@ def _relaxation_line(ds) -> str:
 
     r = relaxation_analysis(ds)
     return (f"after cessation: stress {float(r.stress_before):.4f} -> residual "
-            f"{float(r.residual_stress):.4f} +- {float(r.residual_stress_sem):.2g} sigma_y, "
+            f"{_pm(r.residual_stress, r.residual_stress_sem, '.4f')} sigma_y, "
             f"half time {float(r.half_time):.4g} tau")
 
 
@@ -191,7 +199,7 @@ def _creep_line(ds) -> str:
     fate = (f"flows (fluidised at t = {float(c.fluidisation_time):.4g} tau)"
             if bool(c.flowing) else "arrested")
     return (f"creep at stress {ds.attrs.get('shear_stress'):g}: {fate}, final shear rate "
-            f"{float(c.final_rate):.4g} +- {float(c.final_rate_sem):.2g} 1/tau, final strain "
+            f"{_pm(c.final_rate, c.final_rate_sem)} 1/tau, final strain "
             f"{float(c.final_strain):.4g}")
 
 
