@@ -35,11 +35,11 @@ import tomli_w
 from pydantic import (
     BaseModel,
     ConfigDict,
-    Field,
     ValidationError,
     field_validator,
     model_validator,
 )
+from pydantic import Field as _PydanticField
 
 from .material import SITE_FIELDS
 from .propagators.channel import WALL_KERNELS, WALLS
@@ -75,6 +75,21 @@ WallPlacement = Literal[WALLS]  # type: ignore[valid-type]
 WallKernel = Literal[WALL_KERNELS]  # type: ignore[valid-type]
 
 
+def Field(default: Any = ..., *, units: str, **kwargs: Any) -> Any:  # noqa: N802
+    """:func:`pydantic.Field` with the field's ``units`` in its metadata
+    (``json_schema_extra``), so that every consumer (the commented ``epmflow config``, a
+    sweep's axes, the docs) reads them from the field itself (:func:`field_units`)."""
+    return _PydanticField(default, json_schema_extra={"units": units}, **kwargs)
+
+
+def field_units(key: str) -> str:
+    """The units of the configuration field ``key`` (``"loading.shear_rate"`` ->
+    ``"1/tau"``), from its metadata; ``"-"`` for switches, names and counts."""
+    table, _, name = key.partition(".")
+    info = Config.model_fields[table].annotation.model_fields[name]
+    return info.json_schema_extra["units"]
+
+
 class _Table(BaseModel):
     # strict: no bool for a number (lattice.refine = true is not 1), no string or number for
     # a bool (run.snapshots = "yes" is not true), no string for a number; an int for a float
@@ -86,30 +101,37 @@ class _Table(BaseModel):
 class LatticeConfig(_Table):
     """``[lattice]``: the block lattice."""
 
-    lx: int = Field(64, ge=2, le=16384, description="blocks along x (flow direction)")
+    lx: int = Field(64, ge=2, le=16384, description="blocks along x (flow direction)",
+                    units='blocks')
     ly: int = Field(64, ge=2, le=16384,
-                    description="blocks along y (gradient direction; the channel width)")
+                    description="blocks along y (gradient direction; the channel width)",
+                    units='blocks')
     refine: int = Field(2, ge=1, le=4,
                         description="subblocks per block edge for the propagator "
-                                    "(1: one point per block; 2: the paper's 2 x 2)")
+                                    "(1: one point per block; 2: the paper's 2 x 2)",
+                        units='subblocks per edge')
 
 
 class MaterialConfig(_Table):
     """``[material]``: model units tau = sigma_y = mu = 1; the paper's emulsion fit."""
 
-    mu: float = Field(1.0, gt=0, description="shear modulus")
-    tau: float = Field(1.0, gt=0, description="duration of a plastic event")
-    sigma_y: float = Field(1.0, gt=0, description="yield stress")
-    sigma_uy: float = Field(0.17, ge=0, description="threshold for yielding and recovery")
-    x_loc: float = Field(0.249, gt=0, description="activation temperature of yielding")
-    x_res: float = Field(1.66, gt=0, description="activation temperature of recovery")
+    mu: float = Field(1.0, gt=0, description="shear modulus", units='sigma_y (stress)')
+    tau: float = Field(1.0, gt=0, description="duration of a plastic event", units='tau (time)')
+    sigma_y: float = Field(1.0, gt=0, description="yield stress", units='sigma_y (stress)')
+    sigma_uy: float = Field(0.17, ge=0, description="threshold for yielding and recovery",
+                            units='sigma_y (stress)')
+    x_loc: float = Field(0.249, gt=0, description="activation temperature of yielding",
+                         units='sigma_y (stress)')
+    x_res: float = Field(1.66, gt=0, description="activation temperature of recovery",
+                         units='sigma_y (stress)')
     rows: dict[str, list[float]] = Field(
         default_factory=dict, description="per-row profiles (lattice.ly values, row 0 first) "
                                           "of sigma_y, sigma_uy, x_loc, x_res, tau, replacing "
-                                          "the scalar: rows = { sigma_y = [0.5, 1.0, ...] }")
+                                          "the scalar: rows = { sigma_y = [0.5, 1.0, ...] }",
+                                         units='as the scalars')
     sites: str = Field("", description="netCDF file of per-block arrays (dims y, x) named "
                                        "sigma_y, sigma_uy, x_loc, x_res, tau (any of them; "
-                                       "they replace the scalars and the rows)")
+                                       "they replace the scalars and the rows)", units='file path')
 
     @field_validator("rows")
     @classmethod
@@ -137,71 +159,91 @@ class LoadingConfig(_Table):
 
     protocol: ProtocolName = Field(
         "shear_rate", description="; ".join(f"{k}: {v.summary}"
-                                            for k, v in _PROTOCOL_REGISTRY.items()))
-    shear_rate: float = Field(0.01, gt=0, description="imposed shear rate (1/tau)")
-    shear_stress: float = Field(0.6, ge=0, description="imposed shear stress (creep)")
+                                            for k, v in _PROTOCOL_REGISTRY.items()), units='-')
+    shear_rate: float = Field(0.01, gt=0, description="imposed shear rate (1/tau)", units='1/tau')
+    shear_stress: float = Field(0.6, ge=0, description="imposed shear stress (creep)",
+                                units='sigma_y')
     wall_stress: float = Field(0.48, ge=0,
                                description="channel: shear stress at the walls, "
-                                           "|grad_p| * ly / 2")
+                                           "|grad_p| * ly / 2", units='sigma_y')
     grad_p: float | None = Field(None, description="channel: pressure gradient dp/dx "
                                                    "(overrides wall_stress when set); the "
-                                                   "initial stress is grad_p (y - ly/2)")
+                                                   "initial stress is grad_p (y - ly/2)",
+                                 units='sigma_y per block')
     strain_amplitude: float = Field(0.05, gt=0, description="oscillatory: strain amplitude "
-                                                             "gamma_0 of gamma_0 sin(omega t)")
+                                                             "gamma_0 of gamma_0 sin(omega t)",
+                                    units='strain (1)')
     angular_frequency: float = Field(0.1, gt=0, description="oscillatory: angular frequency "
-                                                             "omega (1/tau)")
+                                                             "omega (1/tau)", units='1/tau')
     wall_velocity: float = Field(0.12, gt=0, description="couette: velocity of the upper wall "
                                                           "(blocks/tau; the lower one at "
                                                           "rest; mean shear rate "
-                                                          "wall_velocity / width)")
+                                                          "wall_velocity / width)",
+                                 units='blocks/tau')
     stress_rate: float = Field(1e-3, gt=0, description="stress_ramp: rate at which the imposed "
                                                         "shear stress rises from the initial "
-                                                        "state's (sigma_y/tau)")
+                                                        "state's (sigma_y/tau)",
+                               units='sigma_y/tau')
     stress_max: float | None = Field(None, gt=0, description="stress_ramp: the shear stress "
                                                               "held once reached (none: it "
-                                                              "rises until the run ends)")
+                                                              "rises until the run ends)",
+                                     units='sigma_y')
 
 
 class RunConfig(_Table):
     """``[run]``: time stepping, stop conditions, recording."""
 
-    dt: float = Field(0.01, gt=0, description="time step (<= 0.1 tau; the paper: <= 0.01 tau)")
-    t_end: float = Field(1000.0, gt=0, description="simulated time at which the run stops")
-    seed: int = Field(0, ge=0, lt=2**63, description="seed of the random generator")
-    max_steps: int | None = Field(None, ge=1, description="stop after this many steps")
-    wall_time: float | None = Field(None, gt=0, description="stop after this many seconds")
+    dt: float = Field(0.01, gt=0, description="time step (<= 0.1 tau; the paper: <= 0.01 tau)",
+                      units='tau')
+    t_end: float = Field(1000.0, gt=0, description="simulated time at which the run stops",
+                         units='tau')
+    seed: int = Field(0, ge=0, lt=2**63, description="seed of the random generator", units='-')
+    max_steps: int | None = Field(None, ge=1, description="stop after this many steps",
+                                  units='steps')
+    wall_time: float | None = Field(None, gt=0, description="stop after this many seconds",
+                                    units='s (wall clock)')
     record_interval: float = Field(10.0, gt=0,
                                    description="sampling interval of the recorded series "
-                                               "(each sample is the mean over the interval)")
-    snapshots: bool = Field(True, description="store the fields at every sample time")
+                                               "(each sample is the mean over the interval)",
+                                   units='tau')
+    snapshots: bool = Field(True, description="store the fields at every sample time", units='-')
     checkpoint_interval: float | None = Field(None, gt=0,
-                                              description="simulated time between checkpoints")
+                                              description="simulated time between checkpoints",
+                                              units='tau')
     checkpoint_wall_interval: float = Field(300.0, ge=0, description="wall seconds between "
                                                                      "checkpoints (0: none "
                                                                      "by wall time; 300 s "
                                                                      "costs well under 1 % "
                                                                      "of a run, "
-                                                                     "docs/reliability.md)")
+                                                                     "docs/reliability.md)",
+                                            units='s (wall clock)')
     checkpoint_min_seconds: float = Field(0.0, ge=0, description="skip a periodic checkpoint "
                                                                 "when the last one is more "
                                                                 "recent than this (wall "
-                                                                "seconds; 0: never skip)")
-    progress: bool = Field(True, description="show a progress bar")
-    fft_backend: Literal["auto", "pyfftw", "scipy"] = Field("auto", description="FFT library")
-    fft_threads: int = Field(0, ge=0, le=64, description="FFT threads (0: by lattice size)")
+                                                                "seconds; 0: never skip)",
+                                          units='s (wall clock)')
+    progress: bool = Field(True, description="show a progress bar", units='-')
+    fft_backend: Literal["auto", "pyfftw", "scipy"] = Field("auto", description="FFT library",
+                                                            units='-')
+    fft_threads: int = Field(0, ge=0, le=64, description="FFT threads (0: by lattice size)",
+                             units='threads')
     sparse_max_plastic: int = Field(-1, ge=-1, description="most plastic blocks for the "
                                                             "sparse step (-1: the measured "
-                                                            "crossover; 0: always dense)")
+                                                            "crossover; 0: always dense)",
+                                    units='plastic blocks (a count)')
     thinned_max_plastic: int = Field(-1, ge=-1, description="most plastic blocks for thinned "
                                                              "steps (statistically exact, lazy "
                                                              "far field; -1: by lattice size; "
-                                                             "0: off)")
+                                                             "0: off)",
+                                     units='plastic blocks (a count)')
     event_driven: bool = Field(False, description="with thinned steps off: jump to the next "
                                                   "activation when no block is plastic "
                                                   "(simple shear; the trajectory may depend "
-                                                  "on the run's chunking at round-off level)")
+                                                  "on the run's chunking at round-off level)",
+                               units='-')
     backend: Literal["cpu", "gpu"] = Field("cpu", description="where the dense step runs: "
-                                                              "cpu, or gpu (CuPy, optional)")
+                                                              "cpu, or gpu (CuPy, optional)",
+                                           units='-')
 
 
 class OscillatoryConfig(_Table):
@@ -210,12 +252,13 @@ class OscillatoryConfig(_Table):
 
     samples_per_cycle: int = Field(64, ge=8, le=4096,
                                    description="recorded samples per period (replaces "
-                                               "run.record_interval for this protocol)")
+                                               "run.record_interval for this protocol)",
+                                   units='samples')
     transient_cycles: float = Field(2.0, ge=0, description="periods discarded before the "
-                                                            "moduli are measured")
+                                                            "moduli are measured", units='periods')
     harmonics: list[int] = Field(default_factory=lambda: [1, 3, 5], min_length=1,
                                  description="odd harmonics fitted together (1 is always "
-                                             "included)")
+                                             "included)", units='orders n')
 
     @field_validator("harmonics")
     @classmethod
@@ -231,11 +274,12 @@ class StartupConfig(_Table):
 
     initial_state: str = Field("", description="checkpoint whose stresses and plastic states "
                                                 "are the initial state (fresh clocks); empty: "
-                                                "stress-free")
+                                                "stress-free", units='file path')
     waiting_time: float = Field(0.0, ge=0, description="rest at zero shear rate before "
-                                                        "shearing starts (aging)")
+                                                        "shearing starts (aging)", units='tau')
     sample_strain: float = Field(0.005, gt=0, description="strain between recorded samples "
-                                                           "(replaces run.record_interval)")
+                                                           "(replaces run.record_interval)",
+                                 units='strain (1)')
 
     @field_validator("initial_state")
     @classmethod
@@ -250,9 +294,11 @@ class RelaxationConfig(_Table):
     (protocol ``relaxation``)."""
 
     preshear_strain: float = Field(4.0, gt=0, description="strain of the pre-shear, after "
-                                                           "which the rate is set to 0")
+                                                           "which the rate is set to 0",
+                                   units='strain (1)')
     sample_interval: float = Field(1.0, gt=0, description="time between recorded samples "
-                                                           "(replaces run.record_interval)")
+                                                           "(replaces run.record_interval)",
+                                   units='tau')
 
 
 class ConvectionConfig(_Table):
@@ -262,11 +308,11 @@ class ConvectionConfig(_Table):
     enabled: bool | Literal["auto"] = Field(
         "auto", description="shift rows by whole blocks as their streamline moves: true, "
                             "false, or auto (as the paper: on between walls, off in simple "
-                            "shear, whose fitted flow curve omits it)")
+                            "shear, whose fitted flow curve omits it)", units='-')
     random_offset: bool = Field(True, description="random displacement offset common to all "
-                                                  "streamlines (no artificial pinning)")
+                                                  "streamlines (no artificial pinning)", units='-')
     offset_interval: float = Field(10.0, gt=0, description="time between redraws of the "
-                                                           "common offset")
+                                                           "common offset", units='tau')
 
     @field_validator("enabled", mode="before")
     @classmethod
@@ -294,33 +340,33 @@ class ChannelConfig(_Table):
 
     walls: WallPlacement = Field(
         "boundary", description="no-slip walls on the lattice edges (boundary) or on the "
-                                "centre lines of wall rows of inert blocks (centre)")
+                                "centre lines of wall rows of inert blocks (centre)", units='-')
     wall_kernel: WallKernel = Field(
         "continuum", description="wall terms of the propagator: continuum (wall compliance "
                                  "and wall-force strain of the continuum, spectrum kept in "
                                  "[-1, 0]; second order) or lattice (cut at the lattice's "
                                  "sine modes, the kernel before issue 11; first-order "
-                                 "far-field error next to the walls); see docs/walls.md")
+                                 "far-field error next to the walls); see docs/walls.md", units='-')
     shear_rate_window: float = Field(1.0, gt=0, description="averaging window of the local "
-                                                            "shear rate field")
+                                                            "shear rate field", units='tau')
     transient: float = Field(100.0, ge=0, description="time-averaged profiles accumulate "
-                                                      "from this time on")
+                                                      "from this time on", units='tau')
     restore_homogeneity: bool = Field(True, description="restore the linear streamline "
-                                                        "stress profile each step")
+                                                        "stress profile each step", units='-')
     fluidity_min_stress: float = Field(0.01, ge=0, description="rows whose streamline stress "
                                                                "is smaller get no fluidity "
-                                                               "(NaN)")
+                                                               "(NaN)", units='sigma_y')
     noise_fraction: float = Field(0.0, ge=0, le=1,
                                   description="fraction of the blocks of each wall row that "
                                               "are fictitious plastic sources (the paper: "
-                                              "1/3; 0: no wall noise)")
+                                              "1/3; 0: no wall noise)", units='fraction (1)')
     noise_amplitude: float = Field(0.0, ge=0,
                                    description="plastic stress rate |s_xy| = 2 mu |eps_pl_dot_xy|"
                                                " of each source, along its wall's shear (the "
-                                               "paper: 4.5; 0: no wall noise)")
+                                               "paper: 4.5; 0: no wall noise)", units='sigma_y/tau')
     noise_reshuffle_interval: float = Field(0.0, ge=0,
                                             description="time between redraws of the sources "
-                                                        "(0: never)")
+                                                        "(0: never)", units='tau')
 
 
 class FlowCurveConfig(_Table):
@@ -328,18 +374,22 @@ class FlowCurveConfig(_Table):
 
     rates: list[float] = Field(
         default_factory=lambda: [1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0],
-        min_length=1, description="imposed shear rates (1/tau)")
-    seeds: int = Field(1, ge=1, le=1000, description="independent runs per rate")
-    strain_total: float = Field(6.0, gt=0, description="strain at which each run stops")
+        min_length=1, description="imposed shear rates (1/tau)", units='1/tau')
+    seeds: int = Field(1, ge=1, le=1000, description="independent runs per rate", units='runs')
+    strain_total: float = Field(6.0, gt=0, description="strain at which each run stops",
+                                units='strain (1)')
     strain_transient: float = Field(2.0, ge=0,
-                                    description="strain discarded as the start-up transient")
-    samples: int = Field(400, ge=20, description="recorded samples per run")
+                                    description="strain discarded as the start-up transient",
+                                    units='strain (1)')
+    samples: int = Field(400, ge=20, description="recorded samples per run", units='samples')
     min_duration: float = Field(200.0, ge=0,
                                 description="shortest run in time: at high rates the strain "
                                             "window would span only a few correlation "
-                                            "times (tau)")
-    fit_rate_min: float | None = Field(None, gt=0, description="lowest rate in the HB fit")
-    fit_rate_max: float | None = Field(None, gt=0, description="highest rate in the HB fit")
+                                            "times (tau)", units='tau')
+    fit_rate_min: float | None = Field(None, gt=0, description="lowest rate in the HB fit",
+                                       units='1/tau')
+    fit_rate_max: float | None = Field(None, gt=0, description="highest rate in the HB fit",
+                                       units='1/tau')
 
     @model_validator(mode="after")
     def _check(self):
@@ -353,16 +403,16 @@ class FlowCurveConfig(_Table):
 class Config(_Table):
     """The whole configuration of a run."""
 
-    lattice: LatticeConfig = Field(default_factory=LatticeConfig)
-    material: MaterialConfig = Field(default_factory=MaterialConfig)
-    loading: LoadingConfig = Field(default_factory=LoadingConfig)
-    run: RunConfig = Field(default_factory=RunConfig)
-    convection: ConvectionConfig = Field(default_factory=ConvectionConfig)
-    channel: ChannelConfig = Field(default_factory=ChannelConfig)
-    oscillatory: OscillatoryConfig = Field(default_factory=OscillatoryConfig)
-    startup: StartupConfig = Field(default_factory=StartupConfig)
-    relaxation: RelaxationConfig = Field(default_factory=RelaxationConfig)
-    flowcurve: FlowCurveConfig = Field(default_factory=FlowCurveConfig)
+    lattice: LatticeConfig = _PydanticField(default_factory=LatticeConfig)
+    material: MaterialConfig = _PydanticField(default_factory=MaterialConfig)
+    loading: LoadingConfig = _PydanticField(default_factory=LoadingConfig)
+    run: RunConfig = _PydanticField(default_factory=RunConfig)
+    convection: ConvectionConfig = _PydanticField(default_factory=ConvectionConfig)
+    channel: ChannelConfig = _PydanticField(default_factory=ChannelConfig)
+    oscillatory: OscillatoryConfig = _PydanticField(default_factory=OscillatoryConfig)
+    startup: StartupConfig = _PydanticField(default_factory=StartupConfig)
+    relaxation: RelaxationConfig = _PydanticField(default_factory=RelaxationConfig)
+    flowcurve: FlowCurveConfig = _PydanticField(default_factory=FlowCurveConfig)
 
     @model_validator(mode="before")
     @classmethod
@@ -641,46 +691,18 @@ def check_protocol_fields(config: Config, given: dict[str, Any]) -> None:
 # -- the commented configuration (``epmflow config``) --------------------------------------
 
 FIELD_UNITS: dict[str, str] = {
-    "lattice.lx": "blocks", "lattice.ly": "blocks", "lattice.refine": "subblocks per edge",
-    "material.mu": "sigma_y (stress)", "material.tau": "tau (time)",
-    "material.sigma_y": "sigma_y (stress)", "material.sigma_uy": "sigma_y (stress)",
-    "material.x_loc": "sigma_y (stress)", "material.x_res": "sigma_y (stress)",
-    "material.rows": "as the scalars", "material.sites": "file path",
-    "loading.protocol": "-", "loading.shear_rate": "1/tau", "loading.shear_stress": "sigma_y",
-    "loading.wall_stress": "sigma_y", "loading.grad_p": "sigma_y per block",
-    "loading.strain_amplitude": "strain (1)", "loading.angular_frequency": "1/tau",
-    "loading.wall_velocity": "blocks/tau",
-    "run.dt": "tau", "run.t_end": "tau", "run.seed": "-", "run.max_steps": "steps",
-    "run.wall_time": "s (wall clock)", "run.record_interval": "tau", "run.snapshots": "-",
-    "run.checkpoint_interval": "tau", "run.checkpoint_wall_interval": "s (wall clock)",
-    "run.checkpoint_min_seconds": "s (wall clock)", "run.progress": "-",
-    "run.fft_backend": "-", "run.fft_threads": "threads", "run.sparse_max_plastic": "blocks",
-    "run.thinned_max_plastic": "blocks", "run.event_driven": "-", "run.backend": "-",
-    "convection.enabled": "-", "convection.random_offset": "-",
-    "convection.offset_interval": "tau",
-    "channel.walls": "-", "channel.wall_kernel": "-", "channel.shear_rate_window": "tau",
-    "channel.transient": "tau", "channel.restore_homogeneity": "-",
-    "channel.fluidity_min_stress": "sigma_y", "channel.noise_fraction": "fraction (1)",
-    "channel.noise_amplitude": "sigma_y/tau", "channel.noise_reshuffle_interval": "tau",
-    "oscillatory.samples_per_cycle": "samples", "oscillatory.transient_cycles": "periods",
-    "oscillatory.harmonics": "orders n",
-    "startup.initial_state": "file path", "startup.waiting_time": "tau",
-    "startup.sample_strain": "strain (1)",
-    "relaxation.preshear_strain": "strain (1)", "relaxation.sample_interval": "tau",
-    "flowcurve.rates": "1/tau", "flowcurve.seeds": "runs",
-    "flowcurve.strain_total": "strain (1)", "flowcurve.strain_transient": "strain (1)",
-    "flowcurve.samples": "samples", "flowcurve.min_duration": "tau",
-    "flowcurve.fit_rate_min": "1/tau", "flowcurve.fit_rate_max": "1/tau",
-}
+    f"{table}.{name}": field_units(f"{table}.{name}")
+    for table, info in Config.model_fields.items()
+    for name in info.annotation.model_fields}
 """Units of every field (``table.field``), in model units: stress in sigma_y, time in tau,
-length in blocks; ``-`` for switches, names and counts without a unit."""
+length in blocks; ``-`` for switches, names and counts without a unit (each field declares
+its own, :func:`field_units`)."""
+
 
 PROTOCOL_LOADING_FIELDS: dict[str, tuple[str, ...]] = {
-    "shear_rate": ("shear_rate",), "shear_stress": ("shear_stress",),
-    "oscillatory": ("strain_amplitude", "angular_frequency"), "startup": ("shear_rate",),
-    "relaxation": ("shear_rate",), "channel": ("wall_stress", "grad_p"),
-    "couette": ("wall_velocity",),
-}
+    name: tuple(f.partition(".")[2] for f in (*cls.reads, *cls.own_fields)
+                if f.startswith("loading."))
+    for name, cls in _PROTOCOL_REGISTRY.items()}
 """The ``[loading]`` fields each protocol reads besides ``protocol``."""
 
 

@@ -100,7 +100,7 @@ def check_determinable(data: MeasuredFlowCurve, n_params: int) -> None:
         raise ValueError(f"{what} holds {rates.size} distinct shear rate(s) in the window; "
                          f"fitting {n_params} parameters needs at least {n_params + 1}")
     span = float(rates[-1] - rates[0])
-    if span < MIN_DECADES:
+    if span < MIN_DECADES - 1e-6:  # (a decade measured as 0.9999999 is one)
         raise ValueError(f"{what} spans {span:.2f} decades of shear rate in the window; the "
                          f"fit needs at least {MIN_DECADES:g} (over less, the stress and time "
                          "scales are not determined)")

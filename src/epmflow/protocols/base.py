@@ -47,6 +47,10 @@ class Protocol:
     mean_mode: ClassVar[str] = "strain"
     strain_controlled: ClassVar[bool] = False
     summary: ClassVar[str] = ""  # one line for the config's description of the choices
+    reads: ClassVar[tuple[str, ...]] = ()
+    """Fields (``"table.field"``) the protocol reads that other protocols read too (its
+    ``own_fields`` it reads as well): with them, the fields a configuration of the protocol
+    needs (:data:`epmflow.config.PROTOCOL_LOADING_FIELDS`, ``epmflow config --protocol``)."""
     own_fields: ClassVar[tuple[str, ...]] = ()
     """Configuration fields (``"table.field"``, or a whole ``"table"``) that only the
     protocols naming them read: :func:`epmflow.config.load_config` refuses a file or a

@@ -43,6 +43,7 @@ class SimpleShear(Protocol):
 
 class ShearRate(SimpleShear):
     name = "shear_rate"
+    reads = ("loading.shear_rate",)
     summary = "simple shear at imposed rate"
     mean_mode = "strain"
     strain_controlled = True

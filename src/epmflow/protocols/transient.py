@@ -31,6 +31,7 @@ __all__ = ["Startup", "Relaxation"]
 
 
 class _TwoStages(SimpleShear):
+    reads = ("loading.shear_rate",)
     """Rate ``first`` for ``switch_step`` steps, then rate ``second``."""
 
     mean_mode = "strain"

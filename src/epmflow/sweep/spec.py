@@ -119,19 +119,22 @@ class _SweepFile(BaseModel):
         return axes
 
 
-_UNITS = {"shear_rate": "1/tau", "angular_frequency": "1/tau", "shear_stress": "sigma_y",
-          "wall_stress": "sigma_y", "grad_p": "sigma_y/a", "wall_velocity": "a/tau",
-          "mu": "sigma_y", "sigma_y": "sigma_y", "sigma_uy": "sigma_y", "x_loc": "sigma_y",
-          "x_res": "sigma_y", "tau": "tau", "dt": "tau", "t_end": "tau", "lx": "a", "ly": "a",
-          "record_interval": "tau", "checkpoint_interval": "tau", "transient": "tau",
-          "shear_rate_window": "tau", "offset_interval": "tau", "waiting_time": "tau",
-          "sample_interval": "tau", "wall_time": "s", "fluidity_min_stress": "sigma_y"}
-
-
 def field_units(key: str) -> str:
-    """Units of a configuration field (``"loading.shear_rate"`` -> ``"1/tau"``; ``"1"`` for
-    counts, switches, names and dimensionless numbers such as strains)."""
-    return _UNITS.get(key.rpartition(".")[2], "1")
+    """Units of a configuration field (``"loading.shear_rate"`` -> ``"1/tau"``), as the field
+    declares them (:func:`epmflow.config.field_units`); ``"1"`` for counts, switches, names
+    and dimensionless numbers such as strains, and for a key that is no field."""
+    from ..config import field_units as declared
+
+    try:
+        units = declared(key)
+    except (KeyError, AttributeError):
+        return "1"
+    unit = units.split(" (")[0]  # "sigma_y (stress)" -> "sigma_y"
+    if unit in ("-", "steps", "samples", "runs", "threads", "periods", "orders n",
+                "file path", "fraction", "strain", "plastic blocks", "as the scalars",
+                "subblocks per edge"):
+        return "1"
+    return unit.replace(" per block", "/a").replace("blocks", "a")  # (lengths in blocks)
 
 
 def _value_text(value: Any) -> str:
