@@ -9,7 +9,9 @@ channel with both wall placements) in chunks of varying size and saves the final
     python benchmarks/compare_versions.py new.npz
     python benchmarks/compare_versions.py --compare old.npz new.npz
 
-Run each version twice and compare the second runs: the first run after numba compiles the
+FFTW chooses its plans by measurement and caches their wisdom per user, so two versions (or
+two machines) may transform with different plans and round differently: ``--fft scipy``
+takes that out of the comparison. Run each version twice and compare the second runs: the first run after numba compiles the
 kernels rounds in the last bit differently from later ones (docs/model.md, "Determinism and
 restarts").
 """
@@ -116,7 +118,9 @@ FIELDS = ("stress", "plastic", "clock", "totals", "strain", "cursor", "line_disp
           "step", "offset")
 
 
-def run_all(path: str) -> None:
+def run_all(path: str, fft: str | None = None) -> None:
+    """``fft``: the ``run.fft_backend`` of every case (``"scipy"``: plans that do not depend on
+    FFTW's measurements or its wisdom cache, for comparing versions whose plans may differ)."""
     out = {}
     for name, (build, steps) in CASES.items():
         try:
@@ -124,6 +128,8 @@ def run_all(path: str) -> None:
         except ValueError as err:  # pydantic's ValidationError is a ValueError
             print(f"{name:16s} skipped: {str(err).splitlines()[-2].strip()}")
             continue
+        if fft is not None:
+            cfg = cfg.replace(run={"fft_backend": fft})
         sim = Simulation(cfg)
         done, i = 0, 0
         while done < steps:
@@ -180,11 +186,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("output", nargs="?", default="paths.npz")
     ap.add_argument("--compare", nargs=2, metavar=("A", "B"))
+    ap.add_argument("--fft", choices=("scipy", "pyfftw"), default=None,
+                    help="FFT backend of every case (scipy: no FFTW planning or wisdom)")
     args = ap.parse_args()
     if args.compare:
         compare(*args.compare)
     else:
-        run_all(args.output)
+        run_all(args.output, args.fft)
 
 
 if __name__ == "__main__":
