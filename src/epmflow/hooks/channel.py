@@ -249,7 +249,7 @@ class ChannelHook(StepHook):
         sim = self.sim
         st = sim.state
         step = st.step
-        if self.convection:
+        if self.convection and step % self.offset_steps == 0:  # (not a call every step)
             draws = sim.draws
             redraw_offset(step, self.offset_steps, self.random_offset, st.offset_cell,
                           draws.values, draws.cursor)
