@@ -21,7 +21,8 @@ import numpy as np
 
 import epmflow
 from epmflow.dynamics import State
-from epmflow.simulation import Simulation
+
+Simulation = epmflow.Simulation
 
 
 def flowing_simulation(n: int, refine: int, threads: int) -> Simulation:
