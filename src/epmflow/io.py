@@ -93,6 +93,19 @@ class OutputPathError(ValueError):
     """An output path that cannot be written; the message is one line naming it."""
 
 
+def _check_writable_place(role: str, path: Path) -> None:
+    """``path`` is no directory and its nearest existing parent is a writable directory
+    (:class:`OutputPathError` naming ``role`` otherwise)."""
+    if path.is_dir():
+        raise OutputPathError(f"{role} {path}: is a directory")
+    parent = _existing_parent(path)
+    if not parent.is_dir():
+        raise OutputPathError(f"{role} {path}: {parent} is not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputPathError(f"{role} {path}: cannot write in {parent} (permission denied "
+                              "or read-only file system)")
+
+
 def check_output_paths(output=None, checkpoint=None, inputs=()) -> None:
     """Check, before any compute, that the output and checkpoint paths can be written: not a
     directory, the nearest existing parent a writable directory, output and checkpoint not
@@ -101,14 +114,7 @@ def check_output_paths(output=None, checkpoint=None, inputs=()) -> None:
     paths = [(role, Path(p)) for role, p in (("output", output), ("checkpoint", checkpoint))
              if p is not None]
     for role, path in paths:
-        if path.is_dir():
-            raise OutputPathError(f"{role} {path}: is a directory")
-        parent = _existing_parent(path)
-        if not parent.is_dir():
-            raise OutputPathError(f"{role} {path}: {parent} is not a directory")
-        if not os.access(parent, os.W_OK | os.X_OK):
-            raise OutputPathError(f"{role} {path}: cannot write in {parent} (permission "
-                                  "denied or read-only file system)")
+        _check_writable_place(role, path)
         if path.exists() and not os.access(path, os.W_OK):
             raise OutputPathError(f"{role} {path}: the file is not writable")
     resolved = {role: path.resolve() for role, path in paths}
@@ -159,14 +165,7 @@ def check_output(path, overwrite: bool = False, inputs=(), role: str = "output",
         raise OutputPathError(f"{role} {str(path)!r}: an empty path; give a file name")
     path = Path(path)
     other = "another --checkpoint" if role == "checkpoint" else "another -o"
-    if path.is_dir():
-        raise OutputPathError(f"{role} {path}: is a directory")
-    parent = _existing_parent(path)
-    if not parent.is_dir():
-        raise OutputPathError(f"{role} {path}: {parent} is not a directory")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise OutputPathError(f"{role} {path}: cannot write in {parent} (permission denied "
-                              "or read-only file system)")
+    _check_writable_place(role, path)
     for p in inputs:
         if p is not None and str(p) != "" and _same_file(path, Path(p)):
             raise OutputPathError(f"{role} {path}: is an input of this command ({p}); it is "
