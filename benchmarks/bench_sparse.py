@@ -26,8 +26,8 @@ import time
 import numpy as np
 
 import epmflow
+from epmflow import Simulation
 from epmflow.analysis.flowcurve import steady_state_stats
-from epmflow.simulation import Simulation
 
 DENSE = {"sparse_max_plastic": 0, "event_driven": False, "thinned_max_plastic": 0}
 AUTO: dict = {}  # the defaults: thinned segments, sparse steps by the measured crossover
