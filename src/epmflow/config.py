@@ -61,6 +61,7 @@ __all__ = [
     "OscillatoryConfig",
     "StartupConfig",
     "RelaxationConfig",
+    "CouetteCellConfig",
     "ConfigError",
     "PROTOCOLS",
     "check_protocol_fields",
@@ -367,6 +368,34 @@ class ChannelConfig(_Table):
     noise_reshuffle_interval: float = Field(0.0, ge=0,
                                             description="time between redraws of the sources "
                                                         "(0: never)", units='tau')
+    body_force: list[float] = Field(
+        default_factory=list, description="channel: body force f per row (lattice.ly values, "
+                                          "row 0 first) replacing the uniform pressure "
+                                          "gradient: the row stresses follow d sigma_xy / dy "
+                                          "= -f (empty: f = -grad_p)",
+        units='sigma_y per block')
+
+    @field_validator("body_force")
+    @classmethod
+    def _body_force(cls, value: list[float]) -> list[float]:
+        if any(not math.isfinite(v) for v in value):
+            raise ValueError("values must be finite")
+        return value
+
+
+class CouetteCellConfig(_Table):
+    """``[couette_cell]``: the wide-gap Couette cell (protocol ``couette_cell``; the walls
+    and profiles of ``[channel]``)."""
+
+    inner_radius: float = Field(32.0, gt=0, description="radius R_i of the inner cylinder "
+                                                        "(row 0 is next to it; the mean "
+                                                        "stress of the row at distance y "
+                                                        "from it is wall_stress (R_i / (R_i "
+                                                        "+ y))^2)", units='blocks')
+    drive: Literal["wall_stress", "wall_velocity"] | None = Field(
+        None, description="which [loading] field drives the inner cylinder: wall_stress "
+                          "(torque control) or wall_velocity (rotation-rate control); unset: "
+                          "the one of them that the file or --set gives", units='-')
 
 
 class FlowCurveConfig(_Table):
@@ -413,6 +442,7 @@ class Config(_Table):
     startup: StartupConfig = _PydanticField(default_factory=StartupConfig)
     relaxation: RelaxationConfig = _PydanticField(default_factory=RelaxationConfig)
     flowcurve: FlowCurveConfig = _PydanticField(default_factory=FlowCurveConfig)
+    couette_cell: CouetteCellConfig = _PydanticField(default_factory=CouetteCellConfig)
 
     @model_validator(mode="before")
     @classmethod
@@ -438,6 +468,18 @@ class Config(_Table):
         data["convection"] = conv
         return data
 
+    @model_validator(mode="before")
+    @classmethod
+    def _cell_drive(cls, data):
+        """A couette_cell without ``[couette_cell] drive`` is driven by the one of
+        ``loading.wall_stress`` and ``loading.wall_velocity`` that the data gives."""
+        if isinstance(data, dict):
+            data = dict(data)  # (never the caller's dicts)
+            if isinstance(data.get("couette_cell"), dict):
+                data["couette_cell"] = dict(data["couette_cell"])
+            data = infer_cell_drive(data, data.get("loading"), strict=False)
+        return data
+
     @model_validator(mode="after")
     def _check(self):
         tau = min(self.material.rows.get("tau", [self.material.tau]) or [self.material.tau])
@@ -451,6 +493,20 @@ class Config(_Table):
                                  f"values, one per row (got {len(values)})")
         if self.run.record_interval < self.run.dt:
             raise ValueError("run.record_interval must be >= run.dt")
+        body = self.channel.body_force
+        if body and self.loading.protocol != "channel":
+            raise ValueError(f"channel.body_force: only used by protocol channel (this run: "
+                             f"{self.loading.protocol})")
+        if body and len(body) != self.lattice.ly:
+            raise ValueError(f"channel.body_force: needs lattice.ly = {self.lattice.ly} "
+                             f"values, one per row (got {len(body)})")
+        if self.loading.protocol == "couette_cell":
+            if self.couette_cell.drive is None:
+                raise ValueError(CELL_DRIVE_NEEDED)
+            if not self.channel.restore_homogeneity:
+                raise ValueError("channel.restore_homogeneity: a couette_cell imposes its "
+                                 "stress profile every step (it is the drive); it cannot be "
+                                 "false")
         if (self.loading.protocol == "oscillatory"
                 and 2 * math.pi / self.loading.angular_frequency < 8 * self.run.dt):
             raise ValueError(f"loading.angular_frequency: the period 2 pi / omega must span at "
@@ -521,11 +577,45 @@ class Config(_Table):
                     if old in fields:
                         data["convection"][new] = _from_channel_table(old, fields.pop(old))
             data[name].update(fields)
+        if not (tables.get("couette_cell") or {}).get("drive"):
+            infer_cell_drive(data, tables.get("loading") or {})
         return Config.model_validate(data)
 
 
 class ConfigError(ValueError):
     """Invalid configuration; the message is one line naming the field."""
+
+
+CELL_DRIVE_NEEDED = ("couette_cell.drive: unset; give loading.wall_stress (torque control) or "
+                     "loading.wall_velocity (rotation-rate control) of the inner cylinder")
+
+
+def infer_cell_drive(data: dict[str, Any], given_loading: Any, strict: bool = True) -> dict:
+    """Set ``data["couette_cell"]["drive"]`` of a couette_cell from the fields the user gave.
+
+    ``given_loading``: the ``[loading]`` fields the user wrote. Exactly one of
+    ``wall_stress`` and ``wall_velocity`` among them sets the drive; with ``strict``, both
+    or neither raise a one-line :class:`ConfigError` (otherwise the drive stays unset and
+    the configuration's check refuses it). Nothing happens for another protocol or when the
+    drive is already set.
+    """
+    loading = data.get("loading")
+    cell = data.get("couette_cell")
+    if (not isinstance(loading, dict) or loading.get("protocol") != "couette_cell"
+            or (cell is not None and not isinstance(cell, dict))
+            or (cell or {}).get("drive") is not None):
+        return data
+    given = [k for k in ("wall_stress", "wall_velocity")
+             if isinstance(given_loading, dict) and k in given_loading]
+    if len(given) == 1:
+        data.setdefault("couette_cell", {})["drive"] = given[0]
+    elif strict and given:
+        raise ConfigError("loading.wall_stress: a couette_cell is driven by loading.wall_stress "
+                          "(torque control) or loading.wall_velocity (rotation-rate control), "
+                          "not both; give one (or set couette_cell.drive)")
+    elif strict:
+        raise ConfigError(CELL_DRIVE_NEEDED)
+    return data
 
 
 def format_validation_error(err: ValidationError) -> str:
@@ -647,7 +737,10 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     given = apply_overrides({}, overrides)  # what the user set: the file, then --set
     for table, fields in (file_data or {}).items():
         given.setdefault(table, {}).update(fields if isinstance(fields, dict) else {})
-    config = validate_config(apply_overrides(data, overrides))
+    data = apply_overrides(data, overrides)
+    if not (given.get("couette_cell") or {}).get("drive"):
+        infer_cell_drive(data, given.get("loading") or {})
+    config = validate_config(data)
     check_protocol_fields(config, given)
     return config
 
@@ -683,6 +776,16 @@ def check_protocol_fields(config: Config, given: dict[str, Any]) -> None:
         if users and protocol not in users:
             raise ConfigError(f"{table}.{name}: only used by protocol {' or '.join(users)} "
                               f"(this run: {protocol})")
+    if config.channel.body_force:
+        for table, name in changed:
+            if table == "loading" and name in ("wall_stress", "grad_p"):
+                raise ConfigError(f"loading.{name}: not used when channel.body_force is set "
+                                  "(the body force gives the stress profile); set one of them")
+    if protocol == "couette_cell":
+        unused = ({"wall_stress", "wall_velocity"} - {config.couette_cell.drive}).pop()
+        if ("loading", unused) in changed:
+            raise ConfigError(f"loading.{unused}: not used when couette_cell.drive = "
+                              f"{config.couette_cell.drive} (one drive at a time)")
     if ("loading", "wall_stress") in changed and config.loading.grad_p is not None:
         raise ConfigError("loading.wall_stress: not used when loading.grad_p is set (grad_p "
                           "gives the wall stress |grad_p| * width / 2); set one of them")
@@ -712,7 +815,8 @@ def protocol_tables(protocol: str) -> tuple[str, ...]:
     ``[startup]``, ``[relaxation]``)."""
     own = "channel" if _PROTOCOL_REGISTRY[protocol].geometry == "channel" else protocol
     tables = ["lattice", "material", "loading", "run", "convection"]
-    return tuple(tables + ([own] if own in Config.model_fields else []))
+    extra = [protocol] if protocol != own and protocol in Config.model_fields else []
+    return tuple(tables + ([own] if own in Config.model_fields else []) + extra)
 
 
 def _inline(value: Any) -> str:

@@ -94,6 +94,7 @@ class ChannelOptions(NamedTuple):
     window_steps: int
     affine_rate: float  # V / W of plane Couette flow (0: pressure-driven)
     tau_ratio: np.ndarray | None = None  # tau / tau_i per block (flat), None: uniform tau
+    free_mean: bool = False  # couette_cell: the profile's uniform part imposed, outer wall at rest
 
 
 @numba.njit(fastmath={"contract", "reassoc", "nsz", "arcp"}, **JIT_OPTIONS)
@@ -102,6 +103,20 @@ def _accumulate_local_rate(sxy, plastic, wxy, inv_tau, tau_ratio, inv_mu, ext,
     for k in range(acc.size):
         s = sxy[k] * inv_tau * ratio(tau_ratio, k) if plastic[k] == 1 else 0.0
         acc[k] += (s + wxy[k] + ext) * inv_mu
+
+
+@numba.njit(fastmath={"contract", "reassoc", "nsz", "arcp"}, **JIT_OPTIONS)
+def _accumulate_local_rate_rows(sxy, plastic, wxy, inv_tau, tau_ratio, inv_mu, ext_rows,
+                                acc):  # pragma: no cover - compiled
+    """As :func:`_accumulate_local_rate` with an external stress rate per row."""
+    ly = ext_rows.size
+    lx = acc.size // ly
+    for j in range(ly):
+        ext = ext_rows[j]
+        for i in range(lx):
+            k = j * lx + i
+            s = sxy[k] * inv_tau * ratio(tau_ratio, k) if plastic[k] == 1 else 0.0
+            acc[k] += (s + wxy[k] + ext) * inv_mu
 
 
 @numba.njit(**JIT_OPTIONS)
@@ -144,6 +159,12 @@ def _post_step(lat, work, acc, geo, opt, sums, target, step, offset, velocity, d
     for j in range(ly):
         row_rate[j] = work.row_plastic_xy[j] * opt.inv_lx_mu_tau
     line_velocity(row_rate, geo, opt.affine_rate, velocity)
+    if opt.free_mean:  # the couette cell: v = 0 on the outer wall (y = W), the mean mode free
+        total = 0.0
+        for j in range(ly):
+            total += row_rate[j] * geo.seg[j]
+        for j in range(ly):
+            velocity[j] += total * (geo.pos[j] / geo.width - 1.0)
     # streamline homogeneity: deviation from the linear profile, uniform part removed
     mean_dev = 0.0
     for j in range(ly):
@@ -152,8 +173,10 @@ def _post_step(lat, work, acc, geo, opt, sums, target, step, offset, velocity, d
     mean_dev /= ly
     worst = 0.0
     for j in range(ly):
-        delta[j] -= mean_dev
-        worst = max(worst, abs(delta[j]))
+        d = delta[j] - mean_dev
+        worst = max(worst, abs(d))
+        if not opt.free_mean:  # (the couette cell imposes the uniform part too)
+            delta[j] = d
     _restore_rows(lat.sxy, lat.plastic, work.wxy, delta, opt.inv_tau, opt.tau_ratio,
                   opt.restore, counts)
     sums.interval_steps[0] += 1.0
@@ -212,13 +235,16 @@ class ChannelHook(StepHook):
         self.grad_p = proto.grad_p
         self.y = proto.row_centres()
         self.geo = streamline_coefficients(ly, proto.walls)
-        self.profile_target = self.grad_p * (self.y - ly / 2.0)
+        self.profile_target = np.array(proto.stress_profile(), dtype=float)
         m = sim.material
+        self.cell = bool(getattr(proto, "imposes_mean", False))
         self.options = ChannelOptions(1.0 / (lx * m.mu * m.tau), 1.0 / m.mu, dt, 1.0 / m.tau,
-                                      bool(self.restore), bool(self.convection),
+                                      bool(self.restore) or self.cell, bool(self.convection),
                                       self.transient_step, self.window_steps,
                                       float(getattr(proto, "affine_rate", 0.0)),
-                                      sim.tau_ratio)
+                                      sim.tau_ratio, self.cell)
+        if self.cell:
+            self._init_cell(proto, m)
         self.sums = ChannelSums.zeros(ly * lx, ly)
         # scratch
         self.velocity = np.zeros(ly)
@@ -233,6 +259,49 @@ class ChannelHook(StepHook):
                           draws.cursor)
         self._post_step = None  # compiled on first use, for these argument types
 
+    # -- the couette cell (protocols.couette_cell) ---------------------------------------
+    def _init_cell(self, proto, material) -> None:
+        self.shape = np.asarray(proto.shape, dtype=float)
+        self.mu = float(material.mu)
+        self.rate_velocity = proto.wall_velocity  # None: torque control
+        self._seg_rate = self.geo.seg * self.options.inv_lx_mu_tau  # row sums -> seg * rate
+        self._shape_sum = float(np.sum(self.geo.seg * self.shape))
+        # amplitude sigma_i, its last change, then interval and profile sums of sigma_i and
+        # of the inner wall's velocity, and their step counts
+        self.cell_state = np.zeros(8)
+        self.cell_state[0] = proto.wall_stress
+        self._ext_rows = np.zeros(self.ly)
+
+    def _cell_total(self) -> float:
+        """``sum_j seg_j gamma_pl_dot_j``: the plastic velocity of the inner wall, negated."""
+        return float(self.sim.work.row_plastic_xy @ self._seg_rate)
+
+    def _cell_step(self) -> None:
+        """Before the channel's post-step: the amplitude (rate control) and the sums."""
+        c = self.cell_state
+        total = self._cell_total()
+        if self.rate_velocity is not None:  # the wall's displacement grows by V dt
+            dt = self.options.dt
+            change = -self.mu * (self.rate_velocity + total) * dt / self._shape_sum
+            c[0] += change
+            c[1] = change
+            np.multiply(self.shape, c[0], out=self.profile_target)
+        c[2] += c[0]
+        c[3] += -total
+        c[4] += 1.0
+        if self.sim.state.step > self.transient_step:
+            c[5] += c[0]
+            c[6] += -total
+            c[7] += 1.0
+
+    def take_cell_interval(self) -> tuple[float, float]:
+        """Mean inner-wall stress and velocity since the last call."""
+        c = self.cell_state
+        n = max(1.0, c[4])
+        out = (float(c[2] / n), float(c[3] / n))
+        c[2:5] = 0.0
+        return out
+
     # -- hooks ---------------------------------------------------------------------------
     def before_update(self, drive: Drive) -> None:
         """After the response of the step, before the Euler update."""
@@ -240,8 +309,16 @@ class ChannelHook(StepHook):
         if sim.state.step >= self.transient_step:
             lat = sim.lattice
             opt = self.options
-            _accumulate_local_rate(lat.sxy, lat.plastic, sim.work.wxy, opt.inv_tau,
-                                   opt.tau_ratio, opt.inv_mu, drive.ext_xy, self.sums.rate_acc)
+            if self.cell:  # the uniform rate the free mean mode gives back, the elastic rate
+                ext = self._ext_rows
+                np.multiply(self.shape, self.cell_state[1] / opt.dt, out=ext)
+                ext += drive.ext_xy + self.mu * self._cell_total() / self.geo.width
+                _accumulate_local_rate_rows(lat.sxy, lat.plastic, sim.work.wxy, opt.inv_tau,
+                                            opt.tau_ratio, opt.inv_mu, ext, self.sums.rate_acc)
+            else:
+                _accumulate_local_rate(lat.sxy, lat.plastic, sim.work.wxy, opt.inv_tau,
+                                       opt.tau_ratio, opt.inv_mu, drive.ext_xy,
+                                       self.sums.rate_acc)
             self.sums.window_fill[0] += 1
 
     def after_update(self, drive: Drive) -> None:
@@ -249,6 +326,8 @@ class ChannelHook(StepHook):
         sim = self.sim
         st = sim.state
         step = st.step
+        if self.cell:
+            self._cell_step()
         if self.convection and step % self.offset_steps == 0:  # (not a call every step)
             draws = sim.draws
             redraw_offset(step, self.offset_steps, self.random_offset, st.offset_cell,
@@ -266,6 +345,8 @@ class ChannelHook(StepHook):
         acc = self.sim.ledger
         out.update(yield_count=acc.yield_count.copy(), yield_cos=acc.yield_cos.copy(),
                    yield_sin=acc.yield_sin.copy())
+        if self.cell:
+            out["cell_state"] = self.cell_state.copy()
         return out
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
@@ -274,6 +355,9 @@ class ChannelHook(StepHook):
         acc = self.sim.ledger
         for k in ("yield_count", "yield_cos", "yield_sin"):
             getattr(acc, k)[...] = state[k]
+        if self.cell:
+            self.cell_state[...] = state["cell_state"]
+            np.multiply(self.shape, self.cell_state[0], out=self.profile_target)
 
     # -- results -------------------------------------------------------------------------
     def take_interval(self) -> tuple[np.ndarray, float]:
