@@ -105,18 +105,56 @@ def _accumulate_local_rate(sxy, plastic, wxy, inv_tau, tau_ratio, inv_mu, ext,
         acc[k] += (s + wxy[k] + ext) * inv_mu
 
 
+@numba.njit(**JIT_OPTIONS)
+def _cell_total(row_plastic_xy, seg_rate):  # pragma: no cover - compiled
+    """``sum_j seg_j gamma_pl_dot_j`` (the inner wall's plastic velocity, negated)."""
+    total = 0.0
+    for j in range(seg_rate.size):
+        total += row_plastic_xy[j] * seg_rate[j]
+    return total
+
+
 @numba.njit(fastmath={"contract", "reassoc", "nsz", "arcp"}, **JIT_OPTIONS)
-def _accumulate_local_rate_rows(sxy, plastic, wxy, inv_tau, tau_ratio, inv_mu, ext_rows,
+def _accumulate_local_rate_cell(sxy, plastic, wxy, inv_tau, tau_ratio, inv_mu, ext,
+                                row_plastic_xy, seg_rate, shape, cell_state, mu_width, dt,
                                 acc):  # pragma: no cover - compiled
-    """As :func:`_accumulate_local_rate` with an external stress rate per row."""
-    ly = ext_rows.size
+    """:func:`_accumulate_local_rate` in the Couette cell: the external stress rate of row
+    ``j`` is ``ext + mu <gamma_pl_dot> + shape_j d sigma_i / dt`` (the uniform rate the free
+    mean mode gives back; the elastic rate of the amplitude's last change)."""
+    ly = shape.size
     lx = acc.size // ly
+    uniform = ext + mu_width * _cell_total(row_plastic_xy, seg_rate)
+    change = cell_state[1] / dt
     for j in range(ly):
-        ext = ext_rows[j]
+        e = uniform + shape[j] * change
         for i in range(lx):
             k = j * lx + i
             s = sxy[k] * inv_tau * ratio(tau_ratio, k) if plastic[k] == 1 else 0.0
-            acc[k] += (s + wxy[k] + ext) * inv_mu
+            acc[k] += (s + wxy[k] + e) * inv_mu
+
+
+@numba.njit(**JIT_OPTIONS)
+def _cell_step(row_plastic_xy, seg_rate, shape, target, cell_state, velocity, rate_control,
+               mu_dt_over_shape_sum, after):  # pragma: no cover - compiled
+    """The Couette cell before the channel's post-step: under rate control the amplitude
+    change ``-mu (V + total) dt / sum_j seg_j shape_j`` that moves the wall by ``V dt``, and
+    the interval and profile sums of the amplitude and the wall's velocity (``cell_state``:
+    amplitude, last change, interval sums of both and their steps, the same after the
+    transient)."""
+    total = _cell_total(row_plastic_xy, seg_rate)
+    if rate_control:
+        change = -mu_dt_over_shape_sum * (velocity + total)
+        cell_state[0] += change
+        cell_state[1] = change
+        for j in range(shape.size):
+            target[j] = shape[j] * cell_state[0]
+    cell_state[2] += cell_state[0]
+    cell_state[3] -= total
+    cell_state[4] += 1.0
+    if after:
+        cell_state[5] += cell_state[0]
+        cell_state[6] -= total
+        cell_state[7] += 1.0
 
 
 @numba.njit(**JIT_OPTIONS)
@@ -270,29 +308,15 @@ class ChannelHook(StepHook):
         # of the inner wall's velocity, and their step counts
         self.cell_state = np.zeros(8)
         self.cell_state[0] = proto.wall_stress
-        self._ext_rows = np.zeros(self.ly)
-
-    def _cell_total(self) -> float:
-        """``sum_j seg_j gamma_pl_dot_j``: the plastic velocity of the inner wall, negated."""
-        return float(self.sim.work.row_plastic_xy @ self._seg_rate)
 
     def _cell_step(self) -> None:
         """Before the channel's post-step: the amplitude (rate control) and the sums."""
-        c = self.cell_state
-        total = self._cell_total()
-        if self.rate_velocity is not None:  # the wall's displacement grows by V dt
-            dt = self.options.dt
-            change = -self.mu * (self.rate_velocity + total) * dt / self._shape_sum
-            c[0] += change
-            c[1] = change
-            np.multiply(self.shape, c[0], out=self.profile_target)
-        c[2] += c[0]
-        c[3] += -total
-        c[4] += 1.0
-        if self.sim.state.step > self.transient_step:
-            c[5] += c[0]
-            c[6] += -total
-            c[7] += 1.0
+        velocity = self.rate_velocity
+        _cell_step(self.sim.work.row_plastic_xy, self._seg_rate, self.shape,
+                   self.profile_target, self.cell_state,
+                   0.0 if velocity is None else float(velocity), velocity is not None,
+                   self.mu * self.options.dt / self._shape_sum,
+                   self.sim.state.step > self.transient_step)
 
     def take_cell_interval(self) -> tuple[float, float]:
         """Mean inner-wall stress and velocity since the last call."""
@@ -310,11 +334,12 @@ class ChannelHook(StepHook):
             lat = sim.lattice
             opt = self.options
             if self.cell:  # the uniform rate the free mean mode gives back, the elastic rate
-                ext = self._ext_rows
-                np.multiply(self.shape, self.cell_state[1] / opt.dt, out=ext)
-                ext += drive.ext_xy + self.mu * self._cell_total() / self.geo.width
-                _accumulate_local_rate_rows(lat.sxy, lat.plastic, sim.work.wxy, opt.inv_tau,
-                                            opt.tau_ratio, opt.inv_mu, ext, self.sums.rate_acc)
+                _accumulate_local_rate_cell(lat.sxy, lat.plastic, sim.work.wxy, opt.inv_tau,
+                                            opt.tau_ratio, opt.inv_mu, drive.ext_xy,
+                                            sim.work.row_plastic_xy, self._seg_rate,
+                                            self.shape, self.cell_state,
+                                            self.mu / self.geo.width, opt.dt,
+                                            self.sums.rate_acc)
             else:
                 _accumulate_local_rate(lat.sxy, lat.plastic, sim.work.wxy, opt.inv_tau,
                                        opt.tau_ratio, opt.inv_mu, drive.ext_xy,
