@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from . import calibration as _calibration
 from . import channel  # noqa: F401  (registers the channel plots)
+from . import couette_cell as _couette_cell  # noqa: F401  (registers its plot)
 from . import protocols as _protocols
 from . import response as _response
 from .base import new_axes, plot_dataset, register_plot
