@@ -33,6 +33,7 @@ runner = CliRunner()
 SMALL = ["--set", "lattice.lx=16", "--set", "lattice.ly=16", "--set", "run.t_end=1",
          "--set", "run.record_interval=0.5", "--no-progress"]
 EPMFLOW = [sys.executable, "-m", "epmflow.cli"]
+CELL = ["run", *SMALL, "--set", "loading.protocol=couette_cell"]
 NOT_UTF8 = b"[lattice]\nlx = 16  # caf\xe9\n"
 PLOTTABLE = {"r.nc": b"not read: the format is checked first"}
 
@@ -98,12 +99,14 @@ CASES = [
          {"c.toml": "[channel]\ntransient = 5.0\n"}),
     case("channel-walls-in-oscillatory", ["run", *SMALL, "--set", "loading.protocol=oscillatory",
                                           "--set", 'channel.walls="centre"'],
-         "channel.walls: only used by protocol channel or couette (this run: oscillatory)"),
+         "channel.walls: only used by protocol channel or couette or couette_cell (this run: "
+         "oscillatory)"),
     case("wall-stress-in-couette", ["channel", *SMALL, "--set", "loading.protocol=couette",
                                     "--set", "loading.wall_stress=0.3"],
-         "loading.wall_stress: only used by protocol channel (this run: couette)"),
+         "loading.wall_stress: only used by protocol channel or couette_cell (this run: couette)"),
     case("wall-velocity-in-channel", ["channel", *SMALL, "--set", "loading.wall_velocity=0.3"],
-         "loading.wall_velocity: only used by protocol couette (this run: channel)"),
+         "loading.wall_velocity: only used by protocol couette or couette_cell (this run: "
+         "channel)"),
     case("wall-stress-option-with-grad-p", ["channel", "c.toml", *SMALL, "--wall-stress", "0.48"],
          "--wall-stress: not used when loading.grad_p is set",
          {"c.toml": '[loading]\nprotocol = "channel"\ngrad_p = -0.05\n'}),
@@ -113,6 +116,34 @@ CASES = [
     case("channel-command-simple-shear", ["channel", *SMALL, "--set",
                                           "loading.protocol=shear_rate"],
          "loading.protocol: the channel command runs protocol channel or couette"),
+    # issue 26: the Couette cell and body forces
+    case("cell-without-drive", [*CELL], "couette_cell.drive: unset; give loading.wall_stress"),
+    case("cell-with-both-drives", [*CELL, "--set", "loading.wall_stress=0.3",
+                                   "--set", "loading.wall_velocity=0.1"],
+         "loading.wall_stress: a couette_cell is driven by loading.wall_stress"),
+    case("cell-inner-radius-zero", [*CELL, "--set", "loading.wall_stress=0.3",
+                                    "--set", "couette_cell.inner_radius=0"],
+         "couette_cell.inner_radius: "),
+    case("cell-unused-drive", [*CELL, "--set", "couette_cell.drive=wall_stress",
+                               "--set", "loading.wall_velocity=0.3"],
+         "loading.wall_velocity: not used when couette_cell.drive = wall_stress"),
+    case("cell-drive-unknown", [*CELL, "--set", "couette_cell.drive=torque"],
+         "couette_cell.drive: "),
+    case("cell-without-restore", [*CELL, "--set", "loading.wall_stress=0.3",
+                                  "--set", "channel.restore_homogeneity=false"],
+         "channel.restore_homogeneity: a couette_cell imposes its stress profile"),
+    case("cell-table-in-channel", ["channel", *SMALL, "--set", "couette_cell.inner_radius=8"],
+         "couette_cell.inner_radius: only used by protocol couette_cell (this run: channel)"),
+    case("body-force-wrong-length", ["channel", *SMALL, "--set", "channel.body_force=[0.1]"],
+         "channel.body_force: needs lattice.ly = 16 values, one per row (got 1)"),
+    case("body-force-in-couette", ["channel", *SMALL, "--set", "loading.protocol=couette",
+                                   "--set", "channel.body_force=[0.1]"],
+         "channel.body_force: only used by protocol channel (this run: couette)"),
+    case("body-force-with-wall-stress", ["channel", *SMALL, "--set", "loading.wall_stress=0.3",
+                                         "--set", f"channel.body_force={[0.1] * 16}"],
+         "loading.wall_stress: not used when channel.body_force is set"),
+    case("body-force-nan", ["channel", *SMALL, "--set", f"channel.body_force={[0.1] * 15}"[:-1]
+                            + ", nan]"], "channel.body_force: "),
     # item 10: one line, no dump of a table or of the configuration
     case("flowcurve-rates-negative", ["run", *SMALL, "--set", "flowcurve.rates=[1e-2, -1]"],
          "flowcurve: rates must be positive finite numbers"),

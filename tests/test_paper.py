@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 
 from epmflow.cli import app
 from epmflow.paper import FIGURES, make_runs
+from epmflow.paper.beyond import CELL_FIGURES
 from epmflow.paper.figures import VERDICTS, bound, discretisation
 from epmflow.paper.report import _md_cell
 
@@ -44,7 +45,7 @@ def test_every_figure_and_the_report(smoke):
     for key in FIGURES:
         assert f"id='{key}'" in html and f"figures/{key}.png" in md
     # self-contained: every figure and the movie embedded, nothing loaded from elsewhere
-    assert html.count("src='data:image/png;base64,") == len(FIGURES)
+    assert html.count("src='data:image/png;base64,") == len(FIGURES) + len(CELL_FIGURES)
     assert html.count("src='data:image/gif;base64,") == 1
     assert not re.search(r"src='(?!data:)", html)
     # the paper's numbers with their sources, ours beside them, a verdict on every row
@@ -55,6 +56,15 @@ def test_every_figure_and_the_report(smoke):
     counts = re.search(r"^(\d+) figures, (\d+) verdicts", text, flags=re.M)
     assert counts and int(counts[1]) == len(FIGURES) and int(counts[2]) == len(rows)
     assert "failed" not in text
+    # beyond the paper (issue 26): the Couette cell's figures after the paper's, apart from them
+    for doc in (html, md):
+        start = doc.index("Beyond the paper: the wide-gap Couette cell")
+        assert all(doc.index(f"id='{k}'") < start for k in FIGURES)
+        for key in CELL_FIGURES:
+            assert doc.index(f"id='{key}'") > start
+    for key in CELL_FIGURES:
+        assert (out / "figures" / f"beyond-{key}.png").stat().st_size > 5000
+    assert (out / "data" / "beyond-couette_cell.nc").exists()
     assert len(list((out / "data").glob("fig*.nc"))) >= len(FIGURES) - 2
 
 

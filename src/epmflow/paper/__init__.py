@@ -2,8 +2,10 @@
 
 :func:`build_paper` makes (or reuses) the runs of one size (:mod:`.cases`), draws every figure
 of the registry (:mod:`.figures`), writes ``DIR/figures/figNN.png`` and ``.pdf``,
-``DIR/data/figNN-<name>.nc``, a short movie of a channel run (``DIR/figures/channel.gif``)
-and the report ``DIR/report.html`` and ``DIR/report.md`` (:mod:`.report`)::
+``DIR/data/figNN-<name>.nc``, a short movie of a channel run (``DIR/figures/channel.gif``),
+a last section beyond the paper (the wide-gap Couette cell, :mod:`.beyond`:
+``DIR/figures/beyond-*.png``) and the report ``DIR/report.html`` and ``DIR/report.md``
+(:mod:`.report`)::
 
     from epmflow.paper import build_paper
     result = build_paper("paper-quick", "quick")
@@ -22,7 +24,7 @@ from .figures import FIGURES, FigureResult, PaperFigure, Verdict
 
 __all__ = ["build_paper", "PaperResult", "SIZES", "PaperSize", "PaperRuns", "FIGURES",
            "PaperFigure", "FigureResult", "Verdict", "make_runs",
-           "build_figures"]
+           "build_figures", "build_beyond"]
 
 
 @dataclass
@@ -79,6 +81,30 @@ def build_figures(runs: PaperRuns, directory: str | Path, keys=None) -> tuple[li
     return entries, failed
 
 
+def build_beyond(runs: PaperRuns, directory: str | Path, failed: dict[str, str]) -> list[dict]:
+    """The figures beyond the paper (the Couette cell, :mod:`.beyond`) into
+    ``directory/figures/beyond-*.png`` and ``.pdf``; its report entries (none when the runs
+    have no cell). A failure is recorded in ``failed`` under ``"beyond"``."""
+    from ..io import first_line
+
+    if runs.cell is None:
+        return []
+    from .beyond import cell_figures
+
+    try:
+        entries, numbers = cell_figures(runs.cell, runs.flowcurve,
+                                        Path(directory) / "figures", prefix="beyond-")
+    except Exception as err:  # (the paper's own figures stand without it)
+        failed["beyond"] = f"{type(err).__name__}: {first_line(err)}"
+        return []
+    from ..io import write_dataset
+
+    data = write_dataset(numbers, Path(directory) / "data" / "beyond-couette_cell.nc")
+    for e in entries:
+        e["data"] = [data]
+    return entries
+
+
 def build_paper(directory: str | Path, size: str | PaperSize = "quick", client=None,
                 progress: bool = True, command: str | None = None) -> PaperResult:
     """Make (or reuse) the runs of ``size`` and write every figure and the report.
@@ -107,6 +133,7 @@ def build_paper(directory: str | Path, size: str | PaperSize = "quick", client=N
     runs = make_runs(size, folder, client=client, progress=progress)
     after = run_files(folder)
     entries, failed = build_figures(runs, directory)
+    beyond = build_beyond(runs, directory, failed)
     movie = None
     if runs.movie is not None:
         movie = directory / "figures" / "channel.gif"
@@ -121,7 +148,7 @@ def build_paper(directory: str | Path, size: str | PaperSize = "quick", client=N
             "wall_seconds": wall, "runs_new": len(after - before),
             "runs_reused": len(after & before),
             "versions": f"epmflow {__version__}"}
-    html, md = write_report(directory, entries, meta, movie=movie)
+    html, md = write_report(directory, entries, meta, movie=movie, beyond=beyond)
     return PaperResult(directory, html, md, {e["key"]: e["png"] for e in entries},
                        {e["key"]: e["verdicts"] for e in entries}, meta["runs_new"],
                        meta["runs_reused"], wall, failed)

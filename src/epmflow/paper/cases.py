@@ -72,6 +72,7 @@ class PaperSize:
     movie_interval: float = 1.0
     noise: tuple[float, ...] = NOISE_STRESSES
     noise_width: int = NOISE_WIDTH
+    cell: str | None = None  # beyond the paper: the Couette cell's size (.beyond.CELL_SIZES)
 
     def channel_points(self) -> list[tuple[int, float]]:
         """Every (width, wall stress) channel run, in a fixed order."""
@@ -87,16 +88,16 @@ SIZES: dict[str, PaperSize] = {
         lx=16, t_end=40.0, transient=10.0, fc_n=8, fc_rates=(0.03, 0.1, 0.3, 1.0), fc_seeds=1,
         fc_strain_total=1.0, fc_strain_transient=0.3, fc_min_duration=10.0, response_n=16,
         movie_width=6, movie_lx=16, movie_t_end=6.0, movie_interval=1.0, noise=(0.48, 1.0),
-        noise_width=8),
+        noise_width=8, cell="smoke"),
     "quick": PaperSize(
         "quick", PAPER_CHANNELS, lx=64, t_end=1000.0, transient=150.0, fc_n=32,
         fc_rates=_PAPER_RATES, fc_seeds=1, fc_strain_total=4.0, fc_strain_transient=1.5,
         fc_min_duration=100.0, response_n=64, movie_width=16, movie_lx=64, movie_t_end=120.0,
-        movie_interval=1.0),
+        movie_interval=1.0, cell="quick"),
     "full": PaperSize(
         "full", PAPER_CHANNELS, lx=128, t_end=3000.0, transient=300.0, fc_n=32,
         fc_rates=_PAPER_RATES + (3.0,), fc_seeds=4, response_n=64, movie_width=16,
-        movie_lx=128, movie_t_end=300.0, movie_interval=1.0),
+        movie_lx=128, movie_t_end=300.0, movie_interval=1.0, cell="full"),
 }
 
 
@@ -120,6 +121,7 @@ class PaperRuns:
     movie: Path | None = None
     noise: dict[float, xr.Dataset] = field(default_factory=dict)
     noise_reference: xr.Dataset | None = None
+    cell: object | None = None  # beyond the paper: .beyond.CellRuns, or None
 
     def channel(self, width: int, wall_stress: float) -> xr.Dataset:
         """The run at ``(width, wall_stress)``; KeyError if this size has none."""
@@ -250,4 +252,9 @@ def make_runs(size: PaperSize | str, folder: str | Path, client=None,
     channels = {(w, round(s, 6)): ds for (w, s), ds in zip(pts, done, strict=True)}
     movie = _movie(size, folder, client, progress)
     noise, reference = _noise(size, folder, client, progress)
-    return PaperRuns(size, channels, flowcurve, responses, movie, noise, reference)
+    cell = None
+    if size.cell is not None:
+        from .beyond import make_cell_runs
+
+        cell = make_cell_runs(size.cell, folder / "cell", client=client, progress=progress)
+    return PaperRuns(size, channels, flowcurve, responses, movie, noise, reference, cell)

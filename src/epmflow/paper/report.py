@@ -30,6 +30,13 @@ th{background:#eee}.agrees{color:#176317;font-weight:600}.differs{color:#a33;fon
 """
 
 
+_BEYOND = ("Not in the paper: the wide-gap Couette cell of a rheometer (the paper closes on "
+           "experiments in Taylor-Couette cells), in the planar approximation "
+           "(epmflow.protocols.couette_cell; docs/couette_cell.md), at the paper's parameters. "
+           "Its numbers are this package's only; there is nothing of the paper's to compare "
+           "them with, hence no verdicts.")
+
+
 _SKETCH = ("Fig. 2 of the paper is a sketch of the duplicated system (the image construction "
            "of the walls), not a result, and is not reproduced.")
 
@@ -75,12 +82,15 @@ def _rows_md(verdicts, with_figure: bool) -> list[str]:
 
 
 def write_report(directory: str | Path, entries: list[dict], meta: dict,
-                 movie: Path | None = None) -> tuple[Path, Path]:
+                 movie: Path | None = None, beyond: list[dict] | None = None
+                 ) -> tuple[Path, Path]:
     """Write ``report.html`` and ``report.md`` in ``directory``.
 
     ``entries``: one dict per figure with ``key``, ``title``, ``caption``, ``png`` (path),
     ``pdf``, ``data`` (paths), ``verdicts`` and ``note``; ``meta``: ``size``, ``command``,
-    ``wall_seconds``, ``versions``, ``runs_new``, ``runs_reused``; ``movie``: a GIF to embed.
+    ``wall_seconds``, ``versions``, ``runs_new``, ``runs_reused``; ``movie``: a GIF to embed;
+    ``beyond``: the entries of the section beyond the paper (``key``, ``title``, ``caption``,
+    ``png``, ``numbers``: lines of text), after the paper's figures and apart from them.
     """
     from ..io import write_bytes
     from .figures import VERDICTS
@@ -139,6 +149,22 @@ def write_report(directory: str | Path, entries: list[dict], meta: dict,
         if e.get("note"):
             md += [f"**{e['note']}**", ""]
         md += _rows_md(e["verdicts"], False)
+    if beyond:
+        parts += ["<h2 id='beyond'>Beyond the paper: the wide-gap Couette cell</h2>",
+                  f"<p class='note'>{html.escape(_BEYOND)}</p>"]
+        md += ["", "## Beyond the paper: the wide-gap Couette cell <a id='beyond'></a>", "",
+               _BEYOND, ""]
+        for e in beyond:
+            png = Path(e["png"])
+            rel_png = png.relative_to(directory).as_posix()
+            items = "".join(f"<li>{html.escape(line)}</li>" for line in e["numbers"])
+            parts += [f"<h3 id='{e['key']}'>{html.escape(e['title'])}</h3>", "<figure>",
+                      f"<img src='{_data_uri(png, 'image/png')}' alt='{e['key']}'>",
+                      f"<figcaption>{html.escape(e['caption'])}</figcaption></figure>",
+                      f"<ul class='note'>{items}</ul>"]
+            md += [f"### {e['title']} <a id='{e['key']}'></a>", "",
+                   f"![{e['key']}]({rel_png})", "", f"> {e['caption']}", ""]
+            md += [f"- {line}" for line in e["numbers"]] + [""]
     parts.append("</body></html>")
     html_path = write_bytes("\n".join(parts).encode("utf-8"), directory / "report.html")
     md_path = write_bytes(("\n".join(md) + "\n").encode("utf-8"), directory / "report.md")
