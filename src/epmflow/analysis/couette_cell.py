@@ -5,10 +5,12 @@ y`` with ``y`` the distance from the inner wall (the run's ``radius`` coordinate
 
 Critical radius from the velocity profile (:func:`critical_radius`)
     ``r_c`` is where the time-averaged velocity first falls to ``fraction`` (default 1 %) of the
-    inner wall's, linearly interpolated between rows; its uniform error is the batch-means
+    inner wall's, linearly interpolated between rows; its error is the batch-means
     standard error over ``n_batches`` stretches of the sampled profiles after the transient
-    (each stretch's mean profile gives one ``r_c``). A gap that flows everywhere gives the
-    outer radius and ``fully_sheared``.
+    (each stretch's mean profile gives one ``r_c``). The velocity vanishes at the outer wall
+    in any case (it is at rest), so a gap whose outer row still shears (its mean shear rate
+    above ``fraction`` of the inner row's) flows everywhere: ``r_c`` is the outer radius and
+    ``fully_sheared``. A cell at rest gives ``R_i`` and ``flowing = False``.
 
 Bulk prediction (:func:`bulk_prediction`, :func:`bulk_critical_radius`)
     The simple-shear flow curve applied to the local stress (the channel's
@@ -83,13 +85,15 @@ def _onset(r: np.ndarray, v: np.ndarray, fraction: float, r_outer: float) -> flo
 @dataclass(frozen=True)
 class CriticalRadius:
     """``radius`` [a] where the flow stops, its standard ``error``, ``gap`` (``radius -
-    R_i``), ``fully_sheared`` (the velocity never falls to the level), ``fraction`` (the
+    R_i``), ``fully_sheared`` (the outer row still shears: ``radius`` is the outer wall's),
+    ``flowing`` (False: the material never flowed, ``radius = R_i``), ``fraction`` (the
     level, of the inner wall's velocity) and ``n_batches``."""
 
     radius: float
     error: float
     gap: float
     fully_sheared: bool
+    flowing: bool
     fraction: float
     n_batches: int
 
@@ -110,8 +114,15 @@ def critical_radius(ds: xr.Dataset, fraction: float = 0.01,
         Stretches of the samples after the transient for the error.
     """
     r = _radius(ds)
+    r_in = float(ds.attrs["inner_radius"])
     r_out = _outer_radius(ds)
-    rc = _onset(r, np.asarray(ds["velocity_mean"].values, dtype=float), fraction, r_out)
+    vm = np.asarray(ds["velocity_mean"].values, dtype=float)
+    rate = np.abs(np.asarray(ds["shear_rate_mean"].values, dtype=float))
+    if not vm[0] > 1e-12:  # (at rest: no block ever yielded, or the flow stopped)
+        return CriticalRadius(r_in, 0.0, 0.0, False, False, float(fraction), 0)
+    if rate[-1] > fraction * rate[0]:  # the outer row shears: the whole gap flows
+        return CriticalRadius(r_out, 0.0, r_out - r_in, True, True, float(fraction), 0)
+    rc = _onset(r, vm, fraction, r_out)
     t = np.asarray(ds["time"].values, dtype=float)
     v = np.asarray(ds["velocity"].values, dtype=float)[t > float(ds.attrs.get(
         "profile_start_time", 0.0))]
@@ -121,8 +132,8 @@ def critical_radius(ds: xr.Dataset, fraction: float = 0.01,
         usable = v[: (v.shape[0] // nb) * nb].reshape(nb, -1, v.shape[1]).mean(axis=1)
         values = np.array([_onset(r, p, fraction, r_out) for p in usable])
         err = float(values.std(ddof=1) / math.sqrt(nb))
-    return CriticalRadius(float(rc), err, float(rc - float(ds.attrs["inner_radius"])),
-                          bool(rc >= r_out), float(fraction), int(nb))
+    return CriticalRadius(float(rc), err, float(rc - r_in), bool(rc >= r_out), True,
+                          float(fraction), int(nb))
 
 
 def _wall_stress(ds: xr.Dataset) -> float:
@@ -226,13 +237,16 @@ def cell_summary(ds: xr.Dataset, flowcurve_ds: xr.Dataset,
                  method: str = "interpolate") -> dict:
     """One cell run in numbers: ``wall_stress``, ``torque``, ``wall_velocity`` (means after
     the transient), ``critical_radius`` and its error, ``critical_radius_bulk`` and its
-    error, ``fully_sheared``, ``transition_width`` and its error."""
+    error, ``fully_sheared``, ``flowing``, ``transition_width`` and its error (NaN at
+    rest)."""
     rc = critical_radius(ds)
     rb, rb_err = bulk_critical_radius(ds, flowcurve_ds, method)
     width, width_err, _ = transition_width(ds, flowcurve_ds, method)
+    if not rc.flowing:
+        width = width_err = float("nan")
     return {"wall_stress": _wall_stress(ds), "torque": float(ds["torque_mean"]),
             "wall_velocity": float(ds["wall_velocity_mean"]),
             "critical_radius": rc.radius, "critical_radius_err": rc.error,
             "critical_radius_bulk": rb, "critical_radius_bulk_err": rb_err,
-            "fully_sheared": rc.fully_sheared, "transition_width": width,
-            "transition_width_err": width_err}
+            "fully_sheared": rc.fully_sheared, "flowing": rc.flowing,
+            "transition_width": width, "transition_width_err": width_err}

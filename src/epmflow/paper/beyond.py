@@ -19,7 +19,7 @@ import numpy as np
 import xarray as xr
 
 __all__ = ["CellSize", "CELL_SIZES", "CellRuns", "make_cell_runs", "cell_figures",
-           "CELL_FIGURES"]
+           "CELL_FIGURES", "apparent_yield_stress"]
 
 
 @dataclass(frozen=True)
@@ -48,7 +48,7 @@ CELL_SIZES = {
                       300.0, 100.0, 600.0, 300.0),
     "full": CellSize("full", 32, 64, 32.0, (0.16, 0.2, 0.25, 0.32, 0.4, 0.55, 0.7),
                      (0.01, 0.03, 0.1, 0.3, 1.0), 1500.0, 300.0, 2000.0, 800.0,
-                     (0.16, 0.25, 0.4, 0.7)),
+                     (0.2, 0.25, 0.4, 0.7)),
 }
 CELL_SIZES["docs"] = CELL_SIZES["full"]
 
@@ -94,7 +94,8 @@ def make_cell_runs(size: CellSize | str, folder: str | Path | None, client=None,
 
 CELL_FIGURES = {
     "cell_velocity": ("Couette cell: velocity profiles",
-                      "Time-averaged velocity against the radius under torque control (points) "
+                      "Time-averaged velocity (over the inner wall's) against the radius under "
+                      "torque control (points) "
                       "and the bulk flow curve applied to the local stress (lines); dotted: "
                       "the measured r_c."),
     "cell_rc": ("Couette cell: critical radius against the torque",
@@ -116,19 +117,40 @@ def _cell_numbers(runs: CellRuns, flowcurve: xr.Dataset) -> xr.Dataset:
     rows = []
     for s, ds in runs.torque.items():
         row = cell_summary(ds, flowcurve)
-        try:
-            fit, _ = fit_channel_xi0(ds, flowcurve)
-            row["xi"], row["xi_err"] = fit.xi0, fit.xi0_err
-        except ValueError:
-            row["xi"], row["xi_err"] = np.nan, np.nan
+        row["xi"], row["xi_err"] = np.nan, np.nan
+        if row["flowing"]:
+            try:
+                fit, _ = fit_channel_xi0(ds, flowcurve)
+                row["xi"], row["xi_err"] = fit.xi0, fit.xi0_err
+            except ValueError:
+                pass
         row["imposed"] = s
         rows.append(row)
-    keys = [k for k in rows[0] if k != "fully_sheared"]
+    flags = ("fully_sheared", "flowing")
+    keys = [k for k in rows[0] if k not in flags]
     data = {k: ("run", np.array([r[k] for r in rows], dtype=float)) for k in keys}
-    data["fully_sheared"] = ("run", np.array([r["fully_sheared"] for r in rows], dtype=bool))
+    for k in flags:
+        data[k] = ("run", np.array([r[k] for r in rows], dtype=bool))
     return xr.Dataset(data, attrs={"kind": "couette_cell_summary",
                                    "inner_radius": runs.size.inner_radius,
                                    "gap": runs.size.gap})
+
+
+def apparent_yield_stress(runs: CellRuns) -> str:
+    """The rate-controlled runs' Herschel-Bulkley fit ``sigma_i = sigma_app (1 + (k V)^n)``
+    in words: ``sigma_app`` is the yield stress a rheometer would report."""
+    from ..analysis.flowcurve import fit_herschel_bulkley
+
+    v = np.array([float(ds["wall_velocity_mean"]) for ds in runs.rate.values()])
+    s = np.array([float(ds["wall_stress_mean"]) for ds in runs.rate.values()])
+    if v.size < 4:
+        return "apparent yield stress: too few rates for a fit"
+    try:
+        fit = fit_herschel_bulkley(v, s)
+    except Exception as err:  # (a failed fit is a line of the report, not a failed report)
+        return f"apparent yield stress: no fit ({type(err).__name__})"
+    return (f"apparent yield stress (Herschel-Bulkley fit of sigma_i against V): "
+            f"{fit.sigma_d:.4g} ± {fit.sigma_d_err:.2g}, n = {fit.n:.3g} ± {fit.n_err:.2g}")
 
 
 def cell_figures(runs: CellRuns, flowcurve: xr.Dataset, directory: str | Path,
@@ -156,7 +178,8 @@ def cell_figures(runs: CellRuns, flowcurve: xr.Dataset, directory: str | Path,
     sigma_d = bulk_plateau(flowcurve)
     shown = [runs.torque[s] for s in (runs.size.profiles or runs.size.torques)]
     draw = {
-        "cell_velocity": lambda ax: plot_cell_velocity(shown, ax=ax, flowcurve=flowcurve),
+        "cell_velocity": lambda ax: plot_cell_velocity(shown, ax=ax, flowcurve=flowcurve,
+                                                       normalise=True),
         "cell_rc": lambda ax: plot_critical_radius(list(runs.torque.values()), flowcurve,
                                                    ax=ax),
         "cell_width": lambda ax: plot_transition_width(
@@ -172,11 +195,12 @@ def cell_figures(runs: CellRuns, flowcurve: xr.Dataset, directory: str | Path,
                           f"{runs.size.inner_radius:g}, gap {runs.size.gap}"],
         "cell_rc": [f"sigma_i = {s:g}: r_c = {rc:.1f} ± {e:.1f} (bulk {rb:.1f})"
                     + (" (fully sheared)" if full else "")
-                    for s, rc, e, rb, full in zip(
+                    + ("" if flowing else " (at rest: no block yielded)")
+                    for s, rc, e, rb, full, flowing in zip(
                         numbers.imposed.values, numbers.critical_radius.values,
                         numbers.critical_radius_err.values,
                         numbers.critical_radius_bulk.values, numbers.fully_sheared.values,
-                        strict=True)],
+                        numbers.flowing.values, strict=True)],
         "cell_width": [f"sigma_i = {s:g}: width {w:.2f} ± {we:.2f}, xi {x:.2f} ± {xe:.2f}"
                        for s, w, we, x, xe in zip(
                            numbers.imposed.values, numbers.transition_width.values,
@@ -184,7 +208,7 @@ def cell_figures(runs: CellRuns, flowcurve: xr.Dataset, directory: str | Path,
                            numbers.xi_err.values, strict=True)],
         "cell_flowcurve": [f"V = {v:g}: sigma_i = {float(ds['wall_stress_mean']):.4g}, "
                            f"wall velocity {float(ds['wall_velocity_mean']):.4g}"
-                           for v, ds in runs.rate.items()],
+                           for v, ds in runs.rate.items()] + [apparent_yield_stress(runs)],
     }
     entries = []
     for key, (title, caption) in CELL_FIGURES.items():

@@ -54,8 +54,13 @@ def plot_critical_radius(ds, flowcurve, ax=None):
     runs = _many(ds)
     s = np.array([float(d["wall_stress_mean"]) for d in runs])
     rcs = [critical_radius(d) for d in runs]
-    ax.errorbar(s, [c.radius for c in rcs], yerr=[c.error for c in rcs], fmt="o", ms=4,
+    flowing = np.array([c.flowing for c in rcs])
+    ax.errorbar(s[flowing], [c.radius for c in rcs if c.flowing],
+                yerr=[c.error for c in rcs if c.flowing], fmt="o", ms=4,
                 label="runs (velocity to 1 % of the wall's)")
+    if not flowing.all():
+        ax.plot(s[~flowing], [c.radius for c in rcs if not c.flowing], "x", color="C3",
+                label="at rest (no block yielded)")
     bulk = [bulk_critical_radius(d, flowcurve)[0] for d in runs]
     ax.plot(s, bulk, "s", mfc="none", color="k", label="bulk curve at the runs")
     d0 = runs[0]
@@ -88,6 +93,17 @@ def plot_cell_flow_curve(ds, ax=None, flowcurve=None):
     s = np.array([m for m, _ in stats])
     err = np.array([e for _, e in stats])
     ax.errorbar(v, s, yerr=err, fmt="o", ms=4, label="cell: inner wall stress")
+    if v.size >= 4:
+        from ..analysis.flowcurve import fit_herschel_bulkley
+
+        try:
+            fit = fit_herschel_bulkley(v, s)
+        except Exception:  # (no line without a fit)
+            fit = None
+        if fit is not None:
+            grid = np.geomspace(0.5 * v.min(), 2 * v.max(), 100)
+            ax.plot(grid, fit(grid), ":", color="C0", lw=1,
+                    label=rf"HB fit: apparent $\sigma_y$ = {fit.sigma_d:.3g}")
     if flowcurve is not None:
         width = float(runs[0].attrs["channel_width"])
         ax.plot(flowcurve["shear_rate"].values * width, flowcurve["stress"].values, "-",
