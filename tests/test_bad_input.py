@@ -143,7 +143,7 @@ CASES = [
                                          "--set", f"channel.body_force={[0.1] * 16}"],
          "loading.wall_stress: not used when channel.body_force is set"),
     case("body-force-nan", ["channel", *SMALL, "--set", f"channel.body_force={[0.1] * 15}"[:-1]
-                            + ", nan]"], "channel.body_force: "),
+                            + ", nan]"], "channel.body_force.15: Input should be a finite"),
     # item 10: one line, no dump of a table or of the configuration
     case("flowcurve-rates-negative", ["run", *SMALL, "--set", "flowcurve.rates=[1e-2, -1]"],
          "flowcurve: rates must be positive finite numbers"),

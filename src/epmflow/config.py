@@ -375,13 +375,6 @@ class ChannelConfig(_Table):
                                           "= -f (empty: f = -grad_p)",
         units='sigma_y per block')
 
-    @field_validator("body_force")
-    @classmethod
-    def _body_force(cls, value: list[float]) -> list[float]:
-        if any(not math.isfinite(v) for v in value):
-            raise ValueError("values must be finite")
-        return value
-
 
 class CouetteCellConfig(_Table):
     """``[couette_cell]``: the wide-gap Couette cell (protocol ``couette_cell``; the walls
