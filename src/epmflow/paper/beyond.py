@@ -110,6 +110,24 @@ CELL_FIGURES = {
 }
 
 
+_NUMBER_META = {
+    "wall_stress": ("sigma_y", "inner wall's shear stress (time mean)"),
+    "torque": ("sigma_y a^2", "torque per unit height 2 pi R_i^2 sigma_i"),
+    "wall_velocity": ("a/tau", "inner wall's velocity (time mean)"),
+    "critical_radius": ("a", "radius where the velocity falls to 1 % of the wall's"),
+    "critical_radius_err": ("a", "its batch-means standard error"),
+    "critical_radius_bulk": ("a", "bulk curve's R_i sqrt(sigma_i / sigma_d), in the gap"),
+    "critical_radius_bulk_err": ("a", "its error from the plateau's"),
+    "transition_width": ("a", "decay length of the shear rate beyond the bulk r_c"),
+    "transition_width_err": ("a", "its error from the fit"),
+    "xi": ("a", "cooperativity length of the fluidity equation fitted to the run"),
+    "xi_err": ("a", "its error from the fit"),
+    "imposed": ("sigma_y", "imposed inner wall stress"),
+    "fully_sheared": ("1", "whether the whole gap flows"),
+    "flowing": ("1", "whether the material flows at all"),
+}
+
+
 def _cell_numbers(runs: CellRuns, flowcurve: xr.Dataset) -> xr.Dataset:
     from ..analysis.cooperativity import fit_channel_xi0
     from ..analysis.couette_cell import cell_summary
@@ -131,6 +149,8 @@ def _cell_numbers(runs: CellRuns, flowcurve: xr.Dataset) -> xr.Dataset:
     data = {k: ("run", np.array([r[k] for r in rows], dtype=float)) for k in keys}
     for k in flags:
         data[k] = ("run", np.array([r[k] for r in rows], dtype=bool))
+    for k, (units, what) in _NUMBER_META.items():
+        data[k] = (*data[k], {"units": units, "long_name": what})
     return xr.Dataset(data, attrs={"kind": "couette_cell_summary",
                                    "inner_radius": runs.size.inner_radius,
                                    "gap": runs.size.gap})
