@@ -1089,6 +1089,10 @@ def show_config(config: ConfigArg = None, set_: SetOpt = None,
         overrides.insert(0, f"loading.protocol={protocol!r}".replace("'", '"'))
         if config is None and PROTOCOLS[protocol].geometry == "channel":
             base = default_config("channel")
+        drives = ("couette_cell.drive", "loading.wall_stress", "loading.wall_velocity")
+        if (protocol == "couette_cell" and config is None
+                and not any(o.strip().startswith(drives) for o in overrides)):
+            overrides.append("couette_cell.drive=wall_stress")  # (a template: torque control)
     try:
         cfg = load_config(config, overrides, base=base)
     except ConfigError as err:
