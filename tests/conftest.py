@@ -208,7 +208,8 @@ class Case:
 
     @property
     def geometry(self) -> str:
-        return "channel" if self.protocol in ("channel", "couette") else "periodic"
+        return "channel" if self.protocol in ("channel", "couette", "couette_cell") \
+            else "periodic"
 
 
 def _shear(protocol: str, conv: bool, loading: dict, steps: int = 1500, start=None,
@@ -221,13 +222,13 @@ def _shear(protocol: str, conv: bool, loading: dict, steps: int = 1500, start=No
 
 
 def _channel(name: str, protocol: str, loading: dict, walls: str, ly: int, noise=False,
-             steps: int = 1200) -> Case:
+             steps: int = 1200, **tables) -> Case:
     channel = {"walls": walls, "transient": 0.5, "shear_rate_window": 0.5}
     if noise:
         channel.update(noise_fraction=1 / 4, noise_amplitude=4.5, noise_reshuffle_interval=3.0)
     tables = {"lattice": {"lx": 32, "ly": ly, "refine": 2},
               "loading": {"protocol": protocol, **loading}, "channel": channel,
-              "convection": {"enabled": True, "offset_interval": 2.0}}
+              "convection": {"enabled": True, "offset_interval": 2.0}, **tables}
     return Case(name, protocol, tables, steps)
 
 
@@ -256,9 +257,16 @@ CASES += [
     _channel("channel-centre+wallnoise", "channel", {"wall_stress": 0.6}, "centre", 12,
              noise=True),
     _channel("couette", "couette", {"wall_velocity": 0.5}, "boundary", 10),
+    # the wide-gap Couette cell: its profile's uniform part imposed, the inner wall free
+    # (torque) or moved at V (rotation rate, the amplitude a hook state)
+    _channel("couette_cell-torque", "couette_cell", {"wall_stress": 0.7}, "boundary", 10,
+             couette_cell={"inner_radius": 10.0}),
+    _channel("couette_cell-rate-centre", "couette_cell", {"wall_velocity": 0.5}, "centre", 11,
+             couette_cell={"inner_radius": 10.0}),
 ]
 """Every protocol of :data:`epmflow.protocols.PROTOCOLS`: simple shear with and without
-convection, the channel with both wall placements (and wall noise), plane Couette flow."""
+convection, the channel with both wall placements (and wall noise), plane Couette flow, the
+Couette cell under torque and under rotation-rate control."""
 
 
 def case(case_id: str) -> Case:

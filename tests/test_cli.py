@@ -60,7 +60,7 @@ def test_config_prints_full_default_toml():
     assert res.exit_code == 0
     data = tomllib.loads(res.output)
     assert set(data) == {"lattice", "material", "loading", "run", "convection", "channel",
-                         "oscillatory", "startup", "relaxation", "flowcurve"}
+                         "oscillatory", "startup", "relaxation", "flowcurve", "couette_cell"}
     assert data["material"]["sigma_uy"] == 0.17
     assert default_config().model_validate(data) == default_config()
     res = runner.invoke(app, ["config", "--set", "lattice.lx=8"])

@@ -224,16 +224,19 @@ def test_config_protocol_writes_the_tables_it_uses(protocol, tmp_path):
     res = runner.invoke(app, ["config", "--protocol", protocol])
     assert res.exit_code == 0, res.output
     data = tomllib.loads(res.output)
-    own = {"channel": "channel", "couette": "channel"}.get(protocol, protocol)
+    own = {"channel": "channel", "couette": "channel",
+           "couette_cell": "channel"}.get(protocol, protocol)
     expected = {"lattice", "material", "loading", "run", "convection"}
-    expected |= {own} & set(Config.model_fields)
+    expected |= {own, protocol} & set(Config.model_fields)  # (the cell: channel, couette_cell)
     assert set(data) == expected
     assert data["loading"]["protocol"] == protocol
     path = tmp_path / "p.toml"
     path.write_text(res.output)
     cfg = load_config(path)  # (the protocol check passes: only its own fields)
     base = default_config("channel" if own == "channel" else "default")
-    assert cfg == base.replace(loading={"protocol": protocol})
+    # (the cell's template: torque control)
+    extra = {"couette_cell": {"drive": "wall_stress"}} if protocol == "couette_cell" else {}
+    assert cfg == base.replace(loading={"protocol": protocol}, **extra)
     res = runner.invoke(app, ["config", "--protocol", "spin"])
     assert res.exit_code == 2 and "--protocol: must be one of" in res.output
 

@@ -217,6 +217,14 @@ def _post_step(lat, work, acc, geo, opt, sums, target, step, offset, velocity, d
             delta[j] = d
     _restore_rows(lat.sxy, lat.plastic, work.wxy, delta, opt.inv_tau, opt.tau_ratio,
                   opt.restore, counts)
+    if opt.free_mean:  # the cell's correction is the drive, not round-off: the step's sums
+        d_sum = 0.0    # (closed before this hook) take the corrected stresses
+        d_energy = 0.0
+        for j in range(ly):
+            d_sum += delta[j]
+            d_energy += lx * delta[j] * delta[j] - 2.0 * delta[j] * work.row_xy[j]
+        acc.sums.stress_xy[0] -= d_sum / ly
+        acc.sums.elastic_energy[0] += 0.5 * opt.inv_mu * d_energy / (ly * lx)
     sums.interval_steps[0] += 1.0
     sums.interval_max_correction[0] = max(sums.interval_max_correction[0], worst)
     for j in range(ly):
