@@ -1,6 +1,7 @@
 """The figures and numbers of docs/couette_cell.md (run once, from the repository root):
 
     nice -n 5 python docs/notes/couette/make_figures.py [--size docs] [--runs DIR]
+    nice -n 5 python docs/notes/couette/make_figures.py --movie
 
 Runs (or reuses, in ``--runs``) the cells of ``epmflow.paper.beyond.CELL_SIZES[size]``, draws
 the four figures against the bulk flow curve of docs/flowcurve.md
@@ -23,7 +24,24 @@ parser = argparse.ArgumentParser()
 parser.add_argument("--size", default="docs", choices=sorted(CELL_SIZES))
 parser.add_argument("--runs", default=str(Path(tempfile.gettempdir()) / "epmflow-cell-runs"))
 parser.add_argument("--out", default=str(ROOT / "docs" / "figures"))
+parser.add_argument("--movie", action="store_true",
+                    help="only the movie: a gap of 16 at sigma_i 0.3, 200 tau, 20 frames")
 args = parser.parse_args()
+
+if args.movie:  # a small run with snapshots, drawn by epmflow animate's code
+    import epmflow
+    from epmflow.plotting.movie import animate_run
+
+    cfg = epmflow.default_config("channel").replace(
+        lattice={"lx": 48, "ly": 16}, loading={"protocol": "couette_cell", "wall_stress": 0.3},
+        couette_cell={"inner_radius": 16.0},
+        run={"t_end": 200.0, "record_interval": 5.0, "snapshots": True, "progress": False},
+        channel={"transient": 50.0})
+    ds = epmflow.simulate(cfg)
+    path = Path(args.out) / "couette_cell.gif"
+    animate_run(ds, path, fps=6, max_frames=20, dpi=64, progress=False)
+    print("wrote", path)
+    raise SystemExit(0)
 
 t0 = time.perf_counter()
 runs = make_cell_runs(args.size, Path(args.runs) / args.size, progress=False)

@@ -1,6 +1,7 @@
 """Analyses made after (or beside) a run: flow curves and fits, responses, the new protocols'
 moduli and transients, and the channel's cooperativity (bulk predictions, the fluidity
-equation, the Babel number)."""
+equation, the Babel number); the Couette cell's critical radius and localisation are in
+:mod:`epmflow.analysis.couette_cell`."""
 
 from .cooperativity import (
     babel_number,
