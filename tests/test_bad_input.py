@@ -400,18 +400,25 @@ def test_ctrl_c_during_start_up_prints_one_line_and_exits_130(tmp_path):
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(epmflow.__path__[0].rsplit(os.sep, 1)[0]), os.environ.get("PYTHONPATH", "")]))
     code = "from epmflow.cli import main; main()"  # what the console script does
-    for delay in (0.1, 0.3):  # (imports alone take longer)
+    hits = 0
+    for delay in (0.1, 0.3, 0.6):  # (imports alone take longer)
         proc = subprocess.Popen([sys.executable, "-c", code, "run", "-o", "r.nc",
                                  "--no-progress"], cwd=tmp_path, env=env, text=True,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         time.sleep(delay)
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)
+        if proc.returncode == -signal.SIGINT and "epmflow/cli.py" not in err:
+            # (on a loaded machine the signal can land while the interpreter itself starts,
+            # before any line of epmflow.cli runs: nothing there to handle it)
+            continue
+        hits += 1
         assert proc.returncode == 130, err
         assert "Traceback" not in err, err
         lines = [ln for ln in err.splitlines() if ln.strip()]
         assert len(lines) == 1 and lines[0].startswith("interrupted (SIGINT)"), err
         assert not any(tmp_path.iterdir())
+    assert hits >= 1
 
 
 # -- what is no longer ignored or wrong ------------------------------------------------------
