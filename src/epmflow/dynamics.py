@@ -277,6 +277,13 @@ class ExponentialPool:
         """The values not yet used, in the order they will be used."""
         return self.values[self.cursor[0]:]
 
+    def move_into(self, values: np.ndarray, cursor: np.ndarray) -> None:
+        """Keep the pool in ``values`` (same size) and ``cursor`` ((1,) int64) from now on,
+        its content copied in (an ensemble's stacked pools)."""
+        values[...] = self.values
+        cursor[...] = self.cursor
+        self.values, self.cursor = values, cursor
+
     def ensure(self) -> None:
         """Refill if fewer than ``reserve`` values remain."""
         c = int(self.cursor[0])

@@ -190,6 +190,35 @@ class Simulation:
                                          self.totals, self.yields)
         self.refresh_source()
 
+    def move_into(self, stress, plastic, clock, step, strain, n_plastic, totals, yields,
+                  pool_values, pool_cursor, propagator) -> None:
+        """Keep the state, the ledger, the pool and the plastic source in the given arrays
+        from now on (their values copied in): views of an ensemble's stacked arrays
+        (:class:`~epmflow.steppers.ensemble.Ensemble`). Shapes: ``stress`` (2, ly, lx),
+        ``plastic`` and ``clock`` (ly, lx), ``step``, ``strain``, ``n_plastic`` and
+        ``pool_cursor`` (1,), ``totals`` (len(SUMS),), ``yields`` (3, ly), ``pool_values``
+        like the pool's; ``propagator`` replaces this one (its ``buffer`` holds the source,
+        ``work``'s views)."""
+        st = self._state
+        stress[...] = st.stress
+        plastic[...] = st.plastic
+        clock[...] = st.clock
+        step[...] = st.counters
+        strain[...] = st.strain_cell
+        n_plastic[...] = self._n_plastic
+        totals[...] = self.totals
+        yields[...] = self.yields
+        self.totals, self.yields, self._n_plastic = totals, yields, n_plastic
+        self.pool.move_into(pool_values, pool_cursor)
+        self.draws = self.pool.draws
+        self.propagator = propagator
+        buf = propagator.buffer
+        self.work = self.work._replace(wxx=buf[0].reshape(-1), wxy=buf[1].reshape(-1))
+        moved = State(stress, plastic, clock, line_displacement=st.line_displacement,
+                      row_shift=st.row_shift, convection_offset=st.convection_offset)
+        moved.counters, moved.strain_cell = step, strain
+        self.state = moved  # (the ledger over the new arrays; the source rebuilt in buf)
+
     def refresh_source(self) -> None:
         """Rebuild the plastic source ``n sigma / tau_i`` in the propagator's buffer and the
         plastic count from the state's arrays (after a stepper that leaves them stale)."""

@@ -1,0 +1,317 @@
+r"""Ensemble stepping: many replicas of one lattice and protocol, advanced together.
+
+An :class:`Ensemble` holds ``R`` :class:`~epmflow.simulation.Simulation` objects that share
+a lattice, a time step and a protocol (seeds of one flow-curve point, or design points that
+differ only by material scalars) and advances them in lock step. Their states, plastic
+sources and ledgers are moved into stacked arrays (each replica's arrays are views of them:
+nothing is copied per step), so that one step of all of them is
+
+1. one batched FFT over the replica axis: ``rfft2`` of the ``(R, 2, ly, lx)`` sources over
+   axes (-2, -1), the propagator's multipliers, ``irfft2`` (skipped when no replica has a
+   plastic block; a replica without one transforms zeros into zeros);
+2. one compiled pass over all replicas (:func:`ensemble_update`): each replica's dense Euler
+   update, :func:`epmflow.dynamics.euler_update_sites`, with its own material, drive and
+   pool of random numbers, closed in its own ledger by :func:`epmflow.ledger.close_step`
+   (the ledger's one writer, as for every stepper);
+3. the refill of the pools that ran low, each from its replica's own generator.
+
+Each replica is the dense step's Markov chain with its own generator stream, and its
+trajectory is its single run's with the dense stepper, bit for bit, where the batched
+transform rounds as the single one does. That is checked when the ensemble is built (a
+probe field through both): where FFTW's planner gave the batched plan other algorithms (it
+plans by timing), the ensemble transforms each replica with its own plan instead (still one
+compiled pass for the rest of the step). A single run whose configuration also lets the
+sparse, thinned or event-driven paths take steps (their defaults at small lattices) is the
+same chain by other means: the ensemble's replicas equal it in law, not in bits
+(``tests/test_ensemble.py`` checks both).
+
+What an ensemble takes (:meth:`EnsembleStepper.supports`, the steppers' one rule): the CPU
+backend, the periodic geometry, a protocol without step hooks (:attr:`EnsembleStepper.provides`
+is empty), a uniform material (``[material] rows`` or ``sites``: declined). Replicas must
+agree on the lattice, ``refine``, ``dt``, the protocol and its schedule of drives, and the
+step they start from. Anything else is run as separate simulations by the callers
+(:func:`epmflow.ensemble.simulate_ensemble` says why, :func:`Ensemble.refusal`).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numba
+import numpy as np
+
+from ..drive import Drive
+from ..dynamics import JIT_OPTIONS, Draws, Lattice, Params, Work, compiled, euler_update
+from ..ledger import SUMS, Ledger, Sums
+from ..propagators.base import multiply_2x2_symmetric
+from ..propagators.fft import RealFFT
+from .base import Stepper, varies
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ..simulation import Simulation
+
+__all__ = ["Ensemble", "EnsembleStepper", "ensemble_update", "multiply_replicas"]
+
+
+class EnsembleStepper(Stepper, register=False):
+    """A replica's stepping path while it is in an :class:`Ensemble`: the ensemble takes
+    its steps (all replicas at once) and counts them here (the run's ``stepping_paths``).
+    Not registered: a simulation on its own never builds it; :meth:`supports` is the rule
+    an ensemble checks for every replica."""
+
+    name = "ensemble"
+    priority = 0
+    provides = frozenset()  # no step hooks: the compiled pass has no place for them
+
+    @classmethod
+    def applies(cls, protocol, config) -> bool:
+        return (config.run.backend == "cpu" and protocol.geometry == "periodic"
+                and not varies(config))
+
+    def wants(self, drive: Drive) -> bool:
+        return False  # (its steps are taken by the ensemble, never asked one at a time)
+
+
+@numba.njit(**JIT_OPTIONS)
+def multiply_replicas(spec, g0, g1, g2):  # pragma: no cover - compiled
+    """``multiply_2x2_symmetric`` of every replica: ``spec`` (R, 2, 2M) float64 (the
+    spectra of the two components, re and im interleaved), multipliers (M,)."""
+    for r in range(spec.shape[0]):
+        multiply_2x2_symmetric(spec[r, 0], spec[r, 1], g0, g1, g2)
+
+
+@numba.njit(**JIT_OPTIONS)
+def ensemble_update(stress, plastic, inert, clock, work, rows, switches, par, drv, imposed,
+                    values, cursor, reserve, counters, strain, n_plastic, totals, yields,
+                    low):  # pragma: no cover - compiled
+    """One dense Euler step of every replica (:func:`~epmflow.dynamics.euler_update`),
+    closed in each replica's ledger.
+
+    Parameters (``R`` replicas of ``N = ly * lx`` blocks)
+    ----------
+    stress, work : (R, 2, N)
+        Stresses; in: ``G * s`` of each replica, out: its next source.
+    plastic, clock : (R, N)
+    inert : (N,)
+    rows : (R, 4, ly)
+        Scratch for the row sums (``Work``'s; no hook reads them here).
+    switches : (R, ly) int64
+        Scratch.
+    par : (R, 7)
+        Each replica's :class:`~epmflow.dynamics.Params`, in its field order.
+    drv : (R, 4), imposed : (R,) uint8
+        Each replica's drive: ``ext_xx, ext_xy, imposed_rate, elastic_rate`` and whether
+        the rate is imposed.
+    values : (R, P), cursor : (R,) int64, reserve : int
+        Each replica's pool (:class:`~epmflow.dynamics.Draws`).
+    counters, strain, n_plastic : (R,); totals : (R, len(SUMS)); yields : (R, 3, ly)
+        Each replica's ledger.
+    low : (R,) uint8
+        Out: 1 where the replica's pool holds fewer than ``reserve`` values (refill it
+        before the next step).
+    """
+    for r in range(stress.shape[0]):
+        p = par[r]
+        lat = Lattice(stress[r, 0], stress[r, 1], plastic[r], inert, clock[r])
+        wk = Work(work[r, 0], work[r, 1], switches[r], rows[r, 0], rows[r, 1], rows[r, 2],
+                  rows[r, 3])
+        prm = Params(p[0], p[1], p[2], p[3], p[4], p[5], p[6])
+        d = drv[r]
+        drive = Drive(d[0], d[1], imposed[r] != 0, d[2], np.int64(0), d[3])
+        t = totals[r]
+        ledger = Ledger(counters[r:r + 1], strain[r:r + 1], n_plastic[r:r + 1],
+                        Sums(t[0:1], t[1:2], t[2:3], t[3:4], t[4:5], t[5:6]), yields[r, 0],
+                        yields[r, 1], yields[r, 2])
+        draws = Draws(values[r], cursor[r:r + 1], reserve)
+        euler_update(lat, wk, prm, drive, draws, ledger)
+        low[r] = values.shape[1] - cursor[r] < reserve
+
+
+assert len(SUMS) == 6, "ensemble_update builds Sums of six fields"  # (a new sum: add it there)
+
+
+class Ensemble:
+    """Replicas advanced together (see the module docstring).
+
+    Parameters
+    ----------
+    sims
+        Two or more simulations that :meth:`refusal` accepts; from now on their arrays are
+        views of the ensemble's stacks, and each replica's ``steppers`` list starts with its
+        :class:`EnsembleStepper`.
+
+    Attributes
+    ----------
+    sims : list of Simulation
+    batched : bool
+        Whether the transforms are one batched plan (True) or each replica's own plan (the
+        batched one rounded differently here).
+    """
+
+    def __init__(self, sims: list[Simulation]):
+        why = self.refusal(sims)
+        if why:
+            raise ValueError(f"ensemble: {why}")
+        self.sims = list(sims)
+        first = self.sims[0]
+        R = len(self.sims)
+        ly, lx = first.shape
+        n = ly * lx
+        prop = first.propagator
+        own = _fft_of(prop)
+        self._fft = RealFFT((R, 2, ly, lx), ndim=2, backend=own.backend, threads=own.threads)
+        half = np.ascontiguousarray(prop.full_multipliers[:, :, : lx // 2 + 1])
+        mult = half / float(lx * ly)  # (as the propagator's own: the same bits)
+        self._mult = tuple(np.ascontiguousarray(mult[k]).reshape(-1) for k in range(3))
+        self._spec = self._fft.spec.reshape(R, 2, -1).view(np.float64)
+        self.batched = self._probe()
+        pool_size = first.pool.values.size
+        self.stress = np.empty((R, 2, n))
+        self.plastic = np.empty((R, n), dtype=np.uint8)
+        self.clock = np.empty((R, n))
+        self.counters = np.empty(R, dtype=np.int64)
+        self.strain = np.empty(R)
+        self.n_plastic = np.empty(R, dtype=np.int64)
+        self.totals = np.empty((R, len(SUMS)))
+        self.yields = np.empty((R, 3, ly))
+        self.values = np.empty((R, pool_size))
+        self.cursor = np.empty(R, dtype=np.int64)
+        self.work = self._fft.real.reshape(R, 2, n)
+        self.inert = np.ascontiguousarray(first.inert.reshape(-1))
+        self._rows = np.zeros((R, 4, ly))
+        self._switches = np.zeros((R, ly), dtype=np.int64)
+        self._low = np.zeros(R, dtype=np.uint8)
+        self._par = np.array([list(s.params) for s in self.sims], dtype=float)
+        self.steppers = []
+        for r, sim in enumerate(self.sims):
+            sim.move_into(self.stress[r].reshape(2, ly, lx), self.plastic[r].reshape(ly, lx),
+                          self.clock[r].reshape(ly, lx), self.counters[r:r + 1],
+                          self.strain[r:r + 1], self.n_plastic[r:r + 1], self.totals[r],
+                          self.yields[r], self.values[r], self.cursor[r:r + 1],
+                          ReplicaPropagator(sim.propagator, self.work[r].reshape(2, ly, lx)))
+            stepper = EnsembleStepper(sim)
+            sim.use_steppers(stepper, *sim.steppers)
+            self.steppers.append(stepper)
+        self._update = None
+
+    # -- what an ensemble takes --------------------------------------------------------
+    @staticmethod
+    def refusal(sims) -> str | None:
+        """Why these simulations cannot be one ensemble (one line), or None."""
+        if len(sims) < 2:
+            return "needs two or more replicas"
+        first = sims[0]
+        key = _shared(first)
+        for i, sim in enumerate(sims):
+            if not EnsembleStepper.supports(sim.protocol, sim.config):
+                return (f"replica {i}: only the CPU backend, the periodic geometry, "
+                        "protocols without step hooks and a uniform material")
+            if _shared(sim) != key:
+                return (f"replica {i}: its lattice, dt, protocol, step or FFT backend "
+                        "differs from replica 0's")
+        return None
+
+    # -- stepping ----------------------------------------------------------------------
+    def _probe(self) -> bool:
+        """Whether the batched plan gives each replica's transform the bits of its own."""
+        rng = np.random.default_rng(12345)
+        field = rng.standard_normal(self._fft.real.shape)
+        self._fft.real[...] = field
+        self._convolve_batched()
+        ok = True
+        for r, sim in enumerate(self.sims):
+            ok &= bool(np.array_equal(sim.propagator.apply(field[r]), self._fft.real[r]))
+        self._fft.real[...] = 0.0
+        return ok
+
+    def _convolve_batched(self) -> None:
+        self._fft.forward()
+        multiply_replicas(self._spec, *self._mult)
+        self._fft.backward()
+
+    def _convolve_each(self) -> None:
+        for r, sim in enumerate(self.sims):
+            if self.n_plastic[r]:
+                prop = sim.propagator.own
+                prop.buffer[...] = self._fft.real[r]
+                prop.convolve()
+                self._fft.real[r] = prop.buffer
+
+    def _drives(self, step: int) -> tuple[Drive, np.ndarray, np.ndarray]:
+        drives = [sim.protocol.drive(step) for sim in self.sims]
+        first = drives[0]
+        if any(d.steps != first.steps for d in drives):  # pragma: no cover - by refusal
+            raise RuntimeError("ensemble: the replicas' drives change at different steps")
+        drv = np.array([[d.ext_xx, d.ext_xy, d.imposed_rate, d.elastic_rate] for d in drives])
+        imposed = np.array([d.imposed for d in drives], dtype=np.uint8)
+        return first, drv, imposed
+
+    def _args(self, drv, imposed):
+        return (self.stress, self.plastic, self.inert, self.clock, self.work, self._rows,
+                self._switches, self._par, drv, imposed, self.values, self.cursor,
+                int(self.sims[0].pool.reserve), self.counters, self.strain, self.n_plastic,
+                self.totals, self.yields, self._low)
+
+    @property
+    def step(self) -> int:
+        """The replicas' common step."""
+        return int(self.counters[0])
+
+    def advance(self, n_steps: int) -> int:
+        """Take ``n_steps`` steps of every replica; returns the steps taken."""
+        n_steps = int(n_steps)
+        pools = [sim.pool for sim in self.sims]
+        for pool in pools:
+            pool.ensure()
+        convolve = self._convolve_batched if self.batched else self._convolve_each
+        done = 0
+        while done < n_steps:
+            first, drv, imposed = self._drives(self.step)
+            args = self._args(drv, imposed)
+            if self._update is None:
+                self._update = compiled(ensemble_update, *args)
+            update = self._update
+            low = self._low
+            k = min(n_steps - done, first.steps)
+            for _ in range(k):
+                if self.n_plastic.any():
+                    convolve()
+                update(*args)
+                if low.any():
+                    for r in np.flatnonzero(low):
+                        pools[r].ensure()
+            done += k
+        for stepper in self.steppers:
+            stepper.steps += done
+        return done
+
+
+class ReplicaPropagator:
+    """A replica's propagator inside an ensemble: its ``buffer`` is the replica's part of the
+    batched transform's buffer; :meth:`convolve` (a replica stepped on its own) goes through
+    the replica's own plan, ``own``."""
+
+    def __init__(self, own, buffer: np.ndarray):
+        self.own = own
+        self.buffer = buffer
+
+    def __getattr__(self, name):  # (geometry, shape, multipliers, kernel(): its own)
+        return getattr(self.own, name)
+
+    def convolve(self) -> None:
+        """``buffer <- G * buffer`` in place (by the replica's own plan)."""
+        self.own.buffer[...] = self.buffer
+        self.own.convolve()
+        self.buffer[...] = self.own.buffer
+
+
+def _fft_of(propagator) -> RealFFT:
+    return propagator._fft
+
+
+def _shared(sim) -> tuple:
+    """What every replica of an ensemble must share."""
+    cfg = sim.config
+    return (sim.shape, cfg.lattice.refine, sim.dt, sim.protocol.name,
+            sim.protocol.mean_mode, sim.state.step, _fft_of(sim.propagator).backend,
+            sim.pool.values.size, sim.pool.reserve)
