@@ -305,7 +305,7 @@ def flow_curve_dataset(config: Config, rates: Sequence[float], seeds: int,
 
 def run_flow_curve(config: Config | None = None, rates: Sequence[float] | None = None,
                    seeds: int | None = None, client=None, progress: bool = True,
-                   folder=None) -> xr.Dataset:
+                   folder=None, ensemble: bool = True) -> xr.Dataset:
     """Run the flow-curve protocol and return its Dataset (dim ``shear_rate``).
 
     Parameters
@@ -320,6 +320,14 @@ def run_flow_curve(config: Config | None = None, rates: Sequence[float] | None =
     folder
         Keep each run's file (and checkpoint) there, through the sweep machinery: calling
         again with the same folder reuses the finished runs and resumes the others.
+    ensemble
+        Run the seeds of each rate as one ensemble (:mod:`epmflow.ensemble`: one batched
+        FFT and one compiled pass per step for all of them) where the configuration allows
+        it (CPU, periodic lattice, no convection, uniform material) and the runs are here
+        (no ``client``, no ``folder``); ``False``: one run after the other. Each seed's run
+        is its single run with the dense stepper, bit for bit where FFTW's batched plan
+        rounds as the single one (checked); a single run that also takes sparse or thinned
+        steps (their defaults on small lattices) is the same Markov chain, equal in law.
     """
     import functools
 
@@ -335,5 +343,6 @@ def run_flow_curve(config: Config | None = None, rates: Sequence[float] | None =
     base = configs[0].replace(run={"seed": config.run.seed})
     reduce = functools.partial(_point_stats, strain_transient=config.flowcurve.strain_transient)
     stats = run_points(base, points, seeds, client=client, progress=progress,
-                       desc="flow curve", folder=folder, reduce=reduce)
+                       desc="flow curve", folder=folder, reduce=reduce,
+                       ensemble=ensemble)
     return flow_curve_dataset(config, rates, seeds, stats)

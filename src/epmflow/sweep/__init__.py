@@ -41,13 +41,15 @@ __all__ = ["Sweep", "SweepTable", "RunSpec", "SweepResult", "SweepInterrupted", 
 
 def run_points(config, points: Sequence[dict], seeds: int = 1, client=None,
                progress: bool = True, desc: str = "runs", folder=None,
-               reduce: Callable | None = None) -> list:
+               reduce: Callable | None = None, ensemble: bool = False) -> list:
     """One run per point and seed, ``config.replace(**point)`` with seeds ``run.seed + k``
     (point-major order), through the sweep machinery; returns their Datasets (or what
     ``reduce`` makes of each). ``points`` are dicts of table overrides, e.g.
     ``[{"loading": {"strain_amplitude": a}} for a in amplitudes]``. With ``folder`` the runs
     are files there and a second call reuses the finished ones (and resumes the others).
-    Progress bars and snapshots are off, as before."""
+    Progress bars and snapshots are off, as before. ``ensemble``: runs here without a
+    folder that differ only by seed (or material scalars) go as one ensemble
+    (:func:`run_sweep`)."""
     keys: list[str] = []
     for point in points:
         for table, fields in point.items():
@@ -65,7 +67,7 @@ def run_points(config, points: Sequence[dict], seeds: int = 1, client=None,
     sweep = make_sweep(base, columns, folder, seeds=int(seeds), seed_mode="offset",
                        fft_threads=0, **mode)
     result = run_sweep(sweep, client=client, workers=1 if client is None else None,
-                       progress=progress, reduce=reduce)
+                       progress=progress, reduce=reduce, ensemble=ensemble)
     if result.failed:
         name, err = next(iter(result.failed.items()))
         raise RuntimeError(f"{len(result.failed)} run(s) failed, e.g. {name}: {err}")

@@ -33,6 +33,8 @@ __all__ = ["run_sweep", "execute_run", "sweep_status", "local_client", "SweepRes
 
 STATUS_FILE = "status.json"
 _UNFINISHED = ("interrupted", "wall_time")
+ENSEMBLE_MAX_SITES = 1 << 20
+"""Blocks of all replicas together up to which runs here join one ensemble (more: several)."""
 
 
 class SweepInterrupted(Exception):
@@ -102,7 +104,7 @@ def execute_run(run: RunSpec, reduce: Callable | None = None,
     one, else start it; write its output when it finishes. Returns a small summary."""
     from ..api import resume, simulate
     from ..checkpoints import CheckpointError
-    from ..io import dataset_config, file_attrs, write_dataset
+    from ..io import dataset_config, file_attrs
 
     t0 = time.perf_counter()
     resumed_from = 0
@@ -120,11 +122,20 @@ def execute_run(run: RunSpec, reduce: Callable | None = None,
     if ds is None:
         ds = simulate(run.config, checkpoint=ck, progress=False,
                       checkpoint_at_end=keep_checkpoint)
+    return _finish_run(run, ds, reduce, keep_checkpoint, resumed_from,
+                       time.perf_counter() - t0)
+
+
+def _finish_run(run: RunSpec, ds, reduce: Callable | None, keep_checkpoint: bool,
+                resumed_from: int, wall_seconds: float) -> dict[str, Any]:
+    """The summary of a run that returned ``ds``; its reduction and its output file."""
+    from ..io import write_dataset
+
     reason = ds.attrs.get("stop_reason")
     summary = {"name": run.name, "status": reason if reason in _UNFINISHED else "done",
                "signal": ds.attrs.get("stop_signal"),
                "resumed_from_step": resumed_from, "steps": int(ds.attrs["steps_total"]),
-               "wall_seconds": time.perf_counter() - t0, "value": None}
+               "wall_seconds": wall_seconds, "value": None}
     if summary["status"] != "done":
         return summary
     if reduce is not None:  # before the output: a run whose reduction fails is not done
@@ -133,8 +144,8 @@ def execute_run(run: RunSpec, reduce: Callable | None = None,
         summary["value"] = ds
     if run.output is not None:
         write_dataset(ds, run.output)
-        if ck is not None and not keep_checkpoint:
-            remove_checkpoint(ck)
+        if run.checkpoint is not None and not keep_checkpoint:
+            remove_checkpoint(run.checkpoint)
     return summary
 
 
@@ -150,17 +161,83 @@ class _Here:
 
     def results(self) -> Iterator[tuple[str, Any, BaseException | None, str]]:
         while self.queue:
-            key, fn, args = self.queue.pop(0)
-            try:
-                yield key, fn(*args), None, ""
-            except KeyboardInterrupt:
-                raise
-            except Exception as err:  # a failed run is reported, the others go on
-                yield key, None, err, traceback.format_exc()
+            yield self._one(self.queue.pop(0))
+
+    @staticmethod
+    def _one(task) -> tuple[str, Any, BaseException | None, str]:
+        key, fn, args = task
+        try:
+            return key, fn(*args), None, ""
+        except KeyboardInterrupt:
+            raise
+        except Exception as err:  # a failed run is reported, the others go on
+            return key, None, err, traceback.format_exc()
 
 
     def stop(self):
         pass
+
+
+class _HereEnsembles(_Here):
+    """As :class:`_Here`, but runs without a checkpoint whose configurations differ only
+    by their seed or material scalars go together, as one ensemble
+    (:func:`epmflow.ensemble.simulate_ensemble`); the others, and a group the ensemble
+    refuses, one after the other. A failed ensemble reports each of its runs failed (a
+    retry runs it alone)."""
+
+    def results(self):
+        from ..ensemble import ensemble_key, ensemble_refusal
+
+        while self.queue:
+            task = self.queue.pop(0)
+            group, rest = [task], []
+            first = _alone(task)
+            if first is not None:
+                key = ensemble_key(first.config)
+                lat = first.config.lattice
+                most = max(2, ENSEMBLE_MAX_SITES // (lat.lx * lat.ly))
+                for other in self.queue:
+                    run = _alone(other)
+                    same = (len(group) < most and run is not None
+                            and ensemble_key(run.config) == key)
+                    (group if same else rest).append(other)
+            if len(group) > 1 and ensemble_refusal([t[2][0].config for t in group]) is None:
+                self.queue = rest
+                yield from self._ensemble(group)
+            else:
+                yield self._one(task)
+
+    @staticmethod
+    def _ensemble(group):
+        from ..ensemble import simulate_ensemble
+
+        runs = [t[2][0] for t in group]
+        t0 = time.perf_counter()
+        try:
+            datasets = simulate_ensemble([r.config for r in runs])
+        except KeyboardInterrupt:
+            raise
+        except Exception as err:
+            tb = traceback.format_exc()
+            for task in group:
+                yield task[0], None, err, tb
+            return
+        share = (time.perf_counter() - t0) / len(runs)
+        for task, ds in zip(group, datasets, strict=True):
+            _, _, (run, reduce, keep) = task
+            try:
+                yield task[0], _finish_run(run, ds, reduce, keep, 0, share), None, ""
+            except KeyboardInterrupt:
+                raise
+            except Exception as err:
+                yield task[0], None, err, traceback.format_exc()
+
+
+def _alone(task):
+    """The run of a queued task that may join an ensemble (``execute_run`` of a run without
+    a checkpoint), or None."""
+    _, fn, args = task
+    return args[0] if fn is execute_run and args[0].checkpoint is None else None
 
 
 class _Dask:
@@ -226,7 +303,7 @@ def local_client(n_workers: int | None = None) -> Iterator[Any]:
 
 
 @contextlib.contextmanager
-def _executor(client, workers: int | None, scheduler: str | None):
+def _executor(client, workers: int | None, scheduler: str | None, ensemble: bool = False):
     if client is not None:
         yield _Dask(client)
     elif scheduler is not None:
@@ -235,7 +312,7 @@ def _executor(client, workers: int | None, scheduler: str | None):
         with Client(scheduler) as c:
             yield _Dask(c)
     elif workers == 1:
-        yield _Here()
+        yield _HereEnsembles() if ensemble else _Here()
     else:
         with local_client(workers) as c:
             yield _Dask(c)
@@ -394,7 +471,8 @@ def _prepare_folder(sweep: Sweep, overwrite: bool) -> tuple[list[RunSpec], list[
 
 def run_sweep(sweep: Sweep, client=None, workers: int | None = None,
               scheduler: str | None = None, progress: bool = True,
-              reduce: Callable | None = None, overwrite: bool = False) -> SweepResult:
+              reduce: Callable | None = None, overwrite: bool = False,
+              ensemble: bool = False) -> SweepResult:
     """Run every unfinished run of ``sweep``.
 
     Parameters
@@ -408,6 +486,10 @@ def run_sweep(sweep: Sweep, client=None, workers: int | None = None,
         returned in ``SweepResult.values`` (the flow curve keeps only its statistics).
     overwrite
         Redo runs whose file exists.
+    ensemble
+        Run here (``workers=1``), a sweep without a folder: runs that differ only by their
+        seed or material scalars go as one ensemble (:mod:`epmflow.ensemble`: one batched
+        FFT and one compiled pass per step for all of them), the others one by one.
 
     Raises :class:`SweepInterrupted` on Ctrl-C, SIGTERM or SIGUSR1, after the runs here have
     written their checkpoints and the status file says where each run stands.
@@ -429,7 +511,8 @@ def run_sweep(sweep: Sweep, client=None, workers: int | None = None,
     bar = tqdm(total=len(sweep.runs), initial=len(result.skipped), desc="sweep", unit="run",
                disable=not progress, leave=False)
     try:
-        with _sigterm_as_sigint(seen), _executor(client, workers, scheduler) as ex:
+        with _sigterm_as_sigint(seen), _executor(client, workers, scheduler,
+                                                 ensemble and sweep.folder is None) as ex:
             def submit(run: RunSpec):
                 attempts[run.name] = attempts.get(run.name, 0) + 1
                 key = f"epmflow-{run.name}-{attempts[run.name]}-{os.getpid()}"

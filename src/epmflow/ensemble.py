@@ -1,0 +1,158 @@
+"""Many runs of one lattice in one process: an ensemble's run loop and its entry point.
+
+:func:`simulate_ensemble` runs configurations that differ only by ``run.seed`` or by the
+material's scalars (``mu``, ``tau``, ``sigma_y``, ``sigma_uy``, ``x_loc``, ``x_res``) as one
+:class:`~epmflow.steppers.ensemble.Ensemble` (one batched FFT and one compiled pass per
+step for all of them) and returns each run's Dataset, as :func:`epmflow.simulate` would
+(recorders, divergence guard and attributes per run; ``stepping_paths`` says ``ensemble``,
+``wall_seconds`` is the run's share of the ensemble's time). :func:`ensemble_refusal` says
+why configurations cannot be one (``None``: they can); the callers (the flow curve, sweeps
+run here) then run them one by one. Used by ``epmflow flowcurve`` unless ``--no-ensemble``.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from collections.abc import Sequence
+
+import xarray as xr
+
+from .api import (
+    DivergenceError,
+    _as_config,
+    _build,
+    build_trackers,
+    check_run_length,
+    run_dataset,
+)
+from .config import Config
+from .protocols import build_protocol
+from .simulation import STOP, RunOutcome, _SigintFlag
+from .steppers.ensemble import Ensemble, EnsembleStepper
+from .trackers import DivergenceGuard
+
+__all__ = ["simulate_ensemble", "run_ensemble", "ensemble_refusal", "ensemble_key",
+           "MATERIAL_SCALARS"]
+
+MATERIAL_SCALARS = ("mu", "tau", "sigma_y", "sigma_uy", "x_loc", "x_res")
+"""The material fields in which the replicas of an ensemble may differ (besides the seed)."""
+
+
+def ensemble_key(config: Config) -> str:
+    """What the replicas of one ensemble share: the configuration without ``run.seed``,
+    ``run.progress`` and the material scalars (runs with equal keys may be one ensemble)."""
+    data = config.model_dump(mode="json")
+    data["run"].pop("seed", None)
+    data["run"].pop("progress", None)
+    for name in MATERIAL_SCALARS:
+        data["material"].pop(name, None)
+    return repr(sorted((k, repr(v)) for k, v in data.items()))
+
+
+def ensemble_refusal(configs: Sequence[Config]) -> str | None:
+    """Why ``configs`` cannot run as one ensemble (one line), or ``None``: two or more
+    configurations with one :func:`ensemble_key`, which the ensemble stepper supports (CPU
+    backend, periodic geometry, a protocol without step hooks, a uniform material)."""
+    configs = list(configs)
+    if len(configs) < 2:
+        return "an ensemble needs two or more runs"
+    key = ensemble_key(configs[0])
+    for i, cfg in enumerate(configs):
+        if ensemble_key(cfg) != key:
+            return f"run {i} differs from run 0 by more than its seed and material scalars"
+        if not EnsembleStepper.supports(build_protocol(cfg), cfg):
+            return ("the ensemble takes the CPU backend, the periodic geometry, protocols "
+                    "without step hooks (no convection) and a uniform material")
+    return None
+
+
+def simulate_ensemble(configs: Sequence[Config], progress: bool = False) -> list[xr.Dataset]:
+    """Run ``configs`` as one ensemble (see the module docstring) and return their Datasets.
+
+    Raises
+    ------
+    ValueError
+        They cannot be one ensemble (:func:`ensemble_refusal`'s line), before any step.
+    DivergenceError
+        A replica diverged (all stop; its message, with the Datasets of the others).
+    """
+    configs = [_as_config(c) for c in configs]
+    why = ensemble_refusal(configs)
+    if why:
+        raise ValueError(f"ensemble: {why}")
+    sims = [_build(c) for c in configs]
+    for sim in sims:
+        check_run_length(sim, sim.config.run.t_end)
+    ens = Ensemble(sims)
+    trackers, recorders = [], []
+    for r, sim in enumerate(sims):
+        trs = build_trackers(sim, progress and r == 0)
+        recorders.append([t for t in trs if hasattr(t, "to_dataset")])
+        trackers.append(trs + [DivergenceGuard(sim.protocol.sample_interval())])
+    outcomes = run_ensemble(ens, trackers, sims[0].config.run.t_end)
+    datasets = []
+    for sim, recs, outcome in zip(sims, recorders, outcomes, strict=True):
+        datasets.append(run_dataset(sim, recs, outcome))
+    for sim, ds in zip(sims, datasets, strict=True):
+        if sim.diverged is not None:
+            raise DivergenceError(sim.diverged, ds)
+    return datasets
+
+
+def run_ensemble(ens: Ensemble, trackers: Sequence[Sequence], t_end: float,
+                 wall_time: float | None = None) -> list[RunOutcome]:
+    """Advance every replica of ``ens`` to ``t_end`` (or ``wall_time`` seconds), calling
+    each replica's trackers at their intervals, as :func:`epmflow.simulation.run` does for
+    one simulation (the same stop conditions: a signal or
+    :func:`~epmflow.simulation.request_stop` stops all replicas; a divergence stops all).
+    Returns each replica's :class:`~epmflow.simulation.RunOutcome` (its ``wall_seconds``:
+    its share of the ensemble's time)."""
+    sims = ens.sims
+    end_step = int(math.floor(t_end / sims[0].dt + 1e-9))
+    start_wall = _time.perf_counter()
+    start_step = ens.step
+    for sim, trs in zip(sims, trackers, strict=True):
+        for tr in trs:
+            tr.start(sim, end_step)
+    due = [{id(tr): tr.next_step(ens.step) for tr in trs} for trs in trackers]
+    reason = "t_end"
+    chunk = 64
+    with _SigintFlag(sims[0]) as flag:
+        try:
+            while ens.step < end_step:
+                target = min([end_step, ens.step + chunk]
+                             + [d for dd in due for d in dd.values() if d is not None])
+                t0 = _time.perf_counter()
+                n = target - ens.step
+                ens.advance(n)
+                elapsed = _time.perf_counter() - t0
+                if elapsed > 0:  # ~0.2 s between returns to Python, as run() aims
+                    chunk = int(min(max(1, chunk * min(4.0, 0.2 / elapsed)), 1_000_000))
+                for sim, trs, dd in zip(sims, trackers, due, strict=True):
+                    for tr in trs:
+                        d = dd[id(tr)]
+                        if d is not None and sim.state.step >= d:
+                            tr.handle(sim)
+                            dd[id(tr)] = tr.next_step(sim.state.step)
+                        elif getattr(tr, "every_chunk", False):
+                            tr.handle(sim)
+                if any(sim.diverged is not None for sim in sims):
+                    reason = "diverged"
+                    break
+                if any(sim.interrupted for sim in sims) or STOP.is_set():
+                    reason = "interrupted"
+                    break
+                if wall_time is not None and _time.perf_counter() - start_wall >= wall_time:
+                    reason = "wall_time"
+                    break
+        finally:
+            final = reason if ens.step >= end_step or reason != "t_end" else "error"
+            share = (_time.perf_counter() - start_wall) / len(sims)
+            outcomes = [RunOutcome(final, ens.step - start_step, share,
+                                   flag.signum if reason == "interrupted" else None)
+                        for _ in sims]
+            for sim, trs, outcome in zip(sims, trackers, outcomes, strict=True):
+                for tr in trs:
+                    tr.finalize(sim, outcome)
+    return outcomes
