@@ -424,7 +424,7 @@ def _parse_rates(text: str | None) -> list[float] | None:
     return rates
 
 
-def _flow_curve(cfg, rates, seeds, workers, progress, runs):
+def _flow_curve(cfg, rates, seeds, workers, progress, runs, ensemble=True):
     from .analysis.flowcurve import run_flow_curve
 
     if workers > 1:
@@ -433,7 +433,8 @@ def _flow_curve(cfg, rates, seeds, workers, progress, runs):
         with local_client(workers) as client:
             return run_flow_curve(cfg, rates, seeds, client=client, progress=progress,
                                   folder=runs)
-    return run_flow_curve(cfg, rates, seeds, progress=progress, folder=runs)
+    return run_flow_curve(cfg, rates, seeds, progress=progress, folder=runs,
+                          ensemble=ensemble)
 
 
 @app.command()
@@ -451,6 +452,13 @@ def flowcurve(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = No
                   help="Keep each run's file in this folder (the sweep machinery): a second "
                        "call reuses finished runs and resumes interrupted ones.",
                   show_default=False)] = None,
+              ensemble: Annotated[bool, typer.Option(
+                  help="Run the seeds of each rate together, as one ensemble (one batched "
+                       "FFT and one compiled pass per step; here, without --runs or "
+                       "--workers, for a periodic lattice without convection and a uniform "
+                       "material). Each seed's run is its single run with dense steps "
+                       "(bit for bit where FFTW's batched plan rounds alike, else in law); "
+                       "--no-ensemble: one run after the other.")] = True,
               progress: ProgressOpt = None, overwrite: ReplaceOpt = False) -> None:
     """Steady-state flow curve at imposed shear rates, with the Herschel-Bulkley fit."""
     from .io import write_dataset
@@ -466,7 +474,7 @@ def flowcurve(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = No
     _check_outputs(output, overwrite, _config_inputs(config, cfg))
     t0 = time.perf_counter()
     try:
-        ds = _flow_curve(cfg, rate_list, seeds, workers, progress, runs)
+        ds = _flow_curve(cfg, rate_list, seeds, workers, progress, runs, ensemble)
     except SweepInterrupted as err:
         typer.echo(f"{err} (--runs {runs})", err=True)
         raise typer.Exit(128 + int(err.signum)) from None

@@ -1,0 +1,191 @@
+"""Ensemble stepping (issue 25, item 1): replicas advanced together equal their single runs.
+
+Bit for bit against the dense stepper (the whole state: stresses, states, clocks, step,
+strain, plastic count, running sums, yield angles, the pool and the generator), through
+the batched FFT and through the per-replica fallback; in law against a single run that
+also takes thinned and sparse steps (the defaults at small lattices). Then the callers: a
+replica's snapshot resumed alone, :func:`simulate_ensemble` against :func:`simulate`, the
+flow curve and ``epmflow flowcurve --seeds N`` with and without ``--no-ensemble``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import epmflow
+import epmflow.ensemble as ensemble_module
+from conftest import assert_states_equal, whole_state
+from epmflow.analysis.flowcurve import run_flow_curve
+from epmflow.cli import app
+from epmflow.ensemble import ensemble_refusal, simulate_ensemble
+from epmflow.io import open_dataset
+from epmflow.propagators.fft import available_backends
+from epmflow.simulation import Simulation
+from epmflow.steppers.ensemble import Ensemble
+
+DENSE = {"sparse_max_plastic": 0, "thinned_max_plastic": 0, "progress": False}
+
+
+def shear(n=16, rate=0.1, **run):
+    r = dict(DENSE)
+    r.update(run)
+    return epmflow.default_config().replace(lattice={"lx": n, "ly": n},
+                                            loading={"protocol": "shear_rate",
+                                                     "shear_rate": rate}, run=r)
+
+
+def seeds(cfg, k):
+    return [cfg.replace(run={"seed": cfg.run.seed + i}) for i in range(k)]
+
+
+def assert_bitwise(singles, replicas):
+    for a, b in zip(singles, replicas, strict=True):
+        sa, sb = whole_state(a), whole_state(b)
+        assert_states_equal(sa, sb, rtol=0.0, atol=0.0, what=f"seed {a.config.run.seed}")
+
+
+@pytest.mark.parametrize("backend", available_backends())
+@pytest.mark.parametrize("batched", [True, False], ids=["batched", "each"])
+def test_replicas_equal_their_single_dense_runs_bit_for_bit(backend, batched):
+    configs = seeds(shear(fft_backend=backend), 4)
+    singles = [Simulation(c) for c in configs]
+    for sim in singles:
+        sim.advance(1500)
+    replicas = [Simulation(c) for c in configs]
+    ens = Ensemble(replicas)
+    if not batched:
+        ens.batched = False  # each replica through its own plan
+    assert ens.advance(700) == 700 and ens.advance(800) == 800
+    assert all(sim.n_plastic > 0 for sim in replicas)  # (a flowing state: FFTs taken)
+    assert_bitwise(singles, replicas)
+    assert replicas[0].path_steps["ensemble"] == 1500
+
+
+def test_replicas_may_differ_by_material_scalars():
+    base = shear()
+    configs = [base.replace(run={"seed": 1}),
+               base.replace(run={"seed": 2}, material={"sigma_y": 0.9, "x_loc": 0.05}),
+               base.replace(run={"seed": 3}, material={"mu": 1.5, "tau": 0.8})]
+    assert ensemble_refusal(configs) is None
+    singles = [Simulation(c) for c in configs]
+    for sim in singles:
+        sim.advance(1200)
+    replicas = [Simulation(c) for c in configs]
+    Ensemble(replicas).advance(1200)
+    assert_bitwise(singles, replicas)
+    assert singles[0].state.strain == replicas[0].state.strain  # (same rate, all three)
+
+
+def test_a_replica_snapshot_resumes_alone_exactly():
+    configs = seeds(shear(), 3)
+    replicas = [Simulation(c) for c in configs]
+    Ensemble(replicas).advance(900)
+    alone = Simulation(configs[1], snapshot=replicas[1].snapshot())
+    alone.advance(600)
+    single = Simulation(configs[1])
+    single.advance(1500)
+    assert_bitwise([single], [alone])
+
+
+def test_what_an_ensemble_refuses():
+    base = shear()
+    assert "two or more" in ensemble_refusal([base])
+    assert "differs" in ensemble_refusal([base, base.replace(lattice={"lx": 12})])
+    assert "differs" in ensemble_refusal([base, base.replace(run={"dt": 0.02})])
+    conv = base.replace(convection={"enabled": True})
+    assert "without step hooks" in ensemble_refusal(seeds(conv, 2))
+    rows = base.replace(material={"rows": {"sigma_y": [1.0] * 8 + [1.2] * 8}})
+    assert "uniform material" in ensemble_refusal(seeds(rows, 2))
+    chan = epmflow.default_config("channel").replace(lattice={"lx": 16, "ly": 8})
+    assert ensemble_refusal(seeds(chan, 2)) is not None
+    with pytest.raises(ValueError, match="ensemble: needs two or more"):
+        Ensemble([Simulation(base)])
+    started = Simulation(base)
+    started.advance(3)
+    with pytest.raises(ValueError, match="differs from replica 0"):
+        Ensemble([started, Simulation(base.replace(run={"seed": 9}))])
+
+
+def _same_run(a, b):
+    assert list(a.data_vars) == list(b.data_vars)
+    for name in a.data_vars:
+        np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
+    np.testing.assert_array_equal(a.time.values, b.time.values)
+    differ = {k for k in a.attrs if a.attrs[k] != b.attrs.get(k)}
+    assert differ <= {"stepping_paths", "steppers", "wall_seconds", "created"}, differ
+
+
+def test_simulate_ensemble_gives_each_run_its_dataset():
+    configs = seeds(shear(n=12, t_end=40.0, record_interval=2.0), 3)
+    together = simulate_ensemble(configs)
+    for cfg, ds in zip(configs, together, strict=True):
+        _same_run(ds, epmflow.simulate(cfg, progress=False))
+        assert ds.attrs["stepping_paths"].endswith("ensemble 4000")
+
+
+FC = {"strain_total": 2.0, "strain_transient": 0.5, "min_duration": 10.0}
+
+
+def test_flow_curve_is_the_same_with_and_without_the_ensemble(monkeypatch):
+    calls = []
+    real = ensemble_module.simulate_ensemble
+    monkeypatch.setattr(ensemble_module, "simulate_ensemble",
+                        lambda configs: calls.append(len(configs)) or real(configs))
+    cfg = shear(n=12).replace(flowcurve=FC)
+    a = run_flow_curve(cfg, [0.1, 0.3], 3, progress=False)
+    assert calls == [3, 3]  # one ensemble per rate
+    b = run_flow_curve(cfg, [0.1, 0.3], 3, progress=False, ensemble=False)
+    assert calls == [3, 3]
+    for name in a.data_vars:
+        if name != "wall_seconds":
+            np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
+    assert a.attrs == b.attrs
+
+
+def test_flow_curve_falls_back_to_single_runs_where_the_ensemble_refuses(monkeypatch):
+    calls = []
+    monkeypatch.setattr(ensemble_module, "simulate_ensemble", lambda c: calls.append(c))
+    cfg = shear(n=12).replace(flowcurve=FC, convection={"enabled": True})
+    ds = run_flow_curve(cfg, [0.3], 2, progress=False)
+    assert calls == [] and np.isfinite(ds.stress.values).all()
+
+
+def test_cli_flowcurve_seeds_with_and_without_the_ensemble(tmp_path):
+    runner = CliRunner()
+    args = ["--rates", "0.1,0.3", "--seeds", "3", "--no-progress", "--set", "lattice.lx=12",
+            "--set", "lattice.ly=12", "--set", "run.sparse_max_plastic=0", "--set",
+            "run.thinned_max_plastic=0", "--set", "flowcurve.strain_total=2", "--set",
+            "flowcurve.strain_transient=0.5", "--set", "flowcurve.min_duration=10"]
+    out = {}
+    for flag in ("--ensemble", "--no-ensemble"):
+        path = tmp_path / f"fc{flag}.nc"
+        res = runner.invoke(app, ["flowcurve", "-o", str(path), flag, *args])
+        assert res.exit_code == 0, res.output
+        out[flag] = open_dataset(path)
+    a, b = out["--ensemble"], out["--no-ensemble"]
+    for name in a.data_vars:
+        if name != "wall_seconds":
+            np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
+    assert a.sizes["seed"] == 3
+
+
+def test_replicas_equal_single_runs_with_thinned_steps_in_law():
+    """The default paths at 16 x 16 (thinned, sparse, dense) against the ensemble's dense
+    steps: the steady stress and plastic fraction over 8 seeds agree within their errors."""
+    cfg = shear(rate=0.1, sparse_max_plastic=-1, thinned_max_plastic=-1, t_end=120.0,
+                record_interval=1.0)
+    configs = seeds(cfg, 8)
+    together = simulate_ensemble(configs)
+    apart = [epmflow.simulate(c, progress=False) for c in configs]
+    assert any(not ds.attrs["stepping_paths"].startswith("gpu 0, thinned 0")
+               for ds in apart)  # (the single runs took thinned steps)
+
+    def stats(runs, name):
+        means = np.array([float(ds[name].isel(time=slice(20, None)).mean()) for ds in runs])
+        return means.mean(), means.std(ddof=1) / np.sqrt(means.size)
+
+    for name in ("mean_stress_xy", "plastic_fraction"):
+        (m1, e1), (m2, e2) = stats(together, name), stats(apart, name)
+        assert abs(m1 - m2) <= 4 * np.hypot(e1, e2), (name, m1, e1, m2, e2)
