@@ -189,3 +189,37 @@ def test_replicas_equal_single_runs_with_thinned_steps_in_law():
     for name in ("mean_stress_xy", "plastic_fraction"):
         (m1, e1), (m2, e2) = stats(together, name), stats(apart, name)
         assert abs(m1 - m2) <= 4 * np.hypot(e1, e2), (name, m1, e1, m2, e2)
+
+
+def test_each_run_keeps_its_checkpoint_and_resumes_alone(tmp_path, monkeypatch):
+    """Stopped (as by Ctrl-C, after its first chunk of steps), every run of an ensemble
+    leaves its own checkpoint; each resumed on its own finishes as its single run (dense
+    steps: bit for bit)."""
+    from epmflow.simulation import clear_stop, request_stop
+    from epmflow.trackers import Tracker
+
+    class StopSoon(Tracker):
+        every_chunk = True
+
+        def handle(self, sim):
+            request_stop()
+
+    real = ensemble_module.build_trackers
+    monkeypatch.setattr(ensemble_module, "build_trackers",
+                        lambda sim, progress: real(sim, progress) + [StopSoon()])
+    configs = seeds(shear(n=12, t_end=30.0, record_interval=1.0), 3)
+    checkpoints = [tmp_path / f"r{i}.ckpt.nc" for i in range(3)]
+    try:
+        stopped = simulate_ensemble(configs, checkpoints=checkpoints)
+    finally:
+        clear_stop()
+    assert {ds.attrs["stop_reason"] for ds in stopped} == {"interrupted"}
+    assert all(0 < ds.attrs["steps_total"] < 3000 for ds in stopped)
+    monkeypatch.undo()
+    for cfg, ck in zip(configs, checkpoints, strict=True):
+        resumed = epmflow.resume(ck, progress=False)
+        single = epmflow.simulate(cfg, progress=False)
+        assert resumed.attrs["stop_reason"] == "t_end"
+        for name in single.data_vars:
+            np.testing.assert_array_equal(resumed[name].values, single[name].values,
+                                          err_msg=name)

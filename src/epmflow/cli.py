@@ -454,9 +454,10 @@ def flowcurve(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = No
                   show_default=False)] = None,
               ensemble: Annotated[bool, typer.Option(
                   help="Run the seeds of each rate together, as one ensemble (one batched "
-                       "FFT and one compiled pass per step; here, without --runs or "
-                       "--workers, for a periodic lattice without convection and a uniform "
-                       "material). Each seed's run is its single run with dense steps "
+                       "FFT and one compiled pass per step; without --workers, for a "
+                       "periodic lattice without convection and a uniform material; "
+                       "files and checkpoints stay per run). Each seed's run is its single "
+                       "run with dense steps "
                        "(bit for bit where FFTW's batched plan rounds alike, else in law); "
                        "--no-ensemble: one run after the other.")] = True,
               progress: ProgressOpt = None, overwrite: ReplaceOpt = False) -> None:

@@ -12,9 +12,11 @@ run here) then run them one by one. Used by ``epmflow flowcurve`` unless ``--no-
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time as _time
 from collections.abc import Sequence
+from pathlib import Path
 
 import xarray as xr
 
@@ -27,10 +29,11 @@ from .api import (
     run_dataset,
 )
 from .config import Config
+from .io import OutputLock, check_output_paths
 from .protocols import build_protocol
 from .simulation import STOP, RunOutcome, _SigintFlag
 from .steppers.ensemble import Ensemble, EnsembleStepper
-from .trackers import DivergenceGuard
+from .trackers import Checkpointer, DivergenceGuard
 
 __all__ = ["simulate_ensemble", "run_ensemble", "ensemble_refusal", "ensemble_key",
            "MATERIAL_SCALARS"]
@@ -67,33 +70,65 @@ def ensemble_refusal(configs: Sequence[Config]) -> str | None:
     return None
 
 
-def simulate_ensemble(configs: Sequence[Config], progress: bool = False) -> list[xr.Dataset]:
+def simulate_ensemble(configs: Sequence[Config], progress: bool = False,
+                      checkpoints: Sequence[str | Path | None] | None = None,
+                      checkpoint_at_end: bool = True) -> list[xr.Dataset]:
     """Run ``configs`` as one ensemble (see the module docstring) and return their Datasets.
+
+    Parameters
+    ----------
+    configs
+        Two or more configurations that :func:`ensemble_refusal` accepts.
+    progress
+        One progress bar (the first run's).
+    checkpoints
+        Each run's checkpoint path (or None), written as :func:`epmflow.simulate` writes
+        it: every ``run.checkpoint_interval``, when the runs are stopped, at the end unless
+        ``checkpoint_at_end=False``; :func:`epmflow.resume` continues each run on its own.
 
     Raises
     ------
     ValueError
         They cannot be one ensemble (:func:`ensemble_refusal`'s line), before any step.
     DivergenceError
-        A replica diverged (all stop; its message, with the Datasets of the others).
+        A replica diverged (all stop; its message, with its Dataset).
     """
     configs = [_as_config(c) for c in configs]
     why = ensemble_refusal(configs)
     if why:
         raise ValueError(f"ensemble: {why}")
+    checkpoints = list(checkpoints or [None] * len(configs))
     sims = [_build(c) for c in configs]
-    for sim in sims:
+    for sim, ck in zip(sims, checkpoints, strict=True):
+        check_output_paths(None, ck)
         check_run_length(sim, sim.config.run.t_end)
     ens = Ensemble(sims)
-    trackers, recorders = [], []
-    for r, sim in enumerate(sims):
+    trackers, recorders, ckps = [], [], []
+    for r, (sim, ck) in enumerate(zip(sims, checkpoints, strict=True)):
         trs = build_trackers(sim, progress and r == 0)
-        recorders.append([t for t in trs if hasattr(t, "to_dataset")])
-        trackers.append(trs + [DivergenceGuard(sim.protocol.sample_interval())])
-    outcomes = run_ensemble(ens, trackers, sims[0].config.run.t_end)
+        recs = [t for t in trs if hasattr(t, "to_dataset")]
+        rc = sim.config.run
+        ckp = None if ck is None else Checkpointer(
+            ck, recs, rc.checkpoint_interval, rc.checkpoint_min_seconds, checkpoint_at_end,
+            rc.checkpoint_wall_interval)
+        guard = DivergenceGuard(sim.protocol.sample_interval(), ckp,
+                                keep_seconds=max(1.0, 0.1 * rc.checkpoint_wall_interval))
+        if ckp is not None:
+            ckp.guard = guard
+        recorders.append(recs)
+        ckps.append(ckp)
+        trackers.append(trs + ([ckp] if ckp is not None else []) + [guard])
+    with contextlib.ExitStack() as stack:
+        for ck in checkpoints:
+            stack.enter_context(OutputLock({"checkpoint": ck}))
+        rc = sims[0].config.run
+        outcomes = run_ensemble(ens, trackers, rc.t_end, rc.wall_time)
     datasets = []
-    for sim, recs, outcome in zip(sims, recorders, outcomes, strict=True):
-        datasets.append(run_dataset(sim, recs, outcome))
+    for sim, recs, ckp, outcome in zip(sims, recorders, ckps, outcomes, strict=True):
+        ds = run_dataset(sim, recs, outcome)
+        if ckp is not None and ckp.failures:
+            ds.attrs["checkpoint_failures"] = len(ckp.failures)
+        datasets.append(ds)
     for sim, ds in zip(sims, datasets, strict=True):
         if sim.diverged is not None:
             raise DivergenceError(sim.diverged, ds)

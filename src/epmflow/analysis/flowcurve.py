@@ -324,7 +324,8 @@ def run_flow_curve(config: Config | None = None, rates: Sequence[float] | None =
         Run the seeds of each rate as one ensemble (:mod:`epmflow.ensemble`: one batched
         FFT and one compiled pass per step for all of them) where the configuration allows
         it (CPU, periodic lattice, no convection, uniform material) and the runs are here
-        (no ``client``, no ``folder``); ``False``: one run after the other. Each seed's run
+        (no ``client``; with a ``folder``, the runs that start afresh, each with its own
+        file and checkpoint); ``False``: one run after the other. Each seed's run
         is its single run with the dense stepper, bit for bit where FFTW's batched plan
         rounds as the single one (checked); a single run that also takes sparse or thinned
         steps (their defaults on small lattices) is the same Markov chain, equal in law.

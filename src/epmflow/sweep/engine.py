@@ -179,11 +179,11 @@ class _Here:
 
 
 class _HereEnsembles(_Here):
-    """As :class:`_Here`, but runs without a checkpoint whose configurations differ only
-    by their seed or material scalars go together, as one ensemble
-    (:func:`epmflow.ensemble.simulate_ensemble`); the others, and a group the ensemble
-    refuses, one after the other. A failed ensemble reports each of its runs failed (a
-    retry runs it alone)."""
+    """As :class:`_Here`, but runs that start afresh (no checkpoint to resume) whose
+    configurations differ only by their seed or material scalars go together, as one
+    ensemble (:func:`epmflow.ensemble.simulate_ensemble`; each run keeps its checkpoint and
+    its output); the others, and a group the ensemble refuses, one after the other. A
+    failed ensemble reports each of its runs failed (a retry runs it alone)."""
 
     def results(self):
         from ..ensemble import ensemble_key, ensemble_refusal
@@ -214,7 +214,9 @@ class _HereEnsembles(_Here):
         runs = [t[2][0] for t in group]
         t0 = time.perf_counter()
         try:
-            datasets = simulate_ensemble([r.config for r in runs])
+            datasets = simulate_ensemble([r.config for r in runs],
+                                         checkpoints=[r.checkpoint for r in runs],
+                                         checkpoint_at_end=group[0][2][2])
         except KeyboardInterrupt:
             raise
         except Exception as err:
@@ -234,10 +236,12 @@ class _HereEnsembles(_Here):
 
 
 def _alone(task):
-    """The run of a queued task that may join an ensemble (``execute_run`` of a run without
-    a checkpoint), or None."""
+    """The run of a queued task that may join an ensemble (``execute_run`` of a run that
+    starts afresh: no checkpoint to resume), or None."""
     _, fn, args = task
-    return args[0] if fn is execute_run and args[0].checkpoint is None else None
+    run = args[0]
+    fresh = run.checkpoint is None or not run.checkpoint.exists()
+    return run if fn is execute_run and fresh else None
 
 
 class _Dask:
@@ -487,9 +491,10 @@ def run_sweep(sweep: Sweep, client=None, workers: int | None = None,
     overwrite
         Redo runs whose file exists.
     ensemble
-        Run here (``workers=1``), a sweep without a folder: runs that differ only by their
-        seed or material scalars go as one ensemble (:mod:`epmflow.ensemble`: one batched
-        FFT and one compiled pass per step for all of them), the others one by one.
+        Run here (``workers=1``): runs that start afresh and differ only by their seed or
+        material scalars go as one ensemble (:mod:`epmflow.ensemble`: one batched FFT and
+        one compiled pass per step for all of them; checkpoints and outputs per run), the
+        others one by one.
 
     Raises :class:`SweepInterrupted` on Ctrl-C, SIGTERM or SIGUSR1, after the runs here have
     written their checkpoints and the status file says where each run stands.
@@ -512,7 +517,7 @@ def run_sweep(sweep: Sweep, client=None, workers: int | None = None,
                disable=not progress, leave=False)
     try:
         with _sigterm_as_sigint(seen), _executor(client, workers, scheduler,
-                                                 ensemble and sweep.folder is None) as ex:
+                                                 ensemble) as ex:
             def submit(run: RunSpec):
                 attempts[run.name] = attempts.get(run.name, 0) + 1
                 key = f"epmflow-{run.name}-{attempts[run.name]}-{os.getpid()}"
