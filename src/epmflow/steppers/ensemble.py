@@ -164,6 +164,7 @@ class Ensemble:
         mult = half / float(lx * ly)  # (as the propagator's own: the same bits)
         self._mult = tuple(np.ascontiguousarray(mult[k]).reshape(-1) for k in range(3))
         self._spec = self._fft.spec.reshape(R, 2, -1).view(np.float64)
+        self._multiply = compiled(multiply_replicas, self._spec, *self._mult)
         self.batched = self._probe()
         pool_size = first.pool.values.size
         self.stress = np.empty((R, 2, n))
@@ -226,7 +227,7 @@ class Ensemble:
 
     def _convolve_batched(self) -> None:
         self._fft.forward()
-        multiply_replicas(self._spec, *self._mult)
+        self._multiply(self._spec, *self._mult)
         self._fft.backward()
 
     def _convolve_each(self) -> None:
