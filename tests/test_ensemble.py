@@ -132,7 +132,7 @@ def test_flow_curve_is_the_same_with_and_without_the_ensemble(monkeypatch):
     calls = []
     real = ensemble_module.simulate_ensemble
     monkeypatch.setattr(ensemble_module, "simulate_ensemble",
-                        lambda configs: calls.append(len(configs)) or real(configs))
+                        lambda configs, **kw: calls.append(len(configs)) or real(configs, **kw))
     cfg = shear(n=12).replace(flowcurve=FC)
     a = run_flow_curve(cfg, [0.1, 0.3], 3, progress=False)
     assert calls == [3, 3]  # one ensemble per rate
@@ -146,7 +146,7 @@ def test_flow_curve_is_the_same_with_and_without_the_ensemble(monkeypatch):
 
 def test_flow_curve_falls_back_to_single_runs_where_the_ensemble_refuses(monkeypatch):
     calls = []
-    monkeypatch.setattr(ensemble_module, "simulate_ensemble", lambda c: calls.append(c))
+    monkeypatch.setattr(ensemble_module, "simulate_ensemble", lambda c, **kw: calls.append(c))
     cfg = shear(n=12).replace(flowcurve=FC, convection={"enabled": True})
     ds = run_flow_curve(cfg, [0.3], 2, progress=False)
     assert calls == [] and np.isfinite(ds.stress.values).all()
@@ -223,3 +223,19 @@ def test_each_run_keeps_its_checkpoint_and_resumes_alone(tmp_path, monkeypatch):
         for name in single.data_vars:
             np.testing.assert_array_equal(resumed[name].values, single[name].values,
                                           err_msg=name)
+
+
+def test_a_failed_ensemble_retries_its_runs_alone(monkeypatch, capsys):
+    calls = []
+
+    def broken(configs, **kw):
+        calls.append(len(configs))
+        raise RuntimeError("replica trouble")
+
+    monkeypatch.setattr(ensemble_module, "simulate_ensemble", broken)
+    cfg = shear(n=12).replace(flowcurve=FC)
+    a = run_flow_curve(cfg, [0.3], 3, progress=False)
+    assert calls == [3]  # then each run alone, as with --no-ensemble
+    b = run_flow_curve(cfg, [0.3], 3, progress=False, ensemble=False)
+    np.testing.assert_array_equal(a.stress_per_seed.values, b.stress_per_seed.values)
+    assert "replica trouble" in capsys.readouterr().err

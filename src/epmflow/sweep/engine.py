@@ -185,19 +185,23 @@ class _HereEnsembles(_Here):
     its output); the others, and a group the ensemble refuses, one after the other. A
     failed ensemble reports each of its runs failed (a retry runs it alone)."""
 
+    def __init__(self):
+        super().__init__()
+        self.failed: set[str] = set()  # runs of a failed ensemble: retried alone
+
     def results(self):
         from ..ensemble import ensemble_key, ensemble_refusal
 
         while self.queue:
             task = self.queue.pop(0)
             group, rest = [task], []
-            first = _alone(task)
+            first = _alone(task, self.failed)
             if first is not None:
                 key = ensemble_key(first.config)
                 lat = first.config.lattice
                 most = max(2, ENSEMBLE_MAX_SITES // (lat.lx * lat.ly))
                 for other in self.queue:
-                    run = _alone(other)
+                    run = _alone(other, self.failed)
                     same = (len(group) < most and run is not None
                             and ensemble_key(run.config) == key)
                     (group if same else rest).append(other)
@@ -207,8 +211,7 @@ class _HereEnsembles(_Here):
             else:
                 yield self._one(task)
 
-    @staticmethod
-    def _ensemble(group):
+    def _ensemble(self, group):
         from ..ensemble import simulate_ensemble
 
         runs = [t[2][0] for t in group]
@@ -221,6 +224,7 @@ class _HereEnsembles(_Here):
             raise
         except Exception as err:
             tb = traceback.format_exc()
+            self.failed.update(r.name for r in runs)
             for task in group:
                 yield task[0], None, err, tb
             return
@@ -235,13 +239,13 @@ class _HereEnsembles(_Here):
                 yield task[0], None, err, traceback.format_exc()
 
 
-def _alone(task):
+def _alone(task, failed: set[str]):
     """The run of a queued task that may join an ensemble (``execute_run`` of a run that
-    starts afresh: no checkpoint to resume), or None."""
+    starts afresh: no checkpoint to resume; not of an ensemble that failed), or None."""
     _, fn, args = task
     run = args[0]
     fresh = run.checkpoint is None or not run.checkpoint.exists()
-    return run if fn is execute_run and fresh else None
+    return run if fn is execute_run and fresh and run.name not in failed else None
 
 
 class _Dask:
