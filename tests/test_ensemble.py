@@ -1,11 +1,11 @@
 """Ensemble stepping (issue 25, item 1): replicas advanced together equal their single runs.
 
-Bit for bit against the dense stepper (the whole state: stresses, states, clocks, step,
-strain, plastic count, running sums, yield angles, the pool and the generator), through
-the batched FFT and through the per-replica fallback; in law against a single run that
-also takes thinned and sparse steps (the defaults at small lattices). Then the callers: a
-replica's snapshot resumed alone, :func:`simulate_ensemble` against :func:`simulate`, the
-flow curve and ``epmflow flowcurve --seeds N`` with and without ``--no-ensemble``.
+Bit for bit (the whole state: stresses, states, clocks, step, strain, plastic count, running
+sums, yield angles, the pool and the generator): with dense steps only, through the batched
+FFT and through the per-replica fallback, and with the default paths (thinned segments and
+sparse steps taken by each replica on its own). Then the callers: a replica's snapshot
+resumed alone, per-run checkpoints, :func:`simulate_ensemble` against :func:`simulate`,
+the flow curve and ``epmflow flowcurve --seeds N`` with and without ``--no-ensemble``.
 """
 
 from __future__ import annotations
@@ -154,9 +154,8 @@ def test_flow_curve_falls_back_to_single_runs_where_the_ensemble_refuses(monkeyp
 
 def test_cli_flowcurve_seeds_with_and_without_the_ensemble(tmp_path):
     runner = CliRunner()
-    args = ["--rates", "0.1,0.3", "--seeds", "3", "--no-progress", "--set", "lattice.lx=12",
-            "--set", "lattice.ly=12", "--set", "run.sparse_max_plastic=0", "--set",
-            "run.thinned_max_plastic=0", "--set", "flowcurve.strain_total=2", "--set",
+    args = ["--rates", "0.05,0.3", "--seeds", "3", "--no-progress", "--set", "lattice.lx=12",
+            "--set", "lattice.ly=12", "--set", "flowcurve.strain_total=2", "--set",
             "flowcurve.strain_transient=0.5", "--set", "flowcurve.min_duration=10"]
     out = {}
     for flag in ("--ensemble", "--no-ensemble"):
@@ -171,24 +170,30 @@ def test_cli_flowcurve_seeds_with_and_without_the_ensemble(tmp_path):
     assert a.sizes["seed"] == 3
 
 
-def test_replicas_equal_single_runs_with_thinned_steps_in_law():
-    """The default paths at 16 x 16 (thinned, sparse, dense) against the ensemble's dense
-    steps: the steady stress and plastic fraction over 8 seeds agree within their errors."""
-    cfg = shear(rate=0.1, sparse_max_plastic=-1, thinned_max_plastic=-1, t_end=120.0,
-                record_interval=1.0)
-    configs = seeds(cfg, 8)
-    together = simulate_ensemble(configs)
-    apart = [epmflow.simulate(c, progress=False) for c in configs]
-    assert any(not ds.attrs["stepping_paths"].startswith("gpu 0, thinned 0")
-               for ds in apart)  # (the single runs took thinned steps)
-
-    def stats(runs, name):
-        means = np.array([float(ds[name].isel(time=slice(20, None)).mean()) for ds in runs])
-        return means.mean(), means.std(ddof=1) / np.sqrt(means.size)
-
-    for name in ("mean_stress_xy", "plastic_fraction"):
-        (m1, e1), (m2, e2) = stats(together, name), stats(apart, name)
-        assert abs(m1 - m2) <= 4 * np.hypot(e1, e2), (name, m1, e1, m2, e2)
+@pytest.mark.parametrize(("n", "rate", "chunks"), [
+    (16, 0.1, (1000, 1, 2999)), (16, 0.03, (4000,)), (12, 0.3, (1,) * 300 + (7,) * 100)])
+def test_replicas_take_their_single_runs_paths_bit_for_bit(n, rate, chunks):
+    """The default paths (thinned segments and sparse steps while few blocks are plastic,
+    dense steps otherwise): a replica leaves the batch where another of its steppers wants
+    its state and takes those steps on its own, so that it still equals its single run
+    (in calls of any length: 12 x 12 in calls of 1 and 7 steps, where replicas that reach
+    the end of a call on their own wait while the others take batched steps)."""
+    configs = seeds(shear(n=n, rate=rate, sparse_max_plastic=-1, thinned_max_plastic=-1), 4)
+    singles = [Simulation(c) for c in configs]
+    for sim in singles:
+        sim.advance(sum(chunks) // 2)
+        sim.advance(sum(chunks) - sum(chunks) // 2)
+    replicas = [Simulation(c) for c in configs]
+    ens = Ensemble(replicas)
+    for k in chunks:
+        ens.advance(k)
+    assert_bitwise(singles, replicas)
+    for rep, single in zip(replicas, singles, strict=True):  # the same paths, step by step
+        p, q = rep.path_steps, single.path_steps
+        assert p["ensemble"] == q["dense"] > 0 and p["dense"] == 0
+        assert {k: v for k, v in p.items() if k not in ("ensemble", "dense")} == \
+            {k: v for k, v in q.items() if k != "dense"}
+        assert p["thinned"] > 0
 
 
 def test_each_run_keeps_its_checkpoint_and_resumes_alone(tmp_path, monkeypatch):

@@ -457,9 +457,8 @@ def flowcurve(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = No
                        "FFT and one compiled pass per step; without --workers, for a "
                        "periodic lattice without convection and a uniform material; "
                        "files and checkpoints stay per run). Each seed's run is its single "
-                       "run with dense steps "
-                       "(bit for bit where FFTW's batched plan rounds alike, else in law); "
-                       "--no-ensemble: one run after the other.")] = True,
+                       "run, bit for bit (the same output either way); --no-ensemble: one "
+                       "run after the other.")] = True,
               progress: ProgressOpt = None, overwrite: ReplaceOpt = False) -> None:
     """Steady-state flow curve at imposed shear rates, with the Herschel-Bulkley fit."""
     from .io import write_dataset

@@ -64,9 +64,11 @@ def ensemble_refusal(configs: Sequence[Config]) -> str | None:
     for i, cfg in enumerate(configs):
         if ensemble_key(cfg) != key:
             return f"run {i} differs from run 0 by more than its seed and material scalars"
-        if not EnsembleStepper.supports(build_protocol(cfg), cfg):
+        protocol = build_protocol(cfg)
+        if not EnsembleStepper.supports(protocol, cfg) or not protocol.drive(0).constant:
             return ("the ensemble takes the CPU backend, the periodic geometry, protocols "
-                    "without step hooks (no convection) and a uniform material")
+                    "with a constant drive and without step hooks (no convection) and a "
+                    "uniform material")
     return None
 
 
@@ -153,7 +155,8 @@ def run_ensemble(ens: Ensemble, trackers: Sequence[Sequence], t_end: float,
     due = [{id(tr): tr.next_step(ens.step) for tr in trs} for trs in trackers]
     reason = "t_end"
     chunk = 64
-    with _SigintFlag(sims[0]) as flag:
+    signals = _Stop()
+    with _SigintFlag(signals) as flag:
         try:
             while ens.step < end_step:
                 target = min([end_step, ens.step + chunk]
@@ -175,7 +178,7 @@ def run_ensemble(ens: Ensemble, trackers: Sequence[Sequence], t_end: float,
                 if any(sim.diverged is not None for sim in sims):
                     reason = "diverged"
                     break
-                if any(sim.interrupted for sim in sims) or STOP.is_set():
+                if signals.interrupted or STOP.is_set():
                     reason = "interrupted"
                     break
                 if wall_time is not None and _time.perf_counter() - start_wall >= wall_time:
@@ -191,3 +194,10 @@ def run_ensemble(ens: Ensemble, trackers: Sequence[Sequence], t_end: float,
                 for tr in trs:
                     tr.finalize(sim, outcome)
     return outcomes
+
+
+class _Stop:
+    """What a signal sets during an ensemble's run (not a replica: a replica that takes
+    steps on its own, :meth:`Ensemble.advance`, must take all of them)."""
+
+    interrupted = False

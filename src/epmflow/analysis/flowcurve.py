@@ -326,9 +326,8 @@ def run_flow_curve(config: Config | None = None, rates: Sequence[float] | None =
         it (CPU, periodic lattice, no convection, uniform material) and the runs are here
         (no ``client``; with a ``folder``, the runs that start afresh, each with its own
         file and checkpoint); ``False``: one run after the other. Each seed's run
-        is its single run with the dense stepper, bit for bit where FFTW's batched plan
-        rounds as the single one (checked); a single run that also takes sparse or thinned
-        steps (their defaults on small lattices) is the same Markov chain, equal in law.
+        is its single run, bit for bit (its dense steps batched, its thinned and sparse
+        steps on its own): the same Dataset either way.
     """
     import functools
 

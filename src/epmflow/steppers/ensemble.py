@@ -15,22 +15,24 @@ nothing is copied per step), so that one step of all of them is
    (the ledger's one writer, as for every stepper);
 3. the refill of the pools that ran low, each from its replica's own generator.
 
-Each replica is the dense step's Markov chain with its own generator stream, and its
-trajectory is its single run's with the dense stepper, bit for bit, where the batched
-transform rounds as the single one does. That is checked when the ensemble is built (a
-probe field through both): where FFTW's planner gave the batched plan other algorithms (it
-plans by timing), the ensemble transforms each replica with its own plan instead (still one
-compiled pass for the rest of the step). A single run whose configuration also lets the
-sparse, thinned or event-driven paths take steps (their defaults at small lattices) is the
-same chain by other means: the ensemble's replicas equal it in law, not in bits
-(``tests/test_ensemble.py`` checks both).
+Each replica takes the steps its single run would take, by the same paths: its dense steps
+in the batch, and wherever another of its steppers wants its state (thinned segments or
+sparse steps while few blocks are plastic, their defaults on small lattices; jumps), those
+steps on its own, leaving the batch before such a step and joining it again where its dense
+stepper would go on (:meth:`Ensemble.advance`). Each has its own generator, pool and ledger,
+so its trajectory is its single run's, bit for bit, where the batched transform rounds as
+the single one does. That is checked when the ensemble is built (a probe field through
+both): where FFTW's planner gave the batched plan other algorithms (it plans by timing), the
+ensemble transforms each replica with its own plan instead (still one compiled pass for the
+rest of the step). ``tests/test_ensemble.py`` checks the whole state against single runs.
 
 What an ensemble takes (:meth:`EnsembleStepper.supports`, the steppers' one rule): the CPU
 backend, the periodic geometry, a protocol without step hooks (:attr:`EnsembleStepper.provides`
-is empty), a uniform material (``[material] rows`` or ``sites``: declined). Replicas must
-agree on the lattice, ``refine``, ``dt``, the protocol and its schedule of drives, and the
-step they start from. Anything else is run as separate simulations by the callers
-(:func:`epmflow.ensemble.simulate_ensemble` says why, :func:`Ensemble.refusal`).
+is empty) and with a constant drive, a uniform material (``[material] rows`` or ``sites``:
+declined). Replicas must agree on the lattice, ``refine``, ``dt``, the protocol, and the
+step they start from; they may differ by seed and by the material's scalars. Anything else
+is run as separate simulations by the callers (:func:`Ensemble.refusal` and
+:func:`epmflow.ensemble.ensemble_refusal` say why).
 """
 
 from __future__ import annotations
@@ -81,14 +83,17 @@ def multiply_replicas(spec, g0, g1, g2):  # pragma: no cover - compiled
 
 
 @numba.njit(**JIT_OPTIONS)
-def ensemble_update(stress, plastic, inert, clock, work, rows, switches, par, drv, imposed,
-                    values, cursor, reserve, counters, strain, n_plastic, totals, yields,
-                    low):  # pragma: no cover - compiled
-    """One dense Euler step of every replica (:func:`~epmflow.dynamics.euler_update`),
-    closed in each replica's ledger.
+def ensemble_update(active, stress, plastic, inert, clock, work, rows, switches, par, drv,
+                    imposed, values, cursor, reserve, counters, strain, n_plastic, totals,
+                    yields, low):  # pragma: no cover - compiled
+    """One dense Euler step of every active replica (:func:`~epmflow.dynamics.euler_update`),
+    closed in each replica's ledger; returns how many active replicas have a plastic block
+    after it.
 
     Parameters (``R`` replicas of ``N = ly * lx`` blocks)
     ----------
+    active : (R,) uint8
+        1 for the replicas to step (the others are left as they are).
     stress, work : (R, 2, N)
         Stresses; in: ``G * s`` of each replica, out: its next source.
     plastic, clock : (R, N)
@@ -110,7 +115,10 @@ def ensemble_update(stress, plastic, inert, clock, work, rows, switches, par, dr
         Out: 1 where the replica's pool holds fewer than ``reserve`` values (refill it
         before the next step).
     """
+    plastic_left = 0
     for r in range(stress.shape[0]):
+        if active[r] == 0:
+            continue
         p = par[r]
         lat = Lattice(stress[r, 0], stress[r, 1], plastic[r], inert, clock[r])
         wk = Work(work[r, 0], work[r, 1], switches[r], rows[r, 0], rows[r, 1], rows[r, 2],
@@ -125,6 +133,8 @@ def ensemble_update(stress, plastic, inert, clock, work, rows, switches, par, dr
         draws = Draws(values[r], cursor[r:r + 1], reserve)
         euler_update(lat, wk, prm, drive, draws, ledger)
         low[r] = values.shape[1] - cursor[r] < reserve
+        plastic_left += n_plastic[r] > 0
+    return plastic_left
 
 
 assert len(SUMS) == 6, "ensemble_update builds Sums of six fields"  # (a new sum: add it there)
@@ -193,6 +203,14 @@ class Ensemble:
             stepper = EnsembleStepper(sim)
             sim.use_steppers(stepper, *sim.steppers)
             self.steppers.append(stepper)
+        # the wants of each replica's steppers between its ensemble and its dense stepper,
+        # and the most plastic blocks any of them may want (all: one without an n_max)
+        others = [s.steppers[1:[t.name for t in s.steppers].index("dense")]
+                  for s in self.sims]
+        self._others = others
+        self._bound = max([getattr(t, "n_max", n) for chain in others for t in chain],
+                          default=-1)
+        self._active = np.ones(R, dtype=np.uint8)
         self._update = None
 
     # -- what an ensemble takes --------------------------------------------------------
@@ -207,6 +225,10 @@ class Ensemble:
             if not EnsembleStepper.supports(sim.protocol, sim.config):
                 return (f"replica {i}: only the CPU backend, the periodic geometry, "
                         "protocols without step hooks and a uniform material")
+            if not sim.protocol.drive(sim.state.step).constant:
+                return f"replica {i}: only a constant drive (its protocol's changes in time)"
+            if "dense" not in [s.name for s in sim.steppers]:
+                return f"replica {i}: no dense stepper"
             if _shared(sim) != key:
                 return (f"replica {i}: its lattice, dt, protocol, step or FFT backend "
                         "differs from replica 0's")
@@ -238,54 +260,124 @@ class Ensemble:
                 prop.convolve()
                 self._fft.real[r] = prop.buffer
 
-    def _drives(self, step: int) -> tuple[Drive, np.ndarray, np.ndarray]:
+    def _drives(self, step: int) -> tuple[list[Drive], np.ndarray, np.ndarray]:
         drives = [sim.protocol.drive(step) for sim in self.sims]
-        first = drives[0]
-        if any(d.steps != first.steps for d in drives):  # pragma: no cover - by refusal
+        if any(d.steps != drives[0].steps for d in drives):  # pragma: no cover - by refusal
             raise RuntimeError("ensemble: the replicas' drives change at different steps")
         drv = np.array([[d.ext_xx, d.ext_xy, d.imposed_rate, d.elastic_rate] for d in drives])
         imposed = np.array([d.imposed for d in drives], dtype=np.uint8)
-        return first, drv, imposed
+        return drives, drv, imposed
 
     def _args(self, drv, imposed):
-        return (self.stress, self.plastic, self.inert, self.clock, self.work, self._rows,
-                self._switches, self._par, drv, imposed, self.values, self.cursor,
+        return (self._active, self.stress, self.plastic, self.inert, self.clock, self.work,
+                self._rows, self._switches, self._par, drv, imposed, self.values, self.cursor,
                 int(self.sims[0].pool.reserve), self.counters, self.strain, self.n_plastic,
                 self.totals, self.yields, self._low)
 
     @property
     def step(self) -> int:
-        """The replicas' common step."""
+        """The replicas' common step (between calls of :meth:`advance`)."""
         return int(self.counters[0])
 
+    def alone(self, r: int, step: int, target: int) -> int:
+        """Let replica ``r``'s steppers other than the dense one (thinned segments, sparse
+        steps, jumps) take its steps from ``step`` on, as its single run's loop would
+        (:meth:`Simulation.advance <epmflow.simulation.Simulation.advance>`, asking them in
+        order before every stretch), up to ``target`` or to the step that would be the
+        dense stepper's; returns that step (where the replica rejoins the batch)."""
+        sim = self.sims[r]
+        chain = self._others[r]
+        taken = False
+        while step < target:
+            drive = sim.protocol.drive(step)
+            limit = min(target - step, drive.steps)
+            k = 0
+            for stepper in chain:
+                if stepper.wants(drive):
+                    k = stepper.advance(drive, limit)
+                    if k:
+                        break
+            if not k:
+                break
+            step += k
+            taken = True
+        if taken:
+            for stepper in sim.steppers:
+                stepper.end_call()
+        return step
+
+    def wanted(self, r: int, drive: Drive) -> bool:
+        """Whether a stepper of replica ``r`` other than the dense one wants its state."""
+        for stepper in self._others[r]:
+            if stepper.wants(drive):
+                return True
+        return False
+
     def advance(self, n_steps: int) -> int:
-        """Take ``n_steps`` steps of every replica; returns the steps taken."""
+        """Take ``n_steps`` steps of every replica; returns the steps taken.
+
+        Every replica takes the steps its single run would take, by the same paths: its
+        dense steps in the batch (one batched FFT and one compiled pass for all the replicas
+        there), the others on its own (:meth:`alone`). A replica leaves the batch before a
+        step that another of its steppers wants (:meth:`wanted`, asked before every step, as
+        the dense stepper asks) and joins it again at the step where its dense stepper would
+        go on.
+        """
         n_steps = int(n_steps)
+        step = self.step
+        target = step + n_steps
         pools = [sim.pool for sim in self.sims]
-        for pool in pools:
-            pool.ensure()
+        active = self._active
+        active[:] = 0
+        waiting = {r: self.alone(r, step, target) for r in range(len(self.sims))}
+        saved = {r: self.work[r].copy() for r in waiting}  # (the batched FFT transforms all)
         convolve = self._convolve_batched if self.batched else self._convolve_each
-        done = 0
-        while done < n_steps:
-            first, drv, imposed = self._drives(self.step)
-            args = self._args(drv, imposed)
-            if self._update is None:
-                self._update = compiled(ensemble_update, *args)
+        batch_steps = np.zeros(len(self.sims), dtype=np.int64)
+        stretch_end = step
+        low = self._low
+        while waiting or active.any():
+            if not active.any():
+                step = min(waiting.values())
+            if step >= target:
+                break
+            for r in [r for r, at in waiting.items() if at == step]:  # dense's turn: join
+                self.work[r] = saved.pop(r)
+                del waiting[r]
+                active[r] = 1
+                pools[r].ensure()
+            if step >= stretch_end:
+                drives, drv, imposed = self._drives(step)
+                stretch_end = step + drives[0].steps
+                args = self._args(drv, imposed)
+                if self._update is None:
+                    self._update = compiled(ensemble_update, *args)
             update = self._update
-            low = self._low
-            k = min(n_steps - done, first.steps)
-            for _ in range(k):
-                if self.n_plastic.any():
+            plastic = int((self.n_plastic[active != 0] > 0).sum())
+            last = min(target, stretch_end, min(waiting.values(), default=target))
+            while step < last:
+                if plastic:
                     convolve()
-                update(*args)
+                plastic = update(*args)
+                step += 1
+                batch_steps += active
                 if low.any():
                     for r in np.flatnonzero(low):
                         pools[r].ensure()
-            done += k
-        for stepper in self.steppers:
-            stepper.steps += done
-        return done
-
+                        low[r] = 0
+                leaving = [int(r) for r in np.flatnonzero(active & (self.n_plastic <=
+                                                                    self._bound))
+                           if self.wanted(r, drives[r])]
+                if leaving:  # (before the next step, as the dense stepper asks)
+                    for r in leaving:
+                        active[r] = 0
+                        waiting[r] = self.alone(r, step, target)
+                        saved[r] = self.work[r].copy()
+                    break
+        for r in waiting:  # (at the target on their own: what the batch's FFTs changed)
+            self.work[r] = saved[r]
+        for r, stepper in enumerate(self.steppers):
+            stepper.steps += int(batch_steps[r])
+        return n_steps
 
 class ReplicaPropagator:
     """A replica's propagator inside an ensemble: its ``buffer`` is the replica's part of the
