@@ -244,3 +244,41 @@ def test_a_failed_ensemble_retries_its_runs_alone(monkeypatch, capsys):
     b = run_flow_curve(cfg, [0.3], 3, progress=False, ensemble=False)
     np.testing.assert_array_equal(a.stress_per_seed.values, b.stress_per_seed.values)
     assert "replica trouble" in capsys.readouterr().err
+
+
+def test_calibration_design_is_the_same_with_and_without_the_ensemble(monkeypatch):
+    from epmflow.analysis.calibration import simulate_design
+
+    calls = []
+    real = ensemble_module.simulate_ensemble
+    monkeypatch.setattr(ensemble_module, "simulate_ensemble",
+                        lambda configs, **kw: calls.append(len(configs)) or real(configs, **kw))
+    base = epmflow.default_config().replace(lattice={"lx": 12, "ly": 12}, flowcurve=FC,
+                                            run={"progress": False})
+    design = np.array([[0.17, 0.249, 1.66], [0.3, 0.2, 1.2], [0.1, 0.3, 2.0]])
+    a = simulate_design(base, design, [0.1, 0.3], seeds=2)
+    assert calls == [6, 6]  # every design point and seed of a rate together
+    b = simulate_design(base, design, [0.1, 0.3], seeds=2, ensemble=False)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_a_sweep_folder_run_as_ensembles_keeps_its_files(tmp_path):
+    from epmflow.sweep import make_sweep, run_sweep
+
+    cfg = shear(n=12, t_end=20.0, record_interval=1.0, sparse_max_plastic=-1,
+                thinned_max_plastic=-1)
+    axes = {"material.sigma_uy": [0.17, 0.3]}
+    together = make_sweep(cfg, axes, tmp_path / "a", seeds=2)
+    apart = make_sweep(cfg, axes, tmp_path / "b", seeds=2)
+    res = run_sweep(together, workers=1, progress=False, ensemble=True)
+    assert len(res.done) == 4 and not res.failed
+    run_sweep(apart, workers=1, progress=False, ensemble=False)
+    for ra, rb in zip(together.runs, apart.runs, strict=True):
+        da, db = open_dataset(ra.output), open_dataset(rb.output)
+        assert "ensemble" in da.attrs["stepping_paths"]
+        for name in db.data_vars:
+            np.testing.assert_array_equal(da[name].values, db[name].values, err_msg=name)
+        assert not ra.checkpoint.exists()  # (removed when the run is done, as alone)
+    again = run_sweep(together, workers=1, progress=False, ensemble=True)
+    assert len(again.skipped) == 4

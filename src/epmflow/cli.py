@@ -883,6 +883,11 @@ def sweep_run(spec: SweepArg,
                   show_default=False)] = None,
               overwrite: Annotated[bool, typer.Option(
                   help="Redo runs whose file exists.")] = False,
+              ensemble: Annotated[bool, typer.Option(
+                  help="With --workers 1: runs that start afresh and differ only by seed or "
+                       "material scalars go together, as one ensemble (one batched FFT and "
+                       "one compiled pass per step; each run bit for bit its single run, "
+                       "with its own file and checkpoint).")] = True,
               progress: ProgressOnOpt = True) -> None:
     """Run every unfinished run of a sweep (finished ones are kept, interrupted ones resume).
 
@@ -901,7 +906,7 @@ def sweep_run(spec: SweepArg,
     try:
         with client_cm as client:
             res = run_sweep(sweep, client=client, workers=workers, progress=progress,
-                            overwrite=overwrite)
+                            overwrite=overwrite, ensemble=ensemble)
     except ConfigError as err:
         _fail(str(err))
     except SweepInterrupted as err:

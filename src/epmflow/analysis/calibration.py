@@ -445,10 +445,13 @@ def _design(box: dict[str, tuple[float, float]], n: int, seed: int) -> np.ndarra
 
 
 def simulate_design(base, design: np.ndarray, rates: Sequence[float], seeds: int = 1,
-                    client=None, folder=None, progress: bool = False):
+                    client=None, folder=None, progress: bool = False,
+                    ensemble: bool = True):
     """The model's flow curve at every design point (rows: sigma_uy, x_loc, x_res), the same
     seeds everywhere, through the sweep machinery; returns stresses and standard errors,
-    shape (points, rates)."""
+    shape (points, rates). ``ensemble``: without a ``client``, the runs of one rate (every
+    design point and seed: they differ only by material scalars and seed) go as one
+    ensemble (:mod:`epmflow.ensemble`; each run bit for bit its single run)."""
     import functools
 
     from ..sweep import run_points
@@ -467,7 +470,7 @@ def simulate_design(base, design: np.ndarray, rates: Sequence[float], seeds: int
     reduce = functools.partial(_point_stats, strain_transient=base.flowcurve.strain_transient)
     stats = run_points(base.replace(run={"checkpoint_interval": None}), points, seeds,
                        client=client, progress=progress, desc="calibration", folder=folder,
-                       reduce=reduce)
+                       reduce=reduce, ensemble=ensemble)
     nr = len(rates)
     s = np.array([p["stress"] for p in stats]).reshape(len(design), nr, seeds)
     e = np.array([p["stress_sem"] for p in stats]).reshape(len(design), nr, seeds)
