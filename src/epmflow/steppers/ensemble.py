@@ -211,6 +211,7 @@ class Ensemble:
         self._bound = max([getattr(t, "n_max", n) for chain in others for t in chain],
                           default=-1)
         self._active = np.ones(R, dtype=np.uint8)
+        self._own = set(range(R))  # replicas that ended the last call on their own
         self._update = None
 
     # -- what an ensemble takes --------------------------------------------------------
@@ -328,8 +329,19 @@ class Ensemble:
         target = step + n_steps
         pools = [sim.pool for sim in self.sims]
         active = self._active
-        active[:] = 0
-        waiting = {r: self.alone(r, step, target) for r in range(len(self.sims))}
+        drives = self._drives(step)[0]
+        waiting = {}  # replica -> the step where it joins the batch (its dense step)
+        for r in range(len(self.sims)):
+            # (a replica that ended the last call in the batch has no segment open: only its
+            # plastic count can make another stepper want it, as in the batch below)
+            if r in self._own or (self.n_plastic[r] <= self._bound
+                                  and self.wanted(r, drives[r])):
+                waiting[r] = self.alone(r, step, target)
+        active[:] = 1
+        for r in waiting:
+            active[r] = 0
+        for r in np.flatnonzero(active):
+            pools[r].ensure()
         saved = {r: self.work[r].copy() for r in waiting}  # (the batched FFT transforms all)
         convolve = self._convolve_batched if self.batched else self._convolve_each
         batch_steps = np.zeros(len(self.sims), dtype=np.int64)
@@ -375,6 +387,7 @@ class Ensemble:
                     break
         for r in waiting:  # (at the target on their own: what the batch's FFTs changed)
             self.work[r] = saved[r]
+        self._own = set(waiting)
         for r, stepper in enumerate(self.steppers):
             stepper.steps += int(batch_steps[r])
         return n_steps
