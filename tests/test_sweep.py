@@ -120,8 +120,11 @@ def test_a_killed_sweep_resumes_without_losing_or_repeating_runs(tmp_path, worke
     ends with every run equal to the uninterrupted run."""
     spec = tmp_path / "sweep.toml"
     spec.write_text(SPEC.format(t_end=1000.0))
+    # (one run after the other: an ensemble's runs finish together, so "one finished and
+    # another one checkpointed" would catch the signal between two of their outputs and the
+    # status count below races with it; ensembles stopped and resumed: test_ensemble.py)
     cmd = [sys.executable, "-m", "epmflow.cli", "sweep", "run", str(spec), "--workers",
-           str(workers), "--no-progress"]
+           str(workers), "--no-progress", "--no-ensemble"]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
     folder = tmp_path / "runs"
