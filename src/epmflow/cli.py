@@ -424,7 +424,7 @@ def _parse_rates(text: str | None) -> list[float] | None:
     return rates
 
 
-def _flow_curve(cfg, rates, seeds, workers, progress, runs):
+def _flow_curve(cfg, rates, seeds, workers, progress, runs, ensemble=True):
     from .analysis.flowcurve import run_flow_curve
 
     if workers > 1:
@@ -433,7 +433,8 @@ def _flow_curve(cfg, rates, seeds, workers, progress, runs):
         with local_client(workers) as client:
             return run_flow_curve(cfg, rates, seeds, client=client, progress=progress,
                                   folder=runs)
-    return run_flow_curve(cfg, rates, seeds, progress=progress, folder=runs)
+    return run_flow_curve(cfg, rates, seeds, progress=progress, folder=runs,
+                          ensemble=ensemble)
 
 
 @app.command()
@@ -451,6 +452,13 @@ def flowcurve(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = No
                   help="Keep each run's file in this folder (the sweep machinery): a second "
                        "call reuses finished runs and resumes interrupted ones.",
                   show_default=False)] = None,
+              ensemble: Annotated[bool, typer.Option(
+                  help="Run the seeds of each rate together, as one ensemble (one batched "
+                       "FFT and one compiled pass per step; without --workers, for a "
+                       "periodic lattice without convection and a uniform material; "
+                       "files and checkpoints stay per run). Each seed's run is its single "
+                       "run, bit for bit (the same output either way); --no-ensemble: one "
+                       "run after the other.")] = True,
               progress: ProgressOpt = None, overwrite: ReplaceOpt = False) -> None:
     """Steady-state flow curve at imposed shear rates, with the Herschel-Bulkley fit."""
     from .io import write_dataset
@@ -466,7 +474,7 @@ def flowcurve(config: ConfigArg = None, output: OutOpt = None, set_: SetOpt = No
     _check_outputs(output, overwrite, _config_inputs(config, cfg))
     t0 = time.perf_counter()
     try:
-        ds = _flow_curve(cfg, rate_list, seeds, workers, progress, runs)
+        ds = _flow_curve(cfg, rate_list, seeds, workers, progress, runs, ensemble)
     except SweepInterrupted as err:
         typer.echo(f"{err} (--runs {runs})", err=True)
         raise typer.Exit(128 + int(err.signum)) from None
@@ -875,6 +883,11 @@ def sweep_run(spec: SweepArg,
                   show_default=False)] = None,
               overwrite: Annotated[bool, typer.Option(
                   help="Redo runs whose file exists.")] = False,
+              ensemble: Annotated[bool, typer.Option(
+                  help="With --workers 1: runs that start afresh and differ only by seed or "
+                       "material scalars go together, as one ensemble (one batched FFT and "
+                       "one compiled pass per step; each run bit for bit its single run, "
+                       "with its own file and checkpoint).")] = True,
               progress: ProgressOnOpt = True) -> None:
     """Run every unfinished run of a sweep (finished ones are kept, interrupted ones resume).
 
@@ -893,7 +906,7 @@ def sweep_run(spec: SweepArg,
     try:
         with client_cm as client:
             res = run_sweep(sweep, client=client, workers=workers, progress=progress,
-                            overwrite=overwrite)
+                            overwrite=overwrite, ensemble=ensemble)
     except ConfigError as err:
         _fail(str(err))
     except SweepInterrupted as err:
