@@ -91,12 +91,32 @@ def _version(value: bool) -> None:
         raise typer.Exit()
 
 
+_NO_KERNELS = frozenset({"plot", "animate", "config"})
+"""Commands that never step a lattice (no compiled kernels: numba is not even imported)."""
+_NOTICE = None  # (the compiling notice, installed once per process)
+
+
+def _compiling_notice() -> None:
+    """One line on stderr as numba starts compiling (above a progress bar, if one is shown:
+    the bar stays at 0 % while it compiles)."""
+    from tqdm import tqdm
+
+    from .dynamics import COMPILING_MESSAGE
+
+    tqdm.write(COMPILING_MESSAGE, file=sys.stderr)
+
+
 @app.callback()
-def _main(version: Annotated[bool, typer.Option(
+def _main(ctx: typer.Context, version: Annotated[bool, typer.Option(
         "--version", callback=_version, is_eager=True,
         help="Print the package's version and exit.")] = False) -> None:
     """Elastoplastic lattice model of soft amorphous solids (Nicolas & Barrat, Soft Matter
     2013). Every command takes --help; cite it with CITATION.cff."""
+    global _NOTICE
+    if ctx.invoked_subcommand not in _NO_KERNELS and _NOTICE is None:
+        from .dynamics import notify_compiling
+
+        _NOTICE = notify_compiling(_compiling_notice)
 
 
 def _fail(message: str, code: int = 2):

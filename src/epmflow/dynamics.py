@@ -73,6 +73,8 @@ __all__ = [
     "SUMS",
     "compiled",
     "axial_statistics",
+    "COMPILING_MESSAGE",
+    "notify_compiling",
 ]
 
 # -- the argument groups of the compiled kernels ------------------------------------------
@@ -298,6 +300,42 @@ class ExponentialPool:
 FAST_MATH = {"contract", "reassoc", "nsz", "arcp"}  # the elementwise passes' fast-math flags
 BLOCK_SITES = 8192  # blocks per cache block of the elementwise passes (64 KiB per array)
 JIT_OPTIONS = dict(cache=True, nogil=True, error_model="numpy")
+# (Every kernel is cached on disk: numba's cache, in NUMBA_CACHE_DIR where it is set, else
+# beside the sources. A cold cache costs a 16 x 16 run ~50 s of compiling, most of it the
+# thinned stepper's kernel; benchmarks/bench_coldstart.py measures it kernel by kernel.)
+
+COMPILING_MESSAGE = "compiling kernels, first run only"
+"""What the command line prints (once, on stderr) when numba starts compiling a kernel of
+epmflow: its on-disk cache holds none for these sources on this machine."""
+
+
+def notify_compiling(callback):
+    """Call ``callback()`` once, when numba first compiles (a cache miss, not a load from its
+    on-disk cache) one of epmflow's kernels in this process.
+
+    For front ends (the command line prints :data:`COMPILING_MESSAGE`): the library itself
+    prints nothing. Returns a function that removes the notice. Compiling happens in numba
+    under its global lock, so the callback runs before the long wait, not after it.
+    """
+    from numba.core import event
+
+    class _Notice(event.Listener):
+        fired = False
+
+        def on_start(self, ev):
+            if self.fired:
+                return
+            func = getattr(ev.data.get("dispatcher"), "py_func", None)
+            if getattr(func, "__module__", "").startswith("epmflow."):
+                self.fired = True
+                callback()
+
+        def on_end(self, ev):
+            pass
+
+    listener = _Notice()
+    event.register("numba:compile", listener)
+    return lambda: event.unregister("numba:compile", listener)
 
 
 @intrinsic

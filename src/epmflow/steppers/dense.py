@@ -60,7 +60,8 @@ class DenseStepper(Stepper):
 
     def __init__(self, sim):
         super().__init__(sim)
-        self._update = bind_update(sim)
+        self._update = None  # compiled on the first step this path takes (a run that the
+        # faster paths step throughout never compiles it: ~5 s of a cold start)
 
     @classmethod
     def applies(cls, protocol, config) -> bool:
@@ -72,6 +73,8 @@ class DenseStepper(Stepper):
     def advance(self, drive: Drive, max_steps: int) -> int:
         sim = self.sim
         convolve = sim.propagator.convolve
+        if self._update is None:
+            self._update = bind_update(sim)
         update = self._update
         preempted = self.preempted
         done = 0

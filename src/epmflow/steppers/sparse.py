@@ -181,7 +181,7 @@ class SparseStepper(Stepper):
         self.n_max = (run_cfg.sparse_max_plastic if run_cfg.sparse_max_plastic >= 0
                       else auto_sparse_max(sim.protocol.geometry, ly, lx))
         self._kernel = None
-        self._update = bind_update(sim) if sim.hooks else None
+        self._update = None  # (compiled on first use, as the dense stepper's)
 
     @classmethod
     def applies(cls, protocol, config) -> bool:
@@ -210,6 +210,8 @@ class SparseStepper(Stepper):
                     ker.src)
             if not hasattr(self, "_response"):
                 self._response = compiled(sparse_response, *args)
+            if self._update is None:
+                self._update = bind_update(sim)
             respond = self._response
             update = self._update
             done = 0

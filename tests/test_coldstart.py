@@ -1,0 +1,107 @@
+"""The first run: one line "compiling kernels, first run only" on stderr while numba compiles,
+nothing when its on-disk cache is warm (issue 25, item 2)."""
+
+import os
+import subprocess
+import sys
+import textwrap
+import uuid
+
+import numba
+import pytest
+from typer.testing import CliRunner
+
+import epmflow.api
+import epmflow.cli
+from epmflow.cli import app
+from epmflow.dynamics import COMPILING_MESSAGE, notify_compiling
+
+TINY = ["--set", "lattice.lx=8", "--set", "lattice.ly=8", "--set", "run.t_end=2",
+        "--set", "run.record_interval=1",
+        "--no-progress"]
+
+
+def _probe(module: str, path=None):
+    """A fresh Python function ``f(x) = x + 1`` whose ``__module__`` is ``module`` (its
+    code from the file ``path`` if given, so that numba can cache it there)."""
+    src = "def f(x):\n    return x + 1\n"
+    filename = "<probe>"
+    if path is not None:
+        path.write_text(src)
+        filename = str(path)
+    namespace = {"__name__": module}
+    exec(compile(src, filename, "exec"), namespace)
+    return namespace["f"]
+
+
+def test_notice_fires_once_on_compile_not_on_cache_load(tmp_path):
+    calls = []
+    remove = notify_compiling(lambda: calls.append(1))
+    try:
+        numba.njit(_probe("other_package.mod"))(1)  # not epmflow's: ignored
+        assert calls == []
+        name = f"epmflow._probe_{uuid.uuid4().hex}"
+        numba.njit(cache=True)(_probe(name, tmp_path / "probe.py"))(1)  # cold: compiled
+        assert calls == [1]
+        numba.njit(_probe(name))(2.5)  # a second compile: the notice was given once
+        assert calls == [1]
+    finally:
+        remove()
+    calls2 = []
+    remove = notify_compiling(lambda: calls2.append(1))
+    try:
+        # the same function again, a new dispatcher: loaded from numba's disk cache
+        f = numba.njit(cache=True)(_probe(name, tmp_path / "probe.py"))
+        assert f(1) == 2 and f.stats.cache_hits and calls2 == []
+    finally:
+        remove()
+
+
+def test_cli_prints_the_line_on_stderr_only_while_compiling(tmp_path, monkeypatch):
+    real = epmflow.api.simulate
+    compile_now = []
+
+    def simulate(*args, **kwargs):  # a kernel compiled during the command, when asked
+        if compile_now:
+            numba.njit(_probe(f"epmflow._probe_{uuid.uuid4().hex}"))(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(epmflow.api, "simulate", simulate)
+    runner = CliRunner()  # (stdout and stderr apart)
+
+    def invoke(name):  # one command, as in a process of its own: its own notice
+        monkeypatch.setattr(epmflow.cli, "_NOTICE", None)
+        try:
+            res = runner.invoke(app, ["run", "-o", str(tmp_path / name), *TINY])
+        finally:
+            if epmflow.cli._NOTICE is not None:
+                epmflow.cli._NOTICE()  # (removed: the next command installs its own)
+        assert res.exit_code == 0, res.output
+        return res
+
+    invoke("a.nc")  # (its kernels now in memory: nothing left to compile)
+    warm = invoke("b.nc")
+    assert COMPILING_MESSAGE not in warm.stderr + warm.stdout
+    compile_now.append(1)
+    cold = invoke("c.nc")
+    assert cold.stderr.splitlines().count(COMPILING_MESSAGE) == 1
+    assert COMPILING_MESSAGE not in cold.stdout
+
+
+@pytest.mark.slow
+def test_cold_cache_run_prints_the_line_warm_run_does_not(tmp_path):
+    """Whole processes with an empty numba cache, then the same cache warm (a full cold
+    compile: about a minute)."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba"),
+           "EPMFLOW_CACHE_DIR": str(tmp_path / "epmflow")}
+    cmd = [sys.executable, "-m", "epmflow.cli", "run", *TINY]
+    cold = subprocess.run([*cmd, "-o", str(tmp_path / "a.nc")], env=env, capture_output=True,
+                          text=True)
+    assert cold.returncode == 0, cold.stderr
+    assert cold.stderr.splitlines().count(COMPILING_MESSAGE) == 1
+    assert COMPILING_MESSAGE not in cold.stdout
+    warm = subprocess.run([*cmd, "-o", str(tmp_path / "b.nc")], env=env, capture_output=True,
+                          text=True)
+    assert warm.returncode == 0, warm.stderr
+    assert COMPILING_MESSAGE not in warm.stderr + warm.stdout, textwrap.shorten(
+        warm.stderr, 300)
