@@ -6,7 +6,7 @@ trajectory (up to round-off) or its law. One step is
 1. ``work <- G * s`` (the propagator's :meth:`~epmflow.propagators.base.Propagator.convolve`;
    skipped when no block is plastic: the transform of zeros is zero);
 2. the step hooks' ``before_update`` (they see the response);
-3. :func:`epmflow.dynamics.euler_update` (rates at the start of the step, Euler, switches),
+3. :func:`epmflow.dynamics.euler_update_sites` (rates at the start of the step, Euler, switches),
    which closes the step in the ledger (:func:`epmflow.ledger.close_step`: step count,
    strain, plastic count, running sums);
 4. the hooks' ``after_update`` (convection, the channel's observables).
@@ -18,7 +18,7 @@ real-space columns instead.
 from __future__ import annotations
 
 from ..drive import Drive
-from ..dynamics import compiled, euler_update, euler_update_sites
+from ..dynamics import compiled, euler_update_sites
 from ..hooks.base import NEEDS
 from .base import Stepper
 
@@ -26,17 +26,13 @@ __all__ = ["DenseStepper", "take_step", "bind_update"]
 
 
 def bind_update(sim):
-    """:func:`~epmflow.dynamics.euler_update` compiled for ``sim``'s argument groups (with a
-    per-block material, :func:`~epmflow.dynamics.euler_update_sites` bound to it)."""
+    """:func:`~epmflow.dynamics.euler_update_sites` compiled for ``sim``'s argument groups and
+    its material (``sim.sites``: ``None`` for a uniform one, the specialisation that
+    :func:`~epmflow.dynamics.euler_update` calls; compiled directly, so that a cold start
+    does not compile the wrapper too: ~2 s). Call it with ``sim.sites`` last."""
     probe = Drive.rest()
-    if sim.sites is None:
-        return compiled(euler_update, sim.lattice, sim.work, sim.params, probe, sim.draws,
-                        sim.ledger)
-    fn = compiled(euler_update_sites, sim.lattice, sim.work, sim.params, probe, sim.draws,
-                  sim.ledger, sim.sites)
-    sites = sim.sites
-    return lambda lat, work, par, drive, draws, ledger: fn(lat, work, par, drive, draws,
-                                                           ledger, sites)
+    return compiled(euler_update_sites, sim.lattice, sim.work, sim.params, probe, sim.draws,
+                    sim.ledger, sim.sites)
 
 
 def take_step(sim, drive: Drive, update) -> None:
@@ -46,7 +42,7 @@ def take_step(sim, drive: Drive, update) -> None:
     for hook in hooks:
         hook.before_update(drive)
     sim.pool.ensure()
-    update(sim.lattice, sim.work, sim.params, drive, sim.draws, sim.ledger)
+    update(sim.lattice, sim.work, sim.params, drive, sim.draws, sim.ledger, sim.sites)
     for hook in hooks:
         hook.after_update(drive)
 
