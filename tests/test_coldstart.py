@@ -105,3 +105,50 @@ def test_cold_cache_run_prints_the_line_warm_run_does_not(tmp_path):
     assert warm.returncode == 0, warm.stderr
     assert COMPILING_MESSAGE not in warm.stderr + warm.stdout, textwrap.shorten(
         warm.stderr, 300)
+
+
+def test_a_run_compiles_only_the_paths_it_uses():
+    """The dense and sparse steppers compile their update on their first step: a run that
+    the thinned path steps throughout never compiles it."""
+    import epmflow
+
+    cfg = epmflow.default_config().replace(lattice={"lx": 16, "ly": 16},
+                                           run={"t_end": 5.0, "progress": False})
+    sim = epmflow.Simulation(cfg)
+    sim.advance(500)
+    by_name = {s.name: s for s in sim.steppers}
+    assert by_name["thinned"].steps == 500 and by_name["dense"].steps == 0
+    assert by_name["dense"]._update is None and by_name["sparse"]._update is None
+    sim.use_steppers(by_name["dense"])
+    assert sim.advance(3) == 3 and by_name["dense"]._update is not None
+
+
+def test_idle_convection_compiles_to_nothing():
+    """A run without convection hands the thinned kernel an IdleConvection: the convection
+    kernels return at once and are not compiled for it."""
+    import numpy as np
+
+    from epmflow.drive import Drive
+    from epmflow.hooks import convection as cv
+
+    idle = cv.Convection.idle()
+    assert isinstance(idle, cv.IdleConvection) and idle.tmp_u8 is None
+    values, cursor = np.zeros(4), np.zeros(1, dtype=np.int64)
+    assert cv.convect_lines(idle, Drive.rest(), np.zeros(1), 0.01, 1, values, cursor) is False
+
+    @numba.njit
+    def step(conv, drive, rowsum, values, cursor, lat, work):
+        pending = cv.convect_lines(conv, drive, rowsum, 0.01, 1, values, cursor)
+        shifted = cv.shift_rows(lat, work, conv.line_disp, conv.row_shift, conv.offset[0],
+                                True, conv.shift_counts, conv.tmp, conv.tmp_u8)
+        return pending, shifted
+
+    from epmflow.dynamics import Lattice, Work
+
+    z = np.zeros(4)
+    lat = Lattice(z, z, np.zeros(4, np.uint8), np.zeros(4, np.uint8), z)
+    work = Work(z, z, np.zeros(2, np.int64), np.zeros(2), np.zeros(2), np.zeros(2),
+                np.zeros(2))
+    assert step(idle, Drive.rest(), np.zeros(2), values, cursor, lat, work) == (False, 0)
+    assert cursor[0] == 0  # no offset drawn
+    assert not any("IdleConvection" in str(sig) for sig in cv._convect_lines.signatures)

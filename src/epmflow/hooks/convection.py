@@ -46,13 +46,15 @@ from typing import NamedTuple
 
 import numba
 import numpy as np
+from numba import types
+from numba.extending import overload
 
 from ..drive import Drive, strain_rate
 from ..dynamics import JIT_OPTIONS, compiled
 from .base import StepHook
 
 __all__ = ["Streamlines", "streamline_coefficients", "line_velocity", "convect_rows",
-           "roll_lattice_row", "ShearConvection", "Convection", "redraw_offset",
+           "roll_lattice_row", "ShearConvection", "Convection", "IdleConvection", "redraw_offset",
            "convect_lines", "shift_rows", "rows_to_shift"]
 
 
@@ -159,7 +161,10 @@ def shift_rows(lat, work, line_disp, row_shift, offset, counting, shift_counts, 
                tmp_u8):  # pragma: no cover - compiled
     """Shift every row whose ``floor(line_disp + offset)`` changed (stress, state, clock, the
     work arrays), counting the shifts in ``shift_counts`` when ``counting``. Returns the
-    number of rows shifted."""
+    number of rows shifted. ``tmp_u8 = None`` (:meth:`Convection.idle`): nothing, compiled to
+    nothing (numba removes the branch that does not apply)."""
+    if tmp_u8 is None:
+        return 0
     ly = line_disp.size
     lx = lat.sxx.size // ly
     moved = 0
@@ -221,11 +226,20 @@ class Convection(NamedTuple):
 
     @classmethod
     def idle(cls) -> Convection:
-        """Empty arrays of the same types, for a compiled path whose run has no convection."""
+        """Empty arrays, for a compiled path whose run has no convection: an
+        :class:`IdleConvection`, whose type tells the kernels to compile to nothing
+        (:func:`convect_lines` returns ``False``, :func:`shift_rows` 0), so that a run without
+        convection does not compile its kernels (~6 s of a cold start of the thinned path)."""
         z = np.zeros(0)
-        return cls(streamline_coefficients(1, "periodic"), 0.0, 1, False, z, z,
-                   np.zeros(0, dtype=np.int64), np.zeros(1), z, z, z,
-                   np.zeros(0, dtype=np.uint8))
+        return IdleConvection(streamline_coefficients(1, "periodic"), 0.0, 1, False, z, z,
+                              np.zeros(0, dtype=np.int64), np.zeros(1), z, z, z, None)
+
+
+class IdleConvection(Convection):
+    """:class:`Convection` of a run without convection (:meth:`Convection.idle`): a type of
+    its own for numba, with ``tmp_u8 = None``."""
+
+    __slots__ = ()
 
 
 @numba.njit(**JIT_OPTIONS)
@@ -242,12 +256,30 @@ def streamline_velocities(conv, drive, row_sum):  # pragma: no cover - compiled
     line_velocity(conv.row_rate, conv.geo, strain_rate(drive, mean / ly), conv.velocity)
 
 
-@numba.njit(**JIT_OPTIONS)
-def convect_lines(conv, drive, row_sum, dt, step, values,
-                  cursor):  # pragma: no cover - compiled
+def convect_lines(conv, drive, row_sum, dt, step, values, cursor):
     """After the step that ends at lattice step ``step``: the offset redraw
     (:func:`redraw_offset`), the streamline velocities (:func:`streamline_velocities`) and
-    displacements. Returns whether some row must now be shifted (:func:`shift_rows`)."""
+    displacements. Returns whether some row must now be shifted (:func:`shift_rows`).
+    Callable from Python and from kernels; for an :class:`IdleConvection` (compiled: nothing)
+    ``False``."""
+    if isinstance(conv, IdleConvection):
+        return False
+    return _convect_lines(conv, drive, row_sum, dt, step, values, cursor)
+
+
+@overload(convect_lines, inline="always", jit_options=JIT_OPTIONS)
+def _convect_lines_overload(conv, drive, row_sum, dt, step, values,
+                            cursor):  # pragma: no cover - compiled
+    if isinstance(conv, types.BaseNamedTuple) and conv.instance_class is IdleConvection:
+        return lambda conv, drive, row_sum, dt, step, values, cursor: False
+    return lambda conv, drive, row_sum, dt, step, values, cursor: _convect_lines(
+        conv, drive, row_sum, dt, step, values, cursor)
+
+
+@numba.njit(**JIT_OPTIONS)
+def _convect_lines(conv, drive, row_sum, dt, step, values,
+                   cursor):  # pragma: no cover - compiled
+    """:func:`convect_lines` of a run with convection."""
     redraw_offset(step, conv.offset_steps, conv.random_offset, conv.offset, values, cursor)
     streamline_velocities(conv, drive, row_sum)
     move_lines(conv.velocity, conv.line_disp, dt)
