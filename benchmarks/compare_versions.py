@@ -11,9 +11,9 @@ channel with both wall placements) in chunks of varying size and saves the final
 
 FFTW chooses its plans by measurement and caches their wisdom per user, so two versions (or
 two machines) may transform with different plans and round differently: ``--fft scipy``
-takes that out of the comparison. Run each version twice and compare the second runs: the first run after numba compiles the
-kernels rounds in the last bit differently from later ones (docs/model.md, "Determinism and
-restarts").
+takes that out of the comparison. Run each version twice and compare the second runs: the
+first run after numba compiles the kernels rounds in the last bit differently from later
+ones (docs/model.md, "Determinism and restarts").
 """
 
 from __future__ import annotations
