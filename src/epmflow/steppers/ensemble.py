@@ -90,14 +90,18 @@ def ensemble_update(active, stress, plastic, inert, clock, work, rows, switches,
     closed in each replica's ledger; returns how many active replicas have a plastic block
     after it.
 
-    Parameters (``R`` replicas of ``N = ly * lx`` blocks)
+    ``R`` replicas of ``N = ly * lx`` blocks.
+
+    Parameters
     ----------
     active : (R,) uint8
         1 for the replicas to step (the others are left as they are).
     stress, work : (R, 2, N)
         Stresses; in: ``G * s`` of each replica, out: its next source.
     plastic, clock : (R, N)
+        Each replica's plastic states and clocks.
     inert : (N,)
+        The blocks that never yield (shared).
     rows : (R, 4, ly)
         Scratch for the row sums (``Work``'s; no hook reads them here).
     switches : (R, ly) int64
