@@ -303,12 +303,18 @@ def write_page(path: Path, fig: Path, sizes, results, memory, info, opt, load, w
     lines = ["# Benchmarks", ""]
     if opt.quick:
         flags = "--quick" + (f" --fft-threads {opt.fft_threads}" if opt.fft_threads else "")
-        lines += [f"**Produced with `{flags}` (sizes up to {sizes[-1]}^2, short stretches) on "
-                  f"a loaded, shared machine (load average {load[0]:.1f} at the start, "
-                  f"{load[1]:.1f} at the end, on {os.cpu_count()} cores): the figures show "
-                  "what the page looks like, not the machine's speed (the paths' ratios too "
-                  "are distorted by the load). It must be regenerated on a quiet machine "
-                  "with `python benchmarks/bench_page.py`.**", ""]
+        where = (f"load average {load[0]:.1f} at the start, {load[1]:.1f} at the end, on "
+                 f"{os.cpu_count()} cores")
+        if load[0] > 1.0:  # something else ran: the figures are not the machine's speed
+            note = (f"on a loaded, shared machine ({where}): the figures show what the page "
+                    "looks like, not the machine's speed (the paths' ratios too are distorted "
+                    "by the load). It must be regenerated on a quiet machine")
+        else:  # (the load at the end is the benchmark's own threads)
+            note = (f"on a quiet machine ({where}; the end's is the benchmark's own): the "
+                    "short stretches make the rarer paths' figures rough, and the sizes "
+                    "above 256^2 are missing; the full page comes")
+        lines += [f"**Produced with `{flags}` (sizes up to {sizes[-1]}^2, short stretches) "
+                  f"{note} with `python benchmarks/bench_page.py`.**", ""]
     lines += ["Produced by `python benchmarks/bench_page.py"
               + (" --quick" if opt.quick else "")
               + (f" --fft-threads {opt.fft_threads}" if opt.fft_threads else "")
