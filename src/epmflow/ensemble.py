@@ -31,7 +31,7 @@ from .api import (
 from .config import Config
 from .io import OutputLock, check_output_paths
 from .protocols import build_protocol
-from .simulation import STOP, RunOutcome, _SigintFlag
+from .simulation import RunOutcome, _SigintFlag, call_due, next_chunk, stop_reason
 from .steppers.ensemble import Ensemble, EnsembleStepper
 from .trackers import Checkpointer, DivergenceGuard
 
@@ -165,24 +165,13 @@ def run_ensemble(ens: Ensemble, trackers: Sequence[Sequence], t_end: float,
                 n = target - ens.step
                 ens.advance(n)
                 elapsed = _time.perf_counter() - t0
-                if elapsed > 0:  # ~0.2 s between returns to Python, as run() aims
-                    chunk = int(min(max(1, chunk * min(4.0, 0.2 / elapsed)), 1_000_000))
+                chunk = next_chunk(chunk, elapsed)
                 for sim, trs, dd in zip(sims, trackers, due, strict=True):
-                    for tr in trs:
-                        d = dd[id(tr)]
-                        if d is not None and sim.state.step >= d:
-                            tr.handle(sim)
-                            dd[id(tr)] = tr.next_step(sim.state.step)
-                        elif getattr(tr, "every_chunk", False):
-                            tr.handle(sim)
-                if any(sim.diverged is not None for sim in sims):
-                    reason = "diverged"
-                    break
-                if signals.interrupted or STOP.is_set():
-                    reason = "interrupted"
-                    break
-                if wall_time is not None and _time.perf_counter() - start_wall >= wall_time:
-                    reason = "wall_time"
+                    call_due(sim, trs, dd)
+                stop = stop_reason(any(sim.diverged is not None for sim in sims),
+                                   signals.interrupted, start_wall, wall_time)
+                if stop is not None:
+                    reason = stop
                     break
         finally:
             final = reason if ens.step >= end_step or reason != "t_end" else "error"

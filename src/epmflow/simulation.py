@@ -39,6 +39,7 @@ from .ledger import SUMS, Ledger, new_ledger
 from .material import Material, site_material
 from .propagators import build_propagator
 from .protocols import build_protocol
+from .steppers.base import take_steps
 
 __all__ = ["Simulation", "Snapshot", "RunOutcome", "run"]
 
@@ -305,26 +306,12 @@ class Simulation:
 
     def advance(self, n_steps: int) -> int:
         """Take up to ``n_steps`` steps (fewer if interrupted); returns the steps taken."""
-        n_steps = int(n_steps)
-        protocol = self.protocol
-        steppers = self.steppers
-        st = self.state
-        done = 0
-        while done < n_steps and not self.interrupted:
-            drive = protocol.drive(st.step)
-            limit = min(n_steps - done, drive.steps)
-            k = 0
-            for stepper in steppers:
-                if stepper.wants(drive):
-                    k = stepper.advance(drive, limit)
-                    if k:
-                        break
-            if not k:
-                break
-            done += k
-        for stepper in steppers:
+        start = self.state.step
+        end = take_steps(self.protocol, self.steppers, start, start + int(n_steps),
+                         stop=lambda: self.interrupted)
+        for stepper in self.steppers:
             stepper.end_call()
-        return done
+        return end - start
 
 
 def _part_key(part) -> str:
@@ -398,6 +385,39 @@ class _SigintFlag:
         return False
 
 
+def next_chunk(chunk: int, elapsed: float) -> int:
+    """The next chunk of steps between returns to Python-level bookkeeping (trackers, stop
+    conditions), aiming at about 0.2 s for each."""
+    if elapsed <= 0:
+        return chunk
+    return int(min(max(1, chunk * min(4.0, 0.2 / elapsed)), 1_000_000))
+
+
+def call_due(sim: Simulation, trackers, due: dict) -> None:
+    """Call every tracker of ``sim`` whose step has come (``due[id(tracker)]``, renewed from
+    its ``next_step``), and those that ask to be called after every chunk."""
+    for tr in trackers:
+        d = due[id(tr)]
+        if d is not None and sim.state.step >= d:
+            tr.handle(sim)
+            due[id(tr)] = tr.next_step(sim.state.step)
+        elif getattr(tr, "every_chunk", False):
+            tr.handle(sim)
+
+
+def stop_reason(diverged: bool, interrupted: bool, start_wall: float,
+                wall_time: float | None) -> str | None:
+    """Why a run stops after a chunk, in this order: ``"diverged"``, ``"interrupted"`` (a
+    signal, or :func:`request_stop`), ``"wall_time"``; None to go on."""
+    if diverged:
+        return "diverged"
+    if interrupted or STOP.is_set():
+        return "interrupted"
+    if wall_time is not None and _time.perf_counter() - start_wall >= wall_time:
+        return "wall_time"
+    return None
+
+
 def run(sim: Simulation, trackers=(), t_end: float | None = None,
         max_steps: int | None = None, wall_time: float | None = None) -> RunOutcome:
     """Advance ``sim`` until a stop condition holds; trackers are called at their intervals.
@@ -431,24 +451,13 @@ def run(sim: Simulation, trackers=(), t_end: float | None = None,
                 n = target - sim.state.step
                 done = sim.advance(n)
                 elapsed = _time.perf_counter() - t0
-                # aim at ~0.2 s between returns to Python-level bookkeeping
-                if done == n and elapsed > 0:
-                    chunk = int(min(max(1, chunk * min(4.0, 0.2 / elapsed)), 1_000_000))
-                for tr in trackers:
-                    d = due[id(tr)]
-                    if d is not None and sim.state.step >= d:
-                        tr.handle(sim)
-                        due[id(tr)] = tr.next_step(sim.state.step)
-                    elif getattr(tr, "every_chunk", False):
-                        tr.handle(sim)
-                if sim.diverged is not None:
-                    reason = "diverged"
-                    break
-                if sim.interrupted or STOP.is_set():
-                    reason = "interrupted"
-                    break
-                if wall_time is not None and _time.perf_counter() - start_wall >= wall_time:
-                    reason = "wall_time"
+                if done == n:
+                    chunk = next_chunk(chunk, elapsed)
+                call_due(sim, trackers, due)
+                stop = stop_reason(sim.diverged is not None, sim.interrupted, start_wall,
+                                   wall_time)
+                if stop is not None:
+                    reason = stop
                     break
         finally:
             outcome = RunOutcome(reason if sim.state.step >= end_step or reason != "t_end"

@@ -38,7 +38,7 @@ from ..hooks.base import takes
 if TYPE_CHECKING:  # pragma: no cover
     from ..simulation import Simulation
 
-__all__ = ["Stepper", "STEPPERS", "MIN_STRETCH"]
+__all__ = ["Stepper", "STEPPERS", "MIN_STRETCH", "take_steps"]
 
 STEPPERS: dict[str, type[Stepper]] = {}
 """Registered steppers by name, in priority order (first asked first)."""
@@ -148,3 +148,25 @@ def varies(config) -> bool:
     :class:`~epmflow.material.Sites`); the thinned one, whose tabulated laws have the scalars
     built in, declines, and the GPU backend refuses it."""
     return bool(config.material.rows or config.material.sites)
+
+
+def take_steps(protocol, steppers, step: int, target: int, stop=None) -> int:
+    """Step from ``step`` towards ``target`` the way every run does: before every stretch of
+    constant drive, ask ``steppers`` in order whether they want the state, and let the first
+    that takes a step take up to the stretch's length. Ends at ``target``, when no stepper
+    takes a step, or when ``stop()`` (called before every stretch) is true; returns the step
+    reached. Used by :meth:`Simulation.advance <epmflow.simulation.Simulation.advance>` and
+    by an ensemble's replica that leaves the batch."""
+    while step < target and not (stop is not None and stop()):
+        drive = protocol.drive(step)
+        limit = min(target - step, drive.steps)
+        k = 0
+        for stepper in steppers:
+            if stepper.wants(drive):
+                k = stepper.advance(drive, limit)
+                if k:
+                    break
+        if not k:
+            break
+        step += k
+    return step

@@ -47,7 +47,7 @@ from ..dynamics import JIT_OPTIONS, Draws, Lattice, Params, Work, compiled, eule
 from ..ledger import SUMS, Ledger, Sums
 from ..propagators.base import multiply_2x2_symmetric
 from ..propagators.fft import RealFFT
-from .base import Stepper, varies
+from .base import Stepper, take_steps, varies
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..simulation import Simulation
@@ -291,25 +291,11 @@ class Ensemble:
         order before every stretch), up to ``target`` or to the step that would be the
         dense stepper's; returns that step (where the replica rejoins the batch)."""
         sim = self.sims[r]
-        chain = self._others[r]
-        taken = False
-        while step < target:
-            drive = sim.protocol.drive(step)
-            limit = min(target - step, drive.steps)
-            k = 0
-            for stepper in chain:
-                if stepper.wants(drive):
-                    k = stepper.advance(drive, limit)
-                    if k:
-                        break
-            if not k:
-                break
-            step += k
-            taken = True
-        if taken:
+        reached = take_steps(sim.protocol, self._others[r], step, target)
+        if reached > step:
             for stepper in sim.steppers:
                 stepper.end_call()
-        return step
+        return reached
 
     def wanted(self, r: int, drive: Drive) -> bool:
         """Whether a stepper of replica ``r`` other than the dense one wants its state."""
