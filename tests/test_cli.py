@@ -145,9 +145,13 @@ def test_ctrl_c_writes_data_and_checkpoint_then_resume_equals_straight_run(tmp_p
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(args, cwd=tmp_path, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
+    # the run's first line comes once the interpreter and the configuration are up: the
+    # signal then lands in the run (a fixed delay from the start missed it on a loaded machine)
+    header = proc.stdout.readline()
     time.sleep(6.0)
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
+    stdout = header + stdout
     assert proc.returncode == 130, stderr
     assert "interrupted by SIGINT" in stdout and "epmflow resume" in stderr
     ds = open_dataset(out)
