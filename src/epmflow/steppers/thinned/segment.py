@@ -446,11 +446,12 @@ def open_segment(n_max, lat, par, drive, seg, cols, norms):  # pragma: no cover 
             pst[0, count] = sxx[k]
             pst[1, count] = sxy[k]
             count += 1
-    base[0] = sxx
-    base[1] = sxy
-    sclock[:] = clock
-    bound[:] = 0.0
-    ref[:] = 0
+    for k in range(sxx.size):  # (loops, not slice copies: the kernels run without NRT)
+        base[0, k] = sxx[k]
+        base[1, k] = sxy[k]
+        sclock[k] = clock[k]
+        bound[k] = 0.0
+        ref[k] = 0
     _start_segment(count, 0, lat, par, drive, seg, cols, norms)
     return True
 

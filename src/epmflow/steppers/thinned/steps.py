@@ -422,7 +422,7 @@ def _bounds_hold(seg):  # pragma: no cover - compiled
     return ok
 
 
-@numba.njit(fastmath=FAST_MATH, **JIT_OPTIONS)
+@numba.njit(fastmath=FAST_MATH, _nrt=False, **JIT_OPTIONS)
 def thinned_steps(max_steps, n_max, lat, work, par, drive, draws, ledger, seg, cols, norms,
                   conv, convecting, rowsum):  # pragma: no cover - compiled
     """Up to ``max_steps`` steps by thinned segments (flat state arrays, in place), each
