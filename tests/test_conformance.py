@@ -36,6 +36,7 @@ import os
 import numpy as np
 import pytest
 
+import epmflow
 from conftest import (
     CASES,
     TOTALS,
@@ -387,3 +388,15 @@ def test_hooks_are_accepted_only_by_steppers_that_can_run_them(name, c):
         inside = sum(steps[n] for n, h in how.items() if h == "inside")
         assert calls[hook.name] == by_calls, hook.name  # every step it is declared to run
         assert by_calls + inside == sim.state.step == c.steps, hook.name
+
+
+# -- the switch that forces the dense steps ------------------------------------------------
+@pytest.mark.parametrize("c", CASES, ids=[c.id for c in CASES])
+def test_both_plastic_limits_at_zero_force_the_dense_stepper(c):
+    # catches: a fast path (sparse columns between walls, a future channel path) that ignores
+    # the one switch that keeps every protocol on the dense steps: run.sparse_max_plastic =
+    # run.thinned_max_plastic = 0 (issue 25's names)
+    sim = epmflow.Simulation(small_config(c).replace(
+        run={"sparse_max_plastic": 0, "thinned_max_plastic": 0}))
+    assert [s.name for s in sim.steppers] == ["dense"]
+    assert sim.advance(40) == 40 and sim.path_steps["dense"] == 40

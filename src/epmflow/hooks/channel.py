@@ -45,12 +45,11 @@ import numpy as np
 import xarray as xr
 
 from ..drive import Drive
-from ..dynamics import JIT_OPTIONS, axial_statistics, compiled, euler_update_sites, ratio
+from ..dynamics import JIT_OPTIONS, axial_statistics, compiled, ratio
 from .base import StepHook
 from .convection import convect_rows, line_velocity, redraw_offset, streamline_coefficients
 
-__all__ = ["ChannelHook", "ChannelSums", "CHANNEL_STATE", "ChannelKernel", "CellTerms",
-           "channel_step"]
+__all__ = ["ChannelHook", "ChannelSums", "CHANNEL_STATE"]
 
 
 class ChannelSums(NamedTuple):
@@ -256,72 +255,6 @@ def _post_step(lat, work, acc, geo, opt, sums, target, step, offset, velocity, d
                  after, sums.shift_counts, tmp, tmp_u8)
 
 
-class CellTerms(NamedTuple):
-    """The Couette cell's part of the hook as :func:`channel_step` takes it (empty arrays and
-    zeros for a channel without the cell: ``ChannelOptions.free_mean`` says which)."""
-
-    seg_rate: np.ndarray  # (ly,) row sums of n sigma_xy -> seg_j * plastic rate
-    shape: np.ndarray  # (ly,) the profile's shape
-    state: np.ndarray  # (8,) the hook's cell_state
-    mu_width: float  # mu / W
-    velocity: float  # the inner wall's imposed velocity (rate control), else 0
-    rate_control: bool
-    mu_dt_over_shape_sum: float
-
-
-class ChannelKernel(NamedTuple):
-    """The hook's settings, sums and scratch as :func:`channel_step` takes them
-    (:meth:`ChannelHook.kernel`)."""
-
-    geo: object  # Streamlines
-    opt: ChannelOptions
-    sums: ChannelSums
-    target: np.ndarray  # (ly,) the homogeneity target profile
-    velocity: np.ndarray  # (ly,) scratch: the step's streamline velocities
-    delta: np.ndarray  # (ly,)
-    counts: np.ndarray  # (ly,) int64
-    tmp: np.ndarray  # (lx,)
-    tmp_u8: np.ndarray  # (lx,) uint8
-    offset_steps: int
-    random_offset: bool
-    cell: CellTerms
-
-
-@numba.njit(**JIT_OPTIONS)
-def channel_step(lat, work, par, drive, draws, ledger, sites, ch, offset, line_disp,
-                 row_shift):  # pragma: no cover - compiled
-    """One whole step of a channel whose response ``G * s`` is in ``work``, in one compiled
-    call: what :func:`epmflow.steppers.dense.take_step` does with this hook, in its order
-    (:meth:`ChannelHook.before_update`, :func:`~epmflow.dynamics.euler_update_sites`, which
-    closes the step in the ledger, and :meth:`ChannelHook.after_update`), with the same
-    kernels, so that the trajectory is the dense one bit for bit. ``ch``: :class:`ChannelKernel`;
-    ``offset``, ``line_disp``, ``row_shift``: the state's ``offset_cell``,
-    ``line_displacement``, ``row_shift``. The pool must hold a step's draws (``reserve``)."""
-    opt = ch.opt
-    cell = ch.cell
-    if ledger.step[0] >= opt.transient_step:  # before_update
-        if opt.free_mean:
-            _accumulate_local_rate_cell(lat.sxy, lat.plastic, work.wxy, opt.inv_tau,
-                                        opt.tau_ratio, opt.inv_mu, drive.ext_xy,
-                                        work.row_plastic_xy, cell.seg_rate, cell.shape,
-                                        cell.state, cell.mu_width, opt.dt, ch.sums.rate_acc)
-        else:
-            _accumulate_local_rate(lat.sxy, lat.plastic, work.wxy, opt.inv_tau, opt.tau_ratio,
-                                   opt.inv_mu, drive.ext_xy, ch.sums.rate_acc)
-        ch.sums.window_fill[0] += 1
-    euler_update_sites(lat, work, par, drive, draws, ledger, sites)
-    step = ledger.step[0]  # after_update
-    if opt.free_mean:
-        _cell_step(work.row_plastic_xy, cell.seg_rate, cell.shape, ch.target, cell.state,
-                   cell.velocity, cell.rate_control, cell.mu_dt_over_shape_sum,
-                   step > opt.transient_step)
-    if opt.convection and step % ch.offset_steps == 0:
-        redraw_offset(step, ch.offset_steps, ch.random_offset, offset, draws.values,
-                      draws.cursor)
-    _post_step(lat, work, ledger, ch.geo, opt, ch.sums, ch.target, step, offset[0],
-               ch.velocity, ch.delta, ch.counts, line_disp, row_shift, ch.tmp, ch.tmp_u8)
-
-
 class ChannelHook(StepHook):
     """Per-step channel machinery; see the module docstring."""
 
@@ -438,23 +371,6 @@ class ChannelHook(StepHook):
         if self._post_step is None:
             self._post_step = compiled(_post_step, *args)
         self._post_step(*args)
-
-    def kernel(self) -> tuple:
-        """``(ch, offset, line_disp, row_shift)``: what :func:`channel_step` takes of the hook
-        and of the current state (build it again after the state is replaced)."""
-        st = self.sim.state
-        if self.cell:
-            v = self.rate_velocity
-            cell = CellTerms(self._seg_rate, self.shape, self.cell_state,
-                             self.mu / self.geo.width, 0.0 if v is None else float(v),
-                             v is not None, self.mu * self.options.dt / self._shape_sum)
-        else:
-            z = np.zeros(0)
-            cell = CellTerms(z, z, z, 0.0, 0.0, False, 0.0)
-        ch = ChannelKernel(self.geo, self.options, self.sums, self.profile_target,
-                           self.velocity, self.delta, self.counts, self._tmp, self._tmp_u8,
-                           int(self.offset_steps), bool(self.random_offset), cell)
-        return ch, st.offset_cell, st.line_displacement, st.row_shift
 
     # -- checkpoint ----------------------------------------------------------------------
     def get_state(self) -> dict[str, np.ndarray]:
