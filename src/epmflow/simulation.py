@@ -35,6 +35,7 @@ from .dynamics import (
     initial_state,
     plastic_source,
 )
+from .kernel_cache import load_cached_kernels
 from .ledger import SUMS, Ledger, new_ledger
 from .material import Material, site_material
 from .propagators import build_propagator
@@ -105,6 +106,7 @@ class Simulation:
     def __init__(self, config: Config, state: State | None = None,
                  snapshot: Snapshot | None = None):
         config = config.revalidated()  # (fields assigned from Python skip the cross checks)
+        load_cached_kernels()  # (once per process: cached runs round as compiling ones do)
         self.config = config
         m = config.material
         self.material = Material(m.mu, m.tau, m.sigma_y, m.sigma_uy, m.x_loc, m.x_res)

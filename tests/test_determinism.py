@@ -1,0 +1,70 @@
+"""The same seed gives the same bits whether the kernels were compiled in the process or
+loaded from numba's on-disk cache (docs/model.md, "Determinism and restarts")."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+TESTS = Path(__file__).parent
+
+CHILD = r"""
+import sys
+import numpy as np
+import epmflow
+from conftest import whole_state
+
+out = sys.argv[1]
+run = {"t_end": 40.0, "record_interval": 1.0, "progress": False}
+cases = {
+    "shear_rate": epmflow.default_config().replace(
+        lattice={"lx": 16, "ly": 16}, run=run, convection={"enabled": False}),
+    "shear_stress": epmflow.default_config().replace(
+        lattice={"lx": 16, "ly": 16}, run=run, convection={"enabled": False},
+        loading={"protocol": "shear_stress", "shear_stress": 0.6}),
+    "channel": epmflow.default_config("channel").replace(
+        lattice={"lx": 24, "ly": 10}, loading={"wall_stress": 0.6}, run=run,
+        channel={"transient": 10.0}),
+}
+arrays = {}
+for name, cfg in cases.items():
+    sim = epmflow.Simulation(cfg)
+    sim.advance(4000)
+    steps = {s.name: s.steps for s in sim.steppers}
+    print(name, steps)
+    for key, value in whole_state(sim).items():
+        arrays[f"{name}/{key}"] = np.asarray(repr(value) if key == "rng" else value)
+np.savez(out, **arrays)
+"""
+
+
+def _run_child(out: Path, cache: Path) -> None:
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache),
+           "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
+    res = subprocess.run([sys.executable, "-c", CHILD, str(out)], env=env,
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-2000:]
+
+
+@pytest.mark.slow
+def test_compiled_and_cached_kernels_give_the_same_bits(tmp_path):
+    """A process that compiles its kernels (empty NUMBA_CACHE_DIR) and one that loads them
+    from the cache the first one filled run the same three cases (shear rate, creep, a
+    channel; 4000 steps each, automatic paths) to the same whole state, bit for bit.
+
+    Before the fix they differed in the last bit of the running sum of sigma_xx and the
+    thinned segment's mean (``_bound_pass``'s sum: its own compiled copy, run by the
+    compiling process, and the copy inside its callers' cached code, run by the loading one,
+    added the vector lanes in different orders). A full cold compile: minutes."""
+    cache = tmp_path / "numba"
+    _run_child(tmp_path / "compiled.npz", cache)
+    _run_child(tmp_path / "cached.npz", cache)
+    a = np.load(tmp_path / "compiled.npz")
+    b = np.load(tmp_path / "cached.npz")
+    assert sorted(a.files) == sorted(b.files)
+    differ = [k for k in a.files
+              if a[k].shape != b[k].shape or a[k].tobytes() != b[k].tobytes()]
+    assert not differ, f"compiled and cached kernels differ in: {differ}"
