@@ -37,16 +37,20 @@ for name, cfg in cases.items():
     print(name, steps)
     for key, value in whole_state(sim).items():
         arrays[f"{name}/{key}"] = np.asarray(repr(value) if key == "rng" else value)
+    for part, saved in sim.snapshot().parts.items():  # (the steppers' own state as well)
+        for key, value in saved.items():
+            arrays[f"{name}/{part}.{key}"] = np.asarray(value)
 np.savez(out, **arrays)
 """
 
 
-def _run_child(out: Path, cache: Path) -> None:
+def _run_child(out: Path, cache: Path) -> str:
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache),
            "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
     res = subprocess.run([sys.executable, "-c", CHILD, str(out)], env=env,
                          capture_output=True, text=True)
     assert res.returncode == 0, res.stderr[-2000:]
+    return res.stdout
 
 
 @pytest.mark.slow
