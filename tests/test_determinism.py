@@ -72,3 +72,32 @@ def test_compiled_and_cached_kernels_give_the_same_bits(tmp_path):
     differ = [k for k in a.files
               if a[k].shape != b[k].shape or a[k].tobytes() != b[k].tobytes()]
     assert not differ, f"compiled and cached kernels differ in: {differ}"
+
+
+PROBE = r"""
+import sys
+import epmflow
+from epmflow.steppers.thinned import segment
+
+cfg = epmflow.default_config().replace(lattice={"lx": 16, "ly": 16}, convection={"enabled": False},
+                                       run={"t_end": 5.0, "progress": False})
+sim = epmflow.Simulation(cfg)
+if sys.argv[1] == "fill":
+    sim.advance(500)  # (compiles or loads the thinned kernels: the cache is warm after it)
+else:  # before any step: the callee's own compiled code is loaded, from the cache
+    print(len(segment._bound_pass.signatures), sum(segment._bound_pass.stats.cache_hits.values()))
+"""
+
+
+def test_a_loading_process_loads_the_callees_own_code_first(tmp_path):
+    """The fix's mechanism, fast: a process whose cache is warm holds ``_bound_pass``'s
+    own compiled code as soon as a Simulation is built, before a step (so the thinned kernel,
+    loaded later, calls it rather than its copy); before, only the kernels Python calls were
+    loaded. (Two short processes on the default cache.)"""
+    env = {**os.environ}
+    for mode in ("fill", "probe"):
+        res = subprocess.run([sys.executable, "-c", PROBE, mode], env=env,
+                             capture_output=True, text=True)
+        assert res.returncode == 0, res.stderr[-2000:]
+    n_sigs, hits = (int(v) for v in res.stdout.split())
+    assert n_sigs >= 1 and hits >= 1, res.stdout
