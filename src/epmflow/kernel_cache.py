@@ -14,8 +14,9 @@ inside its caller: the last bits of a run depended on whether its kernels were c
 it (about 1e-16 relative in the running sum of ``sigma_xx``).
 
 :func:`load_cached_kernels` makes a loading process resolve as a compiling one does: it
-loads every cached kernel of epmflow before the first is called, smallest compiled code
-first (a callee's code is part of each of its callers', so it is smaller than theirs).
+loads every small cached kernel of epmflow (:data:`PRELOAD_MAX_BYTES`) before the first is
+called, smallest compiled code first (a callee's code is part of each of its callers', so it
+is smaller than theirs).
 """
 
 from __future__ import annotations
@@ -32,6 +33,13 @@ KERNEL_MODULES = (
     "epmflow.steppers.thinned.segment", "epmflow.steppers.thinned.steps",
 )
 """The modules that define numba kernels at module level (the ones other kernels call)."""
+
+PRELOAD_MAX_BYTES = 128 * 1024
+"""Cached object code above this size is not preloaded. The kernels whose copies matter are
+the small callees with reductions (``_bound_pass``, ``project_field``, ...: a few KiB to a
+few tens of KiB); the large ones (a stepper's whole loop, ``thinned_steps`` ~0.8 MiB) are
+called from Python, load on their first call as before, and loading every one of them up
+front cost a run with a full cache up to 3.7 s and 50 MiB."""
 
 _loaded = False
 
@@ -78,6 +86,8 @@ def _load_all() -> int:
                     size = os.path.getsize(cache_file._data_path(data_name))
                 except OSError:
                     continue
+                if size > PRELOAD_MAX_BYTES:
+                    continue  # a large kernel (a stepper's loop) loads when first called
                 entries.append((size, obj.py_func.__qualname__, obj, sig))
     entries.sort(key=lambda e: (e[0], e[1]))
     for _, _, obj, sig in entries:
