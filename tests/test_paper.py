@@ -69,16 +69,15 @@ def test_every_figure_and_the_report(smoke):
 
 
 def test_second_call_reuses_every_run(smoke):
+    """A second call with one run lost (a call killed before it finished) makes that one
+    run again and reuses every other (one call for both checks: each call redraws every
+    figure)."""
     out, _ = smoke
-    res = runner.invoke(app, ["paper", "--smoke", "-o", str(out), "--no-progress"])
-    assert res.exit_code == 0, res.output
-    assert "0 run files made" in res.output
-    assert re.search(r"made, [1-9]\d* reused", res.output)
-    # a run lost (a call killed before it finished): only that one is made again
     victim = sorted((out / "runs" / "smoke" / "channels").glob("*seed0.nc"))[0]
     victim.unlink()
     res = runner.invoke(app, ["paper", "--smoke", "-o", str(out), "--no-progress"])
     assert res.exit_code == 0 and "1 run files made" in res.output, res.output
+    assert re.search(r"made, [1-9]\d* reused", res.output)
     assert victim.exists()
 
 
