@@ -46,7 +46,17 @@ def test_quickstart_five_lines(tmp_path, monkeypatch):
     assert 0.2 < tail < 0.3  # steady flow stress at rate 0.01 (docs/flowcurve.md: 0.253)
 
 
-def test_cli_examples(tmp_path):
+def test_cli_examples(tmp_path, monkeypatch):
+    """Every line of the README's command-line block, in order, each in a small size. The
+    first (``epmflow config > shear.toml``) runs as a process of its own (the entry point and
+    its stdout); the others run in this process through the typer app (a process each cost
+    most of this test's time in imports and loading the compiled kernels)."""
+    from typer.testing import CliRunner
+
+    from epmflow.cli import app
+
+    runner = CliRunner()
+    monkeypatch.chdir(tmp_path)
     lines = [ln.split("#")[0].strip() for ln in blocks("bash")[1].strip().splitlines()]
     small = {"run": ["--set", "lattice.lx=16", "--set", "lattice.ly=16", "--set",
                      "run.t_end=50", "--no-progress"],
@@ -78,19 +88,21 @@ def test_cli_examples(tmp_path):
             args = ["shear.ckpt.nc", "--t-end", "80"]
         if cmd == "calibrate" and "full" in args:  # a small design
             args = [*args, "--points", "12", "--rounds", "1", "--lattice", "8"]
+        elif cmd == "calibrate":  # the paper's flow curve on a small lattice
+            args = [*args, "--lattice", "8"]
         if args[:1] == ["run"] and cmd == "sweep":
             args = [*args, "--no-progress"]
-        full = [sys.executable, "-m", "epmflow.cli", cmd, *args, *small.get(cmd, [])]
+        full = [cmd, *args, *small.get(cmd, [])]
         if cmd == "config":
-            res = subprocess.run(full, cwd=tmp_path, capture_output=True, text=True,
-                                 timeout=120)
+            res = subprocess.run([sys.executable, "-m", "epmflow.cli", *full], cwd=tmp_path,
+                                 capture_output=True, text=True, timeout=120)
+            assert res.returncode == 0, (line, res.stderr)
             (tmp_path / "shear.toml").write_text(res.stdout)
         else:
-            res = subprocess.run(full, cwd=tmp_path, capture_output=True, text=True,
-                                 timeout=300)
-        assert res.returncode == 0, (line, res.stderr)
+            res = runner.invoke(app, full)
+            assert res.exit_code == 0, (line, res.output, res.exception)
     assert not any(tmp_path.glob("channel.ckpt*"))  # a finished run keeps no checkpoint
     for name in ("shear.toml", "shear.nc", "shear.ckpt.nc", "flowcurve.nc", "flowcurve.png",
                  "shear.gif", "channel.nc", "event.nc", "fluidity.nc", "fluidity.png",
-                 "sweep/status.json", "all.nc", "all-mean.nc"):
+                 "sweep/status.json", "all.nc", "all-mean.nc", "cal.nc", "calf.nc"):
         assert (tmp_path / name).exists(), name
