@@ -226,13 +226,16 @@ def test_cli_calibrate_bad_input_is_one_line(tmp_path, args, message):
 
 def test_a_calibration_resumes_from_its_runs_and_plots(tmp_path):
     """With a folder the design's runs are files (the sweep machinery): a second calibration
-    reuses them (same result, a fraction of the time); `epmflow plot` draws its file."""
+    reuses them (same result, a fraction of the time); `epmflow plot` draws its file. (The
+    model's curves at 6 rates, 1e-3 to 0.3, around the data's 1e-3 to 0.1: the behaviour, in
+    a fraction of the default 10 rates' time.)"""
     import time
 
     rates = np.logspace(-1, 1, 9)
     curve = cal._Curve(SIM_RATES, SIM_STRESS, SIM_SEM / SIM_STRESS)
     data = cal.measured_flow_curve(rates, 20.0 * np.exp(curve.g(np.log(rates * 0.01))))
-    kw = {"lattice": 8, "points": 12, "rounds": 1, "folder": tmp_path / "runs"}
+    kw = {"lattice": 8, "points": 12, "rounds": 1, "folder": tmp_path / "runs",
+          "rates": cal.CAL_RATES[2:8]}
     t0 = time.perf_counter()
     first = cal.calibrate(data, **kw)
     t1 = time.perf_counter()
