@@ -141,19 +141,24 @@ def test_ctrl_c_writes_data_and_checkpoint_then_resume_equals_straight_run(tmp_p
     out = tmp_path / "long.nc"
     args = [*EPMFLOW, "run", "-o", str(out), "--set", "lattice.lx=16", "--set",
             "lattice.ly=16", "--set", "run.t_end=1e7", "--set", "run.record_interval=5",
-            "--set", "run.snapshots=false", "--no-progress"]
+            "--set", "run.snapshots=false", "--set", "run.checkpoint_interval=20",
+            "--no-progress"]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(args, cwd=tmp_path, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    time.sleep(6.0)
+    ckpt = tmp_path / "long.ckpt.nc"
+    deadline = time.time() + 120
+    while not ckpt.exists() and time.time() < deadline:  # started, and stepping (a fixed
+        time.sleep(0.05)  # wait was too short on a loaded machine: the start-up's message)
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr
     assert "interrupted by SIGINT" in stdout and "epmflow resume" in stderr
     ds = open_dataset(out)
     assert ds.attrs["stop_reason"] == "interrupted" and ds.sizes["time"] > 2
-    ckpt = tmp_path / "long.ckpt.nc"
-    t_stop = open_dataset(ckpt).attrs["checkpoint_step"] * 0.01
+    step = open_dataset(ckpt).attrs["checkpoint_step"]
+    assert step == ds.attrs["steps_total"]  # written at the stop, not the periodic one
+    t_stop = step * 0.01
     t_end = round(t_stop + 50.0)
     res = subprocess.run([*EPMFLOW, "resume", str(ckpt), "--t-end", str(t_end),
                           "--no-progress", "-o", str(tmp_path / "resumed.nc")],
