@@ -8,6 +8,9 @@ to adapt; the tests themselves compare dicts.
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,6 +21,37 @@ from epmflow.ledger import SUMS as TOTALS  # the step ledger's running sums, by 
 __all__ = ["whole_state", "assert_states_equal", "Case", "CASES", "case", "small_config",
            "build", "force_steppers", "initial_state", "quiet_state", "enable", "OFF", "DRAWS",
            "running_sums", "TOTALS"]
+
+# -- the FFTW wisdom of a test session -----------------------------------------------------
+
+def pytest_configure(config):
+    """Each test process (each pytest-xdist worker) keeps its FFTW wisdom in a folder of its
+    own (``EPMFLOW_CACHE_DIR``), started from a copy of the user's cache: the processes that
+    a test starts (the CLI, Dask workers) then plan exactly as this process did and their
+    results equal its runs bit for bit. With one cache for several processes planning at
+    once (two workers, or other sessions on the machine), one process's plans overwrite
+    another's and such comparisons differ in the last bits (src/epmflow/propagators/fft.py:
+    the cache is read once per process)."""
+    from epmflow.propagators import fft
+
+    user = fft._cache_file()
+    folder = tempfile.mkdtemp(prefix="epmflow-test-cache-")
+    if user.exists():
+        shutil.copy(user, folder)
+    config._epmflow_cache = folder, os.environ.get("EPMFLOW_CACHE_DIR")
+    os.environ["EPMFLOW_CACHE_DIR"] = folder
+
+
+def pytest_unconfigure(config):
+    folder, before = getattr(config, "_epmflow_cache", (None, None))
+    if folder is None:
+        return
+    if before is None:
+        os.environ.pop("EPMFLOW_CACHE_DIR", None)
+    else:
+        os.environ["EPMFLOW_CACHE_DIR"] = before
+    shutil.rmtree(folder, ignore_errors=True)
+
 
 # -- the state -------------------------------------------------------------------------------
 
