@@ -64,6 +64,8 @@ CASES = {
         20000,
     ),
     "thin_all_1e-2": (lambda: shear(1e-2, thinned_max_plastic=10**6), 3000),
+    # several cache blocks of the elementwise passes, two FFT threads (by size)
+    "dense_128_1e-2": (lambda: shear(1e-2, n=128, **OFF), 1000),
     "jump_1e-3": (lambda: shear(1e-3, thinned_max_plastic=0, event_driven=True), 20000),
     "creep_0.45": (
         lambda: shear(1e-2).replace(loading={"protocol": "shear_stress", "shear_stress": 0.45}),

@@ -61,6 +61,44 @@ def test_vexp_within_one_ulp():
     assert np.max(np.abs(out - ref) / np.spacing(ref)) <= 1.0
 
 
+def test_vexp_is_bitwise_the_form_with_integer_conversions():
+    """The exponent read from the bits of ``n + 1.5 * 2^52`` (no float <-> int64 conversion,
+    which AVX2 lacks for vectors) gives the bits of the earlier form, ``np.int64(n)`` of an
+    ``n = math.floor(...)``, in the fast-math loop of the clock pass (vectorised) and over
+    the whole clamped range."""
+    import math
+
+    import numba
+
+    from epmflow.dynamics import _LN2_HI, _LN2_LO, _LOG2E, FAST_MATH, _int64_bits_as_float64
+
+    @numba.njit(inline="always", fastmath={"contract"})
+    def vexp_conversions(x):  # the form of epmflow 0.1's first releases
+        x = min(max(x, -708.0), 709.0)
+        n = math.floor(x * _LOG2E + 0.5)
+        r = x - n * _LN2_HI - n * _LN2_LO
+        p = 1.0 / 6227020800.0
+        for c in (1.0 / 479001600.0, 1.0 / 39916800.0, 1.0 / 3628800.0, 1.0 / 362880.0,
+                  1.0 / 40320.0, 1.0 / 5040.0, 1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0,
+                  1.0 / 6.0, 0.5, 1.0, 1.0):
+            p = p * r + c
+        return p * _int64_bits_as_float64((np.int64(n) + 1023) << 52)
+
+    @numba.njit(fastmath=FAST_MATH)
+    def both(x, a, b):
+        for i in range(x.size):
+            a[i] = vexp(x[i])
+        for i in range(x.size):
+            b[i] = vexp_conversions(x[i])
+
+    rng = np.random.default_rng(3)
+    x = np.concatenate([np.linspace(-760, 760, 400001), rng.uniform(-40, 10, 200000),
+                        [-1e300, -708.0, -707.9, 709.0, 709.5, 1e300, 0.0, -0.0]])
+    a, b = np.empty_like(x), np.empty_like(x)
+    both(x, a, b)
+    np.testing.assert_array_equal(a, b)
+
+
 def test_clock_switching_is_the_bernoulli_chain():
     """A block held at constant stress switches after K steps with P(K > k) = (1 - p)^k,
     p = 1 - exp(-l dt): the exponential clock is the per-step Bernoulli chain."""

@@ -355,9 +355,21 @@ def _int64_bits_as_float64(typingctx, x):  # pragma: no cover - compiled
     return sig, codegen
 
 
+@intrinsic
+def _float64_bits_as_int64(typingctx, x):  # pragma: no cover - compiled
+    sig = types.int64(types.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(types.int64))
+
+    return sig, codegen
+
+
 _LOG2E = 1.4426950408889634
 _LN2_HI = 6.93147180369123816490e-01
 _LN2_LO = 1.90821492927058770002e-10
+_ROUND = 6755399441055744.0  # 1.5 * 2^52: x + _ROUND holds round(x) in its low bits
+_ROUND_BITS = 0x4338000000000000  # the bits of _ROUND
 
 
 @numba.njit(inline="always", fastmath={"contract"}, **JIT_OPTIONS)
@@ -366,9 +378,14 @@ def vexp(x):  # pragma: no cover - compiled
 
     Cody-Waite reduction ``x = n ln2 + r``, |r| <= ln2/2, degree-13 Taylor polynomial for
     ``exp(r)`` (truncation error < 2e-16) and the scale ``2^n`` built from its bits.
+
+    ``n`` stays a float (``np.floor``) and its integer is read from the bits of ``n + 1.5 *
+    2^52`` (exact for the |n| <= 1100 here): no conversion between float and int64, which
+    the AVX2 instruction set lacks for vectors (the loop was scalarised there); the result
+    is bit for bit that of the conversions (``tests/test_dynamics.py``).
     """
     x = min(max(x, -708.0), 709.0)
-    n = math.floor(x * _LOG2E + 0.5)
+    n = np.floor(x * _LOG2E + 0.5)
     r = x - n * _LN2_HI - n * _LN2_LO
     p = 1.0 / 6227020800.0
     p = p * r + 1.0 / 479001600.0
@@ -384,7 +401,8 @@ def vexp(x):  # pragma: no cover - compiled
     p = p * r + 0.5
     p = p * r + 1.0
     p = p * r + 1.0
-    return p * _int64_bits_as_float64((np.int64(n) + 1023) << 52)
+    k = _float64_bits_as_int64(n + _ROUND) - _ROUND_BITS  # n as an int64, exactly
+    return p * _int64_bits_as_float64((k + 1023) << 52)
 
 
 def at(value, k):

@@ -205,6 +205,9 @@ class RealFFT:
                     _save_cached_wisdom()
             self.real[...] = 0.0
             self.spec[...] = 0.0
+            # the plans' own calls, without the backend test of the methods (every step)
+            self.forward = self._fwd.execute
+            self.backward = self._bwd.execute
         else:
             self.real = np.zeros(self.shape)
             self.spec = np.zeros(spec_shape, dtype=complex)

@@ -150,11 +150,21 @@ class PeriodicPropagator(Propagator):
         self._fft = RealFFT((2, ly, lx), ndim=2, backend=fft_backend, threads=fft_threads)
         self.buffer = self._fft.real
         self._views = spectral_views(self._fft.spec, self._mult)
+        self._multiply = self._bind_multiply  # compiled for the views on the first step
+
+    def _bind_multiply(self, *views) -> None:
+        # the overload for these views, called without numba's type dispatch (~2 us a step,
+        # :func:`epmflow.dynamics.compiled`); bound on the first convolution, so that a run
+        # that never convolves (the thinned path throughout) does not load it
+        from ..dynamics import compiled
+
+        self._multiply = compiled(multiply_2x2_symmetric, *views)
+        self._multiply(*views)
 
     def convolve(self) -> None:
         """``buffer <- G * buffer`` in place."""
         self._fft.forward()
-        multiply_2x2_symmetric(*self._views)
+        self._multiply(*self._views)
         self._fft.backward()
 
     def kernel(self) -> np.ndarray:
