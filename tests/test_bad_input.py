@@ -396,6 +396,13 @@ def test_bad_input_in_a_real_process(tmp_path, args, files, substring):
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(files)
 
 
+def _sigint_default():
+    """A terminal's process: SIGINT at its default (a test suite started in the background,
+    with `&` or nohup, passes SIGINT on ignored, and the interpreter then never raises
+    KeyboardInterrupt during the start-up)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_during_start_up_prints_one_line_and_exits_130(tmp_path):
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(epmflow.__path__[0].rsplit(os.sep, 1)[0]), os.environ.get("PYTHONPATH", "")]))
@@ -404,7 +411,8 @@ def test_ctrl_c_during_start_up_prints_one_line_and_exits_130(tmp_path):
     for delay in (0.1, 0.3, 0.6):  # (imports alone take longer)
         proc = subprocess.Popen([sys.executable, "-c", code, "run", "-o", "r.nc",
                                  "--no-progress"], cwd=tmp_path, env=env, text=True,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                preexec_fn=_sigint_default)
         time.sleep(delay)
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)

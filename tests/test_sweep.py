@@ -339,3 +339,20 @@ def test_a_worker_that_dies_costs_its_run_at_most_a_checkpoint_interval(tmp_path
     ds = open_dataset(run.output)
     one = epmflow.simulate(run.config, progress=False)
     assert np.array_equal(ds.mean_stress_xy.values, one.mean_stress_xy.values)
+
+
+def test_sigterm_stops_a_sweep_even_where_sigint_is_ignored():
+    """A sweep started with `&` or nohup inherits SIGINT ignored; the batch system's SIGTERM
+    must still stop it (it acts as Ctrl-C: before, it re-raised a SIGINT that was ignored,
+    and the sweep ran on to the end)."""
+    from epmflow.sweep.engine import _sigterm_as_sigint
+
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    seen = []
+    try:
+        with pytest.raises(KeyboardInterrupt), _sigterm_as_sigint(seen):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(1.0)  # (the handler runs at the next bytecode)
+    finally:
+        signal.signal(signal.SIGINT, before)
+    assert seen == [signal.SIGTERM]

@@ -338,7 +338,10 @@ def _sigterm_as_sigint(seen: list[int]):
 
     def handler(signum, frame):
         seen.append(signum)
-        signal.raise_signal(signal.SIGINT)
+        if callable(signal.getsignal(signal.SIGINT)):
+            signal.raise_signal(signal.SIGINT)
+        else:  # SIGINT ignored (a job started with `&` or nohup inherits that): Ctrl-C anyway
+            raise KeyboardInterrupt
 
     for s in signals:
         signal.signal(s, handler)
