@@ -24,12 +24,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import subprocess
 import sys
 import time
 
 import numpy as np
+from bench_instructions import ENV, collected  # (this folder: valgrind counting)
 
 import epmflow
 from epmflow import Simulation
@@ -39,8 +39,6 @@ LX = 128
 STRESSES = [0.36, 0.48]  # (--stresses replaces them)
 PATHS = {"dense": {"sparse_max_plastic": 0, "thinned_max_plastic": 0},
          "default": {}}
-ENV = {"PYTHONHASHSEED": "0", "OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1",
-       "NUMBA_CPU_NAME": "generic"}
 
 
 def config(wall_stress: float, path: str, t_end: float, lx: int = LX, **run):
@@ -108,14 +106,8 @@ def child(wall_stress: float, path: str, steps: int, lx: int) -> None:
 
 
 def count(wall_stress: float, path: str, steps: int, lx: int) -> int:
-    cmd = ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null", sys.executable,
-           __file__, "--child", str(wall_stress), path, str(steps), "--lx", str(lx)]
-    res = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **ENV},
-                         check=True)
-    match = re.search(r"Collected\s*:\s*(\d+)", res.stderr)
-    if match is None:
-        raise RuntimeError(res.stderr[-2000:])
-    return int(match.group(1))
+    return collected([__file__, "--child", str(wall_stress), path, str(steps), "--lx",
+                      str(lx)])
 
 
 def instructions(n1: int, n2: int, lx: int) -> None:

@@ -46,15 +46,21 @@ def child(case: str, steps: int) -> None:
     sim.sync_host()
 
 
-def count(case: str, steps: int) -> int:
-    cmd = ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null",
-           sys.executable, __file__, "--child", case, str(steps)]
-    res = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **ENV},
+def collected(args: list[str], env: dict[str, str] = ENV) -> int:
+    """Instructions valgrind counts for the whole process ``python ARGS`` (``env`` added to
+    the environment); shared by the other instruction-counting scripts."""
+    cmd = ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null", sys.executable,
+           *args]
+    res = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **env},
                          check=True)
     match = re.search(r"Collected\s*:\s*(\d+)", res.stderr)
     if match is None:
         raise RuntimeError(res.stderr[-2000:])
     return int(match.group(1))
+
+
+def count(case: str, steps: int) -> int:
+    return collected([__file__, "--child", case, str(steps)])
 
 
 def main() -> None:

@@ -84,7 +84,8 @@ def part_b():
         t0 = time.perf_counter()
         sim.advance(10000)
         out[name] = time.perf_counter() - t0
-        n_max = sim.stepper("sparse").n_max if name == "auto" else 0
+        # (the automatic paths may leave out the sparse one: its crossover for this channel)
+        n_max = next((s.n_max for s in sim.steppers if s.name == "sparse"), 0)
         print(f"{name:>6}: {out[name]:.2f} s for 10000 steps, paths {sim.path_steps}, "
               f"sparse up to {n_max} plastic blocks, plastic now {sim.n_plastic}")
     print(f"speed-up {out['dense'] / out['auto']:.2f}")

@@ -101,3 +101,24 @@ def test_a_loading_process_loads_the_callees_own_code_first(tmp_path):
         assert res.returncode == 0, res.stderr[-2000:]
     n_sigs, hits = (int(v) for v in res.stdout.split())
     assert n_sigs >= 1 and hits >= 1, res.stdout
+
+
+def test_every_module_with_kernels_is_preloaded():
+    """``KERNEL_MODULES`` names every module of the package that defines a kernel at module
+    level: a kernel module added later but left out of the list would round differently
+    again when loaded from the cache (its callees' copies), and no other test would say so."""
+    import importlib
+    import pkgutil
+
+    from numba.core.registry import CPUDispatcher
+
+    import epmflow
+    from epmflow.kernel_cache import KERNEL_MODULES
+
+    defining = set()
+    for info in pkgutil.walk_packages(epmflow.__path__, "epmflow."):
+        module = importlib.import_module(info.name)
+        if any(isinstance(obj, CPUDispatcher) and obj.py_func.__module__ == info.name
+               for obj in vars(module).values()):
+            defining.add(info.name)
+    assert defining == set(KERNEL_MODULES)

@@ -345,24 +345,22 @@ def notify_compiling(callback):
     return lambda: event.unregister("numba:compile", listener)
 
 
-@intrinsic
-def _int64_bits_as_float64(typingctx, x):  # pragma: no cover - compiled
-    sig = types.float64(types.int64)
+def _bitcast(src, dst):
+    """A compiled reinterpretation of a ``src`` value's bits as a ``dst`` value (same
+    width): no conversion, one ``bitcast`` instruction."""
 
-    def codegen(context, builder, signature, args):
-        return builder.bitcast(args[0], context.get_value_type(types.float64))
+    @intrinsic
+    def cast(typingctx, x):  # pragma: no cover - compiled
+        def codegen(context, builder, signature, args):
+            return builder.bitcast(args[0], context.get_value_type(dst))
 
-    return sig, codegen
+        return dst(src), codegen
+
+    return cast
 
 
-@intrinsic
-def _float64_bits_as_int64(typingctx, x):  # pragma: no cover - compiled
-    sig = types.int64(types.float64)
-
-    def codegen(context, builder, signature, args):
-        return builder.bitcast(args[0], context.get_value_type(types.int64))
-
-    return sig, codegen
+_int64_bits_as_float64 = _bitcast(types.int64, types.float64)
+_float64_bits_as_int64 = _bitcast(types.float64, types.int64)
 
 
 _LOG2E = 1.4426950408889634
