@@ -206,6 +206,34 @@ def test_replayed_switches_give_the_thinned_field(lx, ly, refine):
     np.testing.assert_allclose(thin.state.stress, stress, rtol=0, atol=1e-10)
 
 
+def test_pair_matrices_kept_through_switches_equal_a_fresh_build():
+    """The propagator and correlation between the sources are kept through a segment's
+    switches (rows and columns of a retired source dropped, a joining one's filled): at every
+    step of a busy run they equal the matrices built afresh from the source list, entry for
+    entry (a wrong compaction or a missed row shifts responses between sources)."""
+    from epmflow.steppers.thinned.segment import pair_matrices
+
+    thin = fork(flowing(seed=3), thinned_max_plastic=10**6)
+    stepper = thin.stepper("thinned")
+    seg = stepper.segment
+    checked = 0
+    for _ in range(600):
+        thin.advance(1)
+        n = int(seg.count[0])
+        if not seg.open[0] or n < 2:
+            continue
+        gpp = np.zeros_like(seg.gpp)
+        mpp = np.zeros_like(seg.mpp)
+        cols = stepper._cols
+        pair_matrices(seg.idx, 0, n, gpp, mpp, cols.table, stepper._norms.mtab,
+                      cols.periodic, cols.ly)
+        assert np.array_equal(seg.gpp[:, :n, :n], gpp[:, :n, :n])
+        assert np.array_equal(seg.mpp[:, :n, :n], mpp[:, :n, :n])
+        checked += 1
+    counts = stepper.counters()
+    assert checked > 500 and counts["incremental_switches"] > 100
+
+
 # Steady stresses on 32 x 32 (strain 6, transient 2) computed with exact-trajectory paths:
 # 1e-4 from the dense path alone (one seed, benchmarks/bench_sparse.py, 54 s), the others from
 # the 4-seed table of docs/flowcurve.md (dense and sparse steps, jumps).

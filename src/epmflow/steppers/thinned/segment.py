@@ -22,6 +22,14 @@ sigma_i``, the projection of the field on source ``l``'s column, which a step ch
 ``dt (C^T e + z_l)``. So a step costs ``O(n_p^2)`` more (``z``, beside ``G_PP s_P``), a
 yielding block's ``Y`` costs ``O(N)`` (like its bound) and a renewal ``O(N n_p)`` (like its
 field). The energy is exact in exact arithmetic, as the lazy field is.
+
+The pair matrices
+-----------------
+``G_PP`` and ``M_PP`` are built from the tables when a segment starts or is renewed
+(:func:`pair_matrices` over all pairs) and kept through its switches: a recovered source's
+rows and columns are dropped in place (:func:`compact_pairs`, the others keeping their
+order, so that every sum over the sources runs in the same order as with a fresh build), a
+joining source's row and column filled (``O(n_p)`` table reads instead of ``O(n_p^2)``).
 """
 
 from __future__ import annotations
@@ -36,8 +44,8 @@ from ...dynamics import FAST_MATH, JIT_OPTIONS, vexp
 from ..sparse import MAX_TABLE_BYTES, add_columns
 
 __all__ = ["Segment", "Norms", "auto_thinned_max", "peek_segment", "open_segment",
-           "renew_segment", "correlation_table", "DRIFT_TOL", "BUDGET_TIME", "BUDGET_FLOOR",
-           "SEGMENT_STATE"]
+           "renew_segment", "correlation_table", "pair_matrices", "compact_pairs", "DRIFT_TOL",
+           "BUDGET_TIME", "BUDGET_FLOOR", "SEGMENT_STATE"]
 
 DRIFT_TOL = 0.005
 BUDGET_TIME = 1.0
@@ -188,16 +196,49 @@ def _tab_index(k, l, lx, ly, periodic):  # pragma: no cover - compiled
 
 
 @numba.njit(**JIT_OPTIONS)
-def pair_matrices(idx, count, gpp, mpp, table, mtab, periodic,
+def pair_matrices(idx, lo, count, gpp, mpp, table, mtab, periodic,
                   ly):  # pragma: no cover - compiled
-    """The propagator ``gpp`` and its correlation ``mpp`` between the ``count`` sources."""
+    """The propagator ``gpp`` and its correlation ``mpp`` between the ``count`` sources,
+    for the pairs that involve a source from ``lo`` on (``lo = 0``: all of them; a join
+    appends its sources after the others and fills only their rows and columns)."""
     lx = table.shape[2] // 2
-    for a in range(count):
-        for b in range(count):
-            t, d = _tab_index(idx[a], idx[b], lx, ly, periodic)
+    for a in range(lo, count):
+        ka = idx[a]
+        for b in range(a + 1):
+            kb = idx[b]
+            t, d = _tab_index(ka, kb, lx, ly, periodic)
+            u, e = _tab_index(kb, ka, lx, ly, periodic)
             for c in range(4):
                 gpp[c, a, b] = table[t, c, d]
                 mpp[c, a, b] = mtab[t, c, d]
+                gpp[c, b, a] = table[u, c, e]
+                mpp[c, b, a] = mtab[u, c, e]
+
+
+@numba.njit(**JIT_OPTIONS)
+def compact_pairs(gone, count, gpp, mpp):  # pragma: no cover - compiled
+    """Drop the rows and columns of the ``gone`` sources from ``gpp`` and ``mpp`` in place,
+    the others keeping their order (as the source lists are compacted): each kept row's runs
+    of kept columns are moved, contiguous copies, the leading block that stays put is not
+    touched."""
+    na = 0
+    for a in range(count):
+        if gone[a]:
+            continue
+        nb = 0
+        start = 0
+        for b in range(count + 1):
+            if b == count or gone[b]:
+                run = b - start
+                if run and (na != a or nb != start):
+                    for c in range(4):
+                        for j in range(run):
+                            gpp[c, na, nb + j] = gpp[c, a, start + j]
+                        for j in range(run):
+                            mpp[c, na, nb + j] = mpp[c, a, start + j]
+                nb += run
+                start = b + 1
+        na += 1
 
 
 @numba.njit(fastmath=FAST_MATH, **JIT_OPTIONS)
@@ -384,7 +425,7 @@ def _start_segment(count, m, lat, par, drive, seg, cols, norms):  # pragma: no c
         seg.proj[1, a] = yy
     seg.next_fire[0] = _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin, m, 0,
                            dt * inv_tau, sigma_y, sigma_uy, 1.0 / x_loc)
-    pair_matrices(idx, count, seg.gpp, seg.mpp, table, norms.mtab, periodic, ly)
+    pair_matrices(idx, 0, count, seg.gpp, seg.mpp, table, norms.mtab, periodic, ly)
     n = sbar.size
     seg.mean_xx[0] = seg.ref_xx[0] = sum_xx / n
     seg.mean_xy[0] = seg.ref_xy[0] = sum_xy / n

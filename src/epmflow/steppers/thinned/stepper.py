@@ -176,7 +176,7 @@ class ThinnedStepper(Stepper):
             if name in state:
                 getattr(seg, name)[...] = state[name]
         cols = self._cols
-        pair_matrices(seg.idx, int(seg.count[0]), seg.gpp, seg.mpp, cols.table,
+        pair_matrices(seg.idx, 0, int(seg.count[0]), seg.gpp, seg.mpp, cols.table,
                       self._norms.mtab, cols.periodic, cols.ly)
         _chunk_mins(seg.fire, seg.cmin)
         self._open = bool(seg.open[0])

@@ -32,6 +32,7 @@ from .segment import (
     _lazy_stress,
     _rebase_pass,
     _tab_index,
+    compact_pairs,
     open_segment,
     pair_matrices,
     peek_segment,
@@ -302,6 +303,8 @@ def _retire(nc, m1, lat, par, drive, draws, seg, cols, norms):  # pragma: no cov
             seg.cand[nc + nrec] = k
             nrec += 1
     draws.cursor[0] = c
+    if nrec and not (overrun or seg.retired[0] + nrec > RETIRED_MAX):
+        compact_pairs(gone, count, seg.gpp, seg.mpp)  # (a renewal rebuilds them instead)
     if nrec:
         new = 0
         for a in range(count):
@@ -325,9 +328,11 @@ def _retire(nc, m1, lat, par, drive, draws, seg, cols, norms):  # pragma: no cov
 
 
 @numba.njit(**_INLINE)
-def _join(nc, m1, lat, par, drive, ledger, seg, cols, norms):  # pragma: no cover - compiled
+def _join(nc, m1, lat, par, drive, ledger, seg, cols, norms,
+          renewing):  # pragma: no cover - compiled
     """The accepted candidates join as new sources (their stress from the lazy field,
-    ``A = 0``, their projection ``Y``), raising every elastic block's bound."""
+    ``A = 0``, their projection ``Y``, their rows and columns of the pair matrices unless
+    the segment is ``renewing``), raising every elastic block's bound."""
     idx = seg.idx
     ly = cols.ly
     lx = lat.clock.size // ly
@@ -337,6 +342,7 @@ def _join(nc, m1, lat, par, drive, ledger, seg, cols, norms):  # pragma: no cove
     colsum = norms.colsum
     mtab = norms.mtab
     count = seg.count[0]
+    first = count
     for q in range(nc):
         k = seg.cand[q]
         if k >= 0:
@@ -366,7 +372,9 @@ def _join(nc, m1, lat, par, drive, ledger, seg, cols, norms):  # pragma: no cove
                          vxy)
             _add_norms(seg.sbar, k, seg.budget[a], norms.gnorm, cols.periodic, ly)
     seg.count[0] = count
-    pair_matrices(idx, count, seg.gpp, seg.mpp, cols.table, mtab, cols.periodic, ly)
+    if not renewing:  # (a renewal rebuilds them all)
+        pair_matrices(idx, first, count, seg.gpp, seg.mpp, cols.table, mtab, cols.periodic,
+                      ly)
 
 
 @numba.njit(**_INLINE)
@@ -376,7 +384,8 @@ def _go_on(nc, recoveries, yields, m1, lat, par, drive, draws, ledger, seg, cols
     blocks join, and the bounds follow (renewed, rebased, or the retired blocks' own)."""
     seg.incremental[0] += recoveries + yields
     nrec, overrun = _retire(nc, m1, lat, par, drive, draws, seg, cols, norms)
-    _join(nc, m1, lat, par, drive, ledger, seg, cols, norms)
+    renewing = overrun or seg.retired[0] > RETIRED_MAX
+    _join(nc, m1, lat, par, drive, ledger, seg, cols, norms, renewing)
     if seg.count[0] == 0:  # the drive alone from here: the references for the means
         t1 = m1 * par.dt
         seg.ref_xx[0] = seg.mean_xx[0] - t1 * drive.ext_xx
@@ -387,7 +396,7 @@ def _go_on(nc, recoveries, yields, m1, lat, par, drive, draws, ledger, seg, cols
     sigma_uy = par.sigma_uy
     inv_x_loc = 1.0 / par.x_loc
     dto = par.dt * par.inv_tau
-    if overrun or seg.retired[0] > RETIRED_MAX:  # fresh bounds
+    if renewing:  # fresh bounds
         renew_segment(lat, par, drive, seg, cols, norms)
     elif yields:
         seg.next_fire[0] = _rebase_pass(seg.sbar, lat.plastic, lat.inert, seg.sclock, seg.ref,
