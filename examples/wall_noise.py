@@ -45,7 +45,7 @@ def groups(quick: bool) -> dict:
     lattice edges around the medium of the wall-row channel, width ``W - 1`` at the same
     ``grad_p``)."""
     fig17 = [0.36, 0.48, 0.8, 1.0, 1.1] if not quick else [0.48, 1.0]
-    pair = [0.48, 1.0]
+    pair = [0.48, 1.0] if not quick else [1.0]  # (--quick: the flowing one of the pair)
     w = 24 if not quick else 12
     centre = {"lattice": {"ly": w + 1}, "channel": {"walls": "centre"}}
     noise = {"noise_fraction": PHI, "noise_amplitude": AMPLITUDE}
@@ -70,7 +70,7 @@ def runs(args, cl):
     """The channel runs by (group, wall stress), and the bulk flow curve."""
     folder = Path(args.dir)
     folder.mkdir(parents=True, exist_ok=True)
-    lx, t_end, transient = (128, 3000.0, 300.0) if not args.quick else (32, 300.0, 50.0)
+    lx, t_end, transient = (128, 3000.0, 300.0) if not args.quick else (32, 200.0, 40.0)
     base = epmflow.default_config("channel").replace(
         lattice={"lx": lx}, run={"t_end": t_end, "record_interval": 1.0},
         channel={"transient": transient})
@@ -172,7 +172,7 @@ def main() -> None:
 def analyse(chans, fc, table, figure):
     sd = coop.bulk_plateau(fc)
     print(f"# bulk flow curve: plateau sigma_d = {sd:.4f}; channel width "
-          f"{chans[('boundary', 0.48)].sizes['y']}")
+          f"{chans[('boundary', table['boundary'][1][0])].sizes['y']}")
     print("# A = 0: the wall-row channel (no-slip on the wall rows' centre lines, width W) "
           "against walls on the lattice edges: width W (the same no-slip planes), and width "
           "W - 1 at the same grad_p (the same medium and stress profile, without the wall "

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+import epmflow
 from epmflow.cli import app
 from epmflow.config import default_config
 from epmflow.io import open_dataset
@@ -164,14 +165,12 @@ def test_ctrl_c_writes_data_and_checkpoint_then_resume_equals_straight_run(tmp_p
                           "--no-progress", "-o", str(tmp_path / "resumed.nc")],
                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
-    straight = tmp_path / "straight.nc"
-    res = subprocess.run([*EPMFLOW, "run", "-o", str(straight), "--set", "lattice.lx=16",
-                          "--set", "lattice.ly=16", "--set", f"run.t_end={t_end}", "--set",
-                          "run.record_interval=5", "--set", "run.snapshots=false",
-                          "--no-progress"], cwd=tmp_path, capture_output=True, text=True,
-                         timeout=120)
-    assert res.returncode == 0, res.stderr
-    a, b = open_dataset(tmp_path / "resumed.nc"), open_dataset(straight)
+    # the straight run in this process (the same configuration as the command line's; a
+    # third process cost most of this test's time in imports and loading the kernels)
+    b = epmflow.simulate(default_config().replace(
+        lattice={"lx": 16, "ly": 16},
+        run={"t_end": t_end, "record_interval": 5, "snapshots": False}), progress=False)
+    a = open_dataset(tmp_path / "resumed.nc")
     np.testing.assert_array_equal(a.mean_stress_xy.values, b.mean_stress_xy.values)
     np.testing.assert_array_equal(a.time.values, b.time.values)
     assert Path(tmp_path / "resumed.nc").exists()

@@ -107,7 +107,7 @@ run = {{ t_end = {t_end}, record_interval = 10.0, snapshots = false }}
 [sweep]
 seeds = 2
 output = "runs"
-checkpoint_interval = 250.0
+checkpoint_interval = 125.0
 checkpoint_min_seconds = 0.0
 """
 
@@ -119,7 +119,7 @@ def test_a_killed_sweep_resumes_without_losing_or_repeating_runs(tmp_path, worke
     untouched), resumes the interrupted ones from their checkpoints (not from step 0) and
     ends with every run equal to the uninterrupted run."""
     spec = tmp_path / "sweep.toml"
-    spec.write_text(SPEC.format(t_end=1000.0))
+    spec.write_text(SPEC.format(t_end=500.0))
     # (one run after the other: an ensemble's runs finish together, so "one finished and
     # another one checkpointed" would catch the signal between two of their outputs and the
     # status count below races with it; ensembles stopped and resumed: test_ensemble.py)
@@ -158,9 +158,13 @@ def test_a_killed_sweep_resumes_without_losing_or_repeating_runs(tmp_path, worke
             assert run.output.stat().st_mtime_ns == first[run.name]  # not redone
         if run.name in partial:
             assert status["runs"][run.name]["resumed_from_step"] > 0  # not from scratch
-        ds = open_dataset(run.output)
-        one = epmflow.simulate(run.config, progress=False)
-        assert np.array_equal(ds.mean_stress_xy.values, one.mean_stress_xy.values), run.name
+            # the resumed runs against the uninterrupted run, over the whole series (past
+            # the restart point too); the finished ones were not touched (above) and the
+            # ones started afresh are runs as in test_dask_sweep_equals_the_runs_done_one_by_one
+            ds = open_dataset(run.output)
+            one = epmflow.simulate(run.config, progress=False)
+            assert np.array_equal(ds.mean_stress_xy.values, one.mean_stress_xy.values), \
+                run.name
     assert not list(folder.glob(".*.tmp"))
 
 
