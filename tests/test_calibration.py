@@ -145,13 +145,18 @@ def test_calibration_recovers_parameters_on_an_exact_model(monkeypatch):
 
 @pytest.mark.slow
 def test_calibration_recovers_the_models_own_parameters():
-    """A synthetic flow curve made by the model itself (16 x 16, another seed than the
+    """A synthetic flow curve made by the model itself (8 x 8, another seed than the
     design's, 13 rates over 4 decades, 3 % noise like the digitised data), stretched by S =
-    25 Pa and T = 0.0178 s: the calibration (its default 3 rounds of 25 design points, about
-    2.5 minutes on one core) finds sigma_uy, x_loc, x_res and the scales within 2 of their
-    reported errors (docs/calibration.md: 0.4 or fewer)."""
+    25 Pa and T = 0.0178 s: the calibration (its default 3 rounds of 25 design points, on
+    8 x 8 like the synthetic curve: under a minute on one core, against 4 minutes on 16 x 16)
+    finds sigma_uy, x_loc, x_res and the scales within 2 of their reported errors, and those
+    errors are small enough that a biased fit would show: on 8 x 8 they came out smaller
+    than on 16 x 16 (sigma_uy 0.033, x_loc 0.037, against 0.087 and 0.083 in
+    docs/calibration.md; deviations 0.03-0.8 of them), so they are bounded here at a quarter
+    of the first design box's width."""
     truth = {"sigma_uy": 0.21, "x_loc": 0.30, "x_res": 1.3}
-    cfg = epmflow.default_config().replace(lattice={"lx": 16, "ly": 16}, material=truth,
+    n = 8
+    cfg = epmflow.default_config().replace(lattice={"lx": n, "ly": n}, material=truth,
                                            run={"seed": 101})
     from epmflow.analysis.flowcurve import run_flow_curve
 
@@ -159,9 +164,12 @@ def test_calibration_recovers_the_models_own_parameters():
     ds = run_flow_curve(cfg, list(mrates * 0.0178), 1, progress=False)
     rng = np.random.default_rng(3)
     noisy = 25.0 * ds.stress.values * np.exp(0.03 * rng.standard_normal(13))
-    res = cal.calibrate(cal.measured_flow_curve(mrates, noisy), points=24)
+    res = cal.calibrate(cal.measured_flow_curve(mrates, noisy), lattice=n, points=24)
     for k, t in truth.items():
         assert abs(res.values[k] - t) < 2 * res.errors[k], (k, res.values[k], res.errors[k])
+    for k in ("sigma_uy", "x_loc"):  # (x_res: the least constrained, docs/calibration.md)
+        lo, hi = cal.BOX[k]
+        assert res.errors[k] < 0.25 * (hi - lo), (k, res.errors[k])
     assert abs(res.scales.stress_scale - 25.0) < 2 * res.scales.stress_scale_err
     assert abs(res.scales.time_scale - 0.0178) < 2 * res.scales.time_scale_err
     assert res.seconds < 900
