@@ -49,6 +49,9 @@ def main() -> None:
     lattice, points, rounds = (8, 12, 1) if quick else (16, 24, 3)
     curves = cal.load_flow_curve_csv(mason_csv())
     samples = ("phi_0.63",) if quick else JAMMED
+    # the design's model rates: with --quick every other one (a decade apart) and the last
+    # (the same span, 4.5 decades: the synthetic check's curve spans 4)
+    design_rates = cal.CAL_RATES[::2] + cal.CAL_RATES[-1:] if quick else cal.CAL_RATES
     # the design's runs of a calibration (one folder per curve); with one round (--quick)
     # every curve's design is the same (the same box, design seed, lattice and rates), so
     # the curves share one folder and the synthetic check reuses the sample's runs
@@ -86,7 +89,8 @@ def main() -> None:
         for name in samples:
             t0 = time.perf_counter()
             res = cal.calibrate(curves[name], base, lattice=lattice, points=points,
-                                rounds=rounds, client=client, folder=design_dir(name))
+                                rounds=rounds, rates=design_rates, client=client,
+                                folder=design_dir(name))
             full[name] = res
             sc, v, e = res.scales, res.values, res.errors
             print(f"{name:>9} {'full':>6} {sc.stress_scale:7.3g} +- {sc.stress_scale_err:<4.2g}"
@@ -106,8 +110,8 @@ def main() -> None:
         noisy = TRUE_S * truth.stress.values * np.exp(0.03 * rng.standard_normal(mrates.size))
         t0 = time.perf_counter()
         syn = cal.calibrate(cal.measured_flow_curve(mrates, noisy, "synthetic"), base,
-                            lattice=lattice, points=points, rounds=rounds, client=client,
-                            folder=design_dir("synthetic"))
+                            lattice=lattice, points=points, rounds=rounds,
+                            rates=design_rates, client=client, folder=design_dir("synthetic"))
         wall = time.perf_counter() - t0
     print(f"synthetic check ({wall:.0f} s; 3 % noise, 13 points, truth: {TRUTH}, S = "
           f"{TRUE_S}, T = {TRUE_T}):")
