@@ -347,8 +347,9 @@ def test_a_lock_of_another_host_is_reported_with_its_owner(tmp_path):
 # -- 4. checkpoints that can be copied and moved -----------------------------------------
 
 def _segmented(tmp_path) -> tuple[Path, np.ndarray]:
-    """A checkpoint at t = 20 with several data segments; the uninterrupted run to t = 40."""
-    cfg = small(t_end=20.0, checkpoint_interval=2.0)
+    """A checkpoint at t = 20 with two data segments (checkpoints at 10 and 20: MERGE = 4
+    would merge four into one); the uninterrupted run to t = 40."""
+    cfg = small(t_end=20.0, checkpoint_interval=10.0)
     ck = tmp_path / "a.ckpt.nc"
     epmflow.simulate(cfg, checkpoint=ck)
     assert len(list(data_dir(ck).iterdir())) >= 2
