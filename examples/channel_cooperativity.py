@@ -72,7 +72,7 @@ def runs(args, table, cl):
         # the paper's rates and 3/tau: the wall rows at sigma_w = 1.52 shear at 1.3/tau, above
         # the stress of the rate-1 point, where the inverse would otherwise extrapolate
         rates = (list(fc_cfg.flowcurve.rates) + [3.0] if not args.quick
-                 else [3e-3, 1e-2, 0.1, 1.0])
+                 else [1e-3, 1e-2, 0.1, 1.0])
         curves[conv] = run_flow_curve(fc_cfg, rates=rates, seeds=seeds, client=cl,
                                       progress=False, folder=folder / f"{name}-runs")
         write_dataset(curves[conv], fc_path)
