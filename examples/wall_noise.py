@@ -101,7 +101,7 @@ def runs(args, cl):
         if args.quick:
             fc_cfg = fc_cfg.replace(flowcurve={"strain_total": 2.0, "strain_transient": 0.5,
                                                "min_duration": 20.0})
-            rates = [3e-3, 1e-2, 0.1, 1.0, 3.0]
+            rates = [1e-3, 1e-2, 0.1, 1.0, 3.0]
         fc = run_flow_curve(fc_cfg, rates=rates, seeds=seeds, client=cl, progress=False,
                             folder=folder / "flowcurve-runs")
         write_dataset(fc, fc_path)

@@ -35,7 +35,7 @@ flow = run_flow_curve(
     epmflow.default_config().replace(
         lattice={"lx": 8, "ly": 8},
         flowcurve={"strain_total": 1.5, "strain_transient": 0.5, "min_duration": 20.0}),
-    rates=[3e-3, 1e-2, 0.1, 1.0], progress=False)
+    rates=[1e-3, 1e-2, 0.1, 1.0], progress=False)
 bulk = bulk_prediction(runs[-1], flow)
 plug_half_width = float(bulk.plug_half_width)
 print(f"plug half width (bulk prediction) {plug_half_width:.3g} blocks")
