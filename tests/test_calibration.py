@@ -242,12 +242,8 @@ def test_a_calibration_resumes_from_its_runs_and_plots(tmp_path):
     rates = np.logspace(-1, 1, 9)
     curve = cal._Curve(SIM_RATES, SIM_STRESS, SIM_SEM / SIM_STRESS)
     data = cal.measured_flow_curve(rates, 20.0 * np.exp(curve.g(np.log(rates * 0.01))))
-    # (shorter runs than a calibration's: the reuse, not the fitted numbers, is the point)
-    base = epmflow.default_config().replace(flowcurve={"strain_total": 2.0,
-                                                       "strain_transient": 0.5,
-                                                       "min_duration": 50.0})
-    kw = {"base": base, "lattice": 8, "points": 12, "rounds": 1,
-          "folder": tmp_path / "runs", "rates": cal.CAL_RATES[2:8]}
+    kw = {"lattice": 8, "points": 12, "rounds": 1, "folder": tmp_path / "runs",
+          "rates": cal.CAL_RATES[2:8]}
     t0 = time.perf_counter()
     first = cal.calibrate(data, **kw)
     t1 = time.perf_counter()
