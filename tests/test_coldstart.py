@@ -1,6 +1,7 @@
 """The first run: one line "compiling kernels, first run only" on stderr while numba compiles,
 nothing when its on-disk cache is warm (issue 25, item 2)."""
 
+import gc
 import os
 import subprocess
 import sys
@@ -41,7 +42,10 @@ def test_notice_fires_once_on_compile_not_on_cache_load(tmp_path):
         numba.njit(_probe("other_package.mod"))(1)  # not epmflow's: ignored
         assert calls == []
         name = f"epmflow._probe_{uuid.uuid4().hex}"
-        numba.njit(cache=True)(_probe(name, tmp_path / "probe.py"))(1)  # cold: compiled
+        # (kept, as a module keeps its kernels: numba finds a cached function's environment
+        # through a live dispatcher, and this probe's module cannot be imported)
+        first = numba.njit(cache=True)(_probe(name, tmp_path / "probe.py"))
+        first(1)  # cold: compiled
         assert calls == [1]
         numba.njit(_probe(name))(2.5)  # a second compile: the notice was given once
         assert calls == [1]
@@ -51,10 +55,12 @@ def test_notice_fires_once_on_compile_not_on_cache_load(tmp_path):
     remove = notify_compiling(lambda: calls2.append(1))
     try:
         # the same function again, a new dispatcher: loaded from numba's disk cache
+        gc.collect()  # (whenever the collector runs, the first dispatcher is still alive)
         f = numba.njit(cache=True)(_probe(name, tmp_path / "probe.py"))
         assert f(1) == 2 and f.stats.cache_hits and calls2 == []
     finally:
         remove()
+    del first
 
 
 def test_cli_prints_the_line_on_stderr_only_while_compiling(tmp_path, monkeypatch):
