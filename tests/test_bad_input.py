@@ -479,3 +479,29 @@ def test_sample_interval_is_the_one_sampled():
     assert ds.attrs["sample_interval"] == pytest.approx(0.02)
     assert ds.attrs["sample_interval_requested"] == 0.015
     assert ds.time.diff("time").values == pytest.approx(0.02)
+
+
+def test_ctrl_c_while_an_extension_imports_is_an_interrupt_not_a_traceback(monkeypatch, capsys):
+    """Ctrl-C while numba's C extension initialises surfaces as ``ImportError: numba.
+    _devicearray failed to import`` with the KeyboardInterrupt as its context (seen once in
+    the start-up test above): one line and 130 as for any Ctrl-C at start-up; an ImportError
+    of its own is still raised."""
+    import epmflow.cli as cli
+
+    def interrupted_import():
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise ImportError("numba._devicearray failed to import") from None
+
+    def broken_import():
+        raise ImportError("no module named x")
+
+    monkeypatch.setattr(cli, "app", interrupted_import)
+    with pytest.raises(SystemExit) as exc:
+        cli.main()
+    assert exc.value.code == 130
+    assert capsys.readouterr().err.startswith("interrupted (SIGINT)")
+    monkeypatch.setattr(cli, "app", broken_import)
+    with pytest.raises(ImportError, match="no module named x"):
+        cli.main()

@@ -1140,6 +1140,11 @@ def main() -> None:  # pragma: no cover - entry point (tests: tests/test_bad_inp
         app()
     except KeyboardInterrupt:  # (outside the typer app)
         _interrupted()
+    except ImportError as exc:
+        # Ctrl-C while a compiled extension (numba's) initialises: it fails to import
+        if isinstance(exc.__context__, KeyboardInterrupt):
+            _interrupted()
+        raise
     except SystemExit as exc:
         # typer turns a KeyboardInterrupt inside a command into a silent exit 130
         if isinstance(getattr(exc.__context__, "__cause__", None), KeyboardInterrupt):

@@ -261,8 +261,10 @@ def _end_segment(nc, lat, par, drive, draws, ledger, seg, cols):  # pragma: no c
 def _retire(nc, m1, lat, par, drive, draws, seg, cols, norms):  # pragma: no cover
     """The sources whose recovery clock ran out: elastic again, each with a bound of its own
     stress plus the budgets still running (listed after the candidates in ``seg.cand``), its
-    accumulated source folded into the start field, the lists compacted. Returns
-    ``(recovered, overrun)``: ``overrun`` if one ran past its budget in its last step."""
+    accumulated source folded into the start field, the lists and pair matrices compacted.
+    Returns ``(recovered, renewing)``: ``renewing`` if the segment must be renewed (one ran
+    past its budget in its last step, or more than ``RETIRED_MAX`` retired; the pair
+    matrices are then left to the renewal)."""
     plastic = lat.plastic
     clock = lat.clock
     idx = seg.idx
@@ -303,7 +305,8 @@ def _retire(nc, m1, lat, par, drive, draws, seg, cols, norms):  # pragma: no cov
             seg.cand[nc + nrec] = k
             nrec += 1
     draws.cursor[0] = c
-    if nrec and not (overrun or seg.retired[0] + nrec > RETIRED_MAX):
+    renewing = overrun or seg.retired[0] + nrec > RETIRED_MAX  # fresh bounds to follow
+    if nrec and not renewing:
         compact_pairs(gone, count, seg.gpp, seg.mpp)  # (a renewal rebuilds them instead)
     if nrec:
         new = 0
@@ -324,7 +327,7 @@ def _retire(nc, m1, lat, par, drive, draws, seg, cols, norms):  # pragma: no cov
                 new += 1
         seg.count[0] = new
         seg.retired[0] += nrec
-    return nrec, overrun
+    return nrec, renewing
 
 
 @numba.njit(**_INLINE)
@@ -383,8 +386,7 @@ def _go_on(nc, recoveries, yields, m1, lat, par, drive, draws, ledger, seg, cols
     """The segment goes on through the step's switches: recovered sources retire, yielded
     blocks join, and the bounds follow (renewed, rebased, or the retired blocks' own)."""
     seg.incremental[0] += recoveries + yields
-    nrec, overrun = _retire(nc, m1, lat, par, drive, draws, seg, cols, norms)
-    renewing = overrun or seg.retired[0] > RETIRED_MAX
+    nrec, renewing = _retire(nc, m1, lat, par, drive, draws, seg, cols, norms)
     _join(nc, m1, lat, par, drive, ledger, seg, cols, norms, renewing)
     if seg.count[0] == 0:  # the drive alone from here: the references for the means
         t1 = m1 * par.dt
