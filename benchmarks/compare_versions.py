@@ -27,13 +27,22 @@ import epmflow
 Simulation = epmflow.Simulation
 
 
+def _run(cfg, run):
+    """``[run]``: no progress bar, and (where the version has the field) the automatic paths
+    from the first step (``run.auto_after_updates = 0``), as versions before the field step;
+    a case that sets the field itself is skipped by those versions."""
+    if "auto_after_updates" in type(cfg.run).model_fields:
+        run = {"auto_after_updates": 0, **run}
+    return {"progress": False, **run}
+
+
 def shear(rate, n=24, **run):
     cfg = epmflow.default_config()
     extra = {"convection": {"enabled": False}} if "convection" in type(cfg).model_fields else {}
     return cfg.replace(
         lattice={"lx": n, "ly": n},
         loading={"shear_rate": rate},
-        run={"progress": False, **run},
+        run=_run(cfg, run),
         **extra,
     )
 
@@ -44,10 +53,11 @@ def channel(ly, walls, kernel=None, **run):
     table = {"transient": 5.0, "walls": walls}
     if kernel is not None:
         table["wall_kernel"] = kernel
-    return epmflow.default_config("channel").replace(
+    cfg = epmflow.default_config("channel")
+    return cfg.replace(
         lattice={"lx": 32, "ly": ly},
         loading={"wall_stress": 0.4 if ly == 10 else 0.5},
-        run={"progress": False, **run},
+        run=_run(cfg, run),
         channel=table,
     )
 
@@ -59,6 +69,8 @@ CASES = {
     "dense_1e-2": (lambda: shear(1e-2, **OFF), 3000),
     "sparse_1e-2": (lambda: shear(1e-2, thinned_max_plastic=0, sparse_max_plastic=10**6), 3000),
     "auto_1e-3": (lambda: shear(1e-3), 20000),
+    # the default: the automatic paths after the first 10^6 site updates (1737 steps here)
+    "auto_after_1e-3": (lambda: shear(1e-3, auto_after_updates=10**6), 20000),
     "auto_3e-3_rect": (
         lambda: shear(3e-3).replace(lattice={"lx": 24, "ly": 12, "refine": 1}),
         20000,

@@ -119,7 +119,8 @@ def test_a_run_compiles_only_the_paths_it_uses():
     import epmflow
 
     cfg = epmflow.default_config().replace(lattice={"lx": 16, "ly": 16},
-                                           run={"t_end": 5.0, "progress": False})
+                                           run={"t_end": 5.0, "progress": False,
+                                                "auto_after_updates": 0})
     sim = epmflow.Simulation(cfg)
     sim.advance(500)
     by_name = {s.name: s for s in sim.steppers}
@@ -127,6 +128,32 @@ def test_a_run_compiles_only_the_paths_it_uses():
     assert by_name["dense"]._update is None and by_name["sparse"]._update is None
     sim.use_steppers(by_name["dense"])
     assert sim.advance(3) == 3 and by_name["dense"]._update is not None
+
+
+def test_a_short_run_steps_densely_and_builds_no_event_path():
+    """By default the automatic sparse and thinned paths wait for the run's first
+    ``run.auto_after_updates`` site updates (10^6: 3907 steps at 16 x 16): a 16 x 16, 10 tau
+    run (the first run of the cold-start benchmark, 1000 steps) is dense throughout and never
+    builds the thinned segment, its kernels or the sparse update. A longer run takes the
+    thinned path from step 3907 on, not before; an explicit setting from the first step."""
+    import epmflow
+
+    cfg = epmflow.default_config().replace(lattice={"lx": 16, "ly": 16},
+                                           loading={"shear_rate": 1e-3},
+                                           run={"t_end": 60.0, "progress": False})
+    sim = epmflow.Simulation(cfg)
+    by_name = {s.name: s for s in sim.steppers}
+    assert sim.advance(1000) == 1000 and sim.path_steps["dense"] == 1000
+    thinned, sparse = by_name["thinned"], by_name["sparse"]
+    assert thinned._seg is None and thinned._kernels is None and sparse._update is None
+    sim.advance(3906 - 1000)  # to step 3906: the last before the automatic paths may step
+    assert sim.path_steps["dense"] == 3906 and thinned.steps == sparse.steps == 0
+    sim.advance(2000)
+    assert thinned.steps > 1000  # (at rate 1e-3 the thinned path takes most steps)
+    assert sim.path_steps["dense"] + thinned.steps + sparse.steps == 5906
+    explicit = epmflow.Simulation(cfg.replace(run={"thinned_max_plastic": 10**6}))
+    explicit.advance(100)
+    assert explicit.path_steps["thinned"] == 100
 
 
 def test_idle_convection_compiles_to_nothing():

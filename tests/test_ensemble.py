@@ -170,15 +170,19 @@ def test_cli_flowcurve_seeds_with_and_without_the_ensemble(tmp_path):
     assert a.sizes["seed"] == 3
 
 
-@pytest.mark.parametrize(("n", "rate", "chunks"), [
-    (16, 0.1, (1000, 1, 2999)), (16, 0.03, (4000,)), (12, 0.3, (1,) * 300 + (7,) * 100)])
-def test_replicas_take_their_single_runs_paths_bit_for_bit(n, rate, chunks):
+@pytest.mark.parametrize(("n", "rate", "chunks", "after"), [
+    (16, 0.1, (1000, 1, 2999), 0), (16, 0.03, (4000,), 0),
+    (12, 0.3, (1,) * 300 + (7,) * 100, 0), (16, 0.03, (1000, 1, 2999), 500_000)])
+def test_replicas_take_their_single_runs_paths_bit_for_bit(n, rate, chunks, after):
     """The default paths (thinned segments and sparse steps while few blocks are plastic,
     dense steps otherwise): a replica leaves the batch where another of its steppers wants
     its state and takes those steps on its own, so that it still equals its single run
     (in calls of any length: 12 x 12 in calls of 1 and 7 steps, where replicas that reach
-    the end of a call on their own wait while the others take batched steps)."""
-    configs = seeds(shear(n=n, rate=rate, sparse_max_plastic=-1, thinned_max_plastic=-1), 4)
+    the end of a call on their own wait while the others take batched steps). With
+    ``run.auto_after_updates`` (the last case: from step 1954 on), the replicas leave the
+    batch for the automatic paths at the step their single runs do."""
+    configs = seeds(shear(n=n, rate=rate, sparse_max_plastic=-1, thinned_max_plastic=-1,
+                          auto_after_updates=after), 4)
     singles = [Simulation(c) for c in configs]
     for sim in singles:
         sim.advance(sum(chunks) // 2)

@@ -10,7 +10,10 @@ from epmflow.simulation import Simulation
 
 
 def base(**tables):
-    run = {"progress": False, "snapshots": False, **tables.pop("run", {})}
+    # (the automatic paths from the first step: the realisations the numbers below were
+    # pinned on, before run.auto_after_updates)
+    run = {"progress": False, "snapshots": False, "auto_after_updates": 0,
+           **tables.pop("run", {})}
     return epmflow.default_config().replace(lattice={"lx": 16, "ly": 16}, run=run, **tables)
 
 

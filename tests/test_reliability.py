@@ -53,7 +53,8 @@ def test_a_checkpoint_does_not_grow_with_the_run_and_its_segments_stay_few(tmp_p
     sizes, segs = [], []
     for t_end in (16.0, 128.0):
         ck = tmp_path / f"r{t_end:g}.ckpt.nc"
-        epmflow.simulate(small(t_end=t_end, checkpoint_interval=4.0), checkpoint=ck)
+        epmflow.simulate(small(t_end=t_end, checkpoint_interval=4.0, auto_after_updates=0),
+                         checkpoint=ck)  # (the thinned path from the first step: both open)
         sizes.append(ck.stat().st_size)
         segs.append(sorted(p.name for p in data_dir(ck).iterdir()))
     # 8 times the samples (112 more snapshots: 490 kB when they were inside): the same

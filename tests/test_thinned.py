@@ -159,7 +159,8 @@ def test_trajectory_does_not_depend_on_the_chunking():
     """Segments live across calls: one call of N steps, or N steps in random pieces, give
     the same trajectory bit for bit."""
     base = flowing(rate=1e-3, steps=2000)
-    one, many = (fork(base, thinned_max_plastic=-1, event_driven=True) for _ in range(2))
+    one, many = (fork(base, thinned_max_plastic=-1, event_driven=True, auto_after_updates=0)
+                 for _ in range(2))  # (the automatic path from the first step)
     one.advance(30000)
     g = np.random.default_rng(7)
     left = 30000

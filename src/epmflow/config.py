@@ -237,6 +237,16 @@ class RunConfig(_Table):
                                                              "far field; -1: by lattice size; "
                                                              "0: off)",
                                      units='plastic blocks (a count)')
+    auto_after_updates: int = Field(1_000_000, ge=0, description="the automatic sparse and "
+                                                                  "thinned paths (their -1) "
+                                                                  "step a run only after its "
+                                                                  "first this many site "
+                                                                  "updates (sites x steps): "
+                                                                  "a run no longer (under a "
+                                                                  "second, dense) compiles "
+                                                                  "none of their kernels (0: "
+                                                                  "from the first step)",
+                                    units='site updates (lattice sites x steps)')
     event_driven: bool = Field(False, description="with thinned steps off: jump to the next "
                                                   "activation when no block is plastic "
                                                   "(simple shear; the trajectory may depend "

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..drive import Drive
 from ..dynamics import FAST_MATH, JIT_OPTIONS, compiled, euler_update_sites
-from .base import Stepper
+from .base import Stepper, auto_start_step
 from .dense import bind_update, take_step
 
 __all__ = ["SparseStepper", "SparseKernel", "Columns", "auto_sparse_max", "add_columns",
@@ -182,6 +182,7 @@ class SparseStepper(Stepper):
                       else auto_sparse_max(sim.protocol.geometry, ly, lx))
         self._kernel = None
         self._update = None  # (compiled on first use, as the dense stepper's)
+        self._start = auto_start_step(sim.config, run_cfg.sparse_max_plastic)
 
     @classmethod
     def applies(cls, protocol, config) -> bool:
@@ -200,6 +201,10 @@ class SparseStepper(Stepper):
         return self._kernel
 
     def wants(self, drive: Drive) -> bool:
+        if self._start:  # (an automatic path, before its first step: auto_start_step)
+            if self.sim.state.step < self._start:
+                return False
+            self._start = 0
         return 0 < self.sim.n_plastic <= self.n_max
 
     def advance(self, drive: Drive, max_steps: int) -> int:

@@ -8,7 +8,7 @@ import numpy as np
 
 from ...drive import Drive
 from ...hooks.convection import Convection
-from ..base import MIN_STRETCH, Stepper, varies
+from ..base import MIN_STRETCH, Stepper, auto_start_step, varies
 from ..sparse import SparseKernel
 from .segment import (
     ENERGY_STATE,
@@ -57,6 +57,7 @@ class ThinnedStepper(Stepper):
             raise ValueError("thinned steps run one convection hook, with its kernels")
         self._rowsum = np.zeros(ly)
         self._open = False  # mirrors segment.open[0] (wants() is asked before every step)
+        self._start = auto_start_step(sim.config, run_cfg.thinned_max_plastic)
 
     @classmethod
     def applies(cls, protocol, config) -> bool:
@@ -124,6 +125,10 @@ class ThinnedStepper(Stepper):
 
     # -- stepping ----------------------------------------------------------------------
     def wants(self, drive: Drive) -> bool:
+        if self._start:  # (an automatic path, before its first step: auto_start_step)
+            if self.sim.state.step < self._start:
+                return False
+            self._start = 0
         return self._open or (self.sim.n_plastic <= self.n_max and drive.steps >= MIN_STRETCH)
 
     def _close(self, drive: Drive) -> None:
