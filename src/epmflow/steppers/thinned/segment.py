@@ -383,10 +383,15 @@ def _bound_pass(base, sbar, dxx, dxy):  # pragma: no cover - compiled
 
 
 @numba.njit(**JIT_OPTIONS)
-def _start_segment(count, m, lat, par, drive, seg, cols, norms):  # pragma: no cover
+def _start_segment(lat, par, drive, seg, cols, norms):  # pragma: no cover
     """Bounds, budgets and dominating clocks of a segment that starts from the field
-    ``base`` with the ``count`` sources ``idx`` (stresses ``pst``); the clocks are first run
-    down to step ``m`` of the previous segment (0 for a fresh one)."""
+    ``base`` with the ``count = seg.count[0]`` sources ``idx`` (stresses ``pst``); the clocks
+    are first run down to step ``m = seg.step[0]`` of the previous segment (0 for a fresh
+    one). (Both read from the segment, not passed: an integer constant passed to a kernel is
+    a literal type, compiled as a specialisation of its own, seconds of a first run each.)"""
+    count = seg.count[0]
+    m = seg.step[0]
+    zero = np.int64(0)  # (not a literal: one specialisation of the callees below)
     plastic = lat.plastic
     inert = lat.inert
     base = seg.base
@@ -423,9 +428,10 @@ def _start_segment(count, m, lat, par, drive, seg, cols, norms):  # pragma: no c
         yx, yy = project_field(base[0], base[1], idx[a], table, periodic, ly)
         seg.proj[0, a] = yx
         seg.proj[1, a] = yy
-    seg.next_fire[0] = _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin, m, 0,
+    seg.next_fire[0] = _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin, m,
+                                    zero,
                            dt * inv_tau, sigma_y, sigma_uy, 1.0 / x_loc)
-    pair_matrices(idx, 0, count, seg.gpp, seg.mpp, table, norms.mtab, periodic, ly)
+    pair_matrices(idx, zero, count, seg.gpp, seg.mpp, table, norms.mtab, periodic, ly)
     n = sbar.size
     seg.mean_xx[0] = seg.ref_xx[0] = sum_xx / n
     seg.mean_xy[0] = seg.ref_xy[0] = sum_xy / n
@@ -461,7 +467,7 @@ def renew_segment(lat, par, drive, seg, cols, norms):  # pragma: no cover - comp
         k = idx[a]
         base[0, k] = pst[0, a]
         base[1, k] = pst[1, a]
-    _start_segment(count, m, lat, par, drive, seg, cols, norms)
+    _start_segment(lat, par, drive, seg, cols, norms)
 
 
 @numba.njit(**JIT_OPTIONS)
@@ -493,7 +499,9 @@ def open_segment(n_max, lat, par, drive, seg, cols, norms):  # pragma: no cover 
         sclock[k] = clock[k]
         bound[k] = 0.0
         ref[k] = 0
-    _start_segment(count, 0, lat, par, drive, seg, cols, norms)
+    seg.count[0] = count
+    seg.step[0] = 0
+    _start_segment(lat, par, drive, seg, cols, norms)
     return True
 
 
