@@ -18,7 +18,8 @@ import epmflow
 from conftest import whole_state
 
 out = sys.argv[1]
-run = {"t_end": 40.0, "record_interval": 1.0, "progress": False}
+run = {"t_end": 40.0, "record_interval": 1.0, "progress": False,
+       "auto_after_updates": 0}  # (the automatic paths from the first step)
 cases = {
     "shear_rate": epmflow.default_config().replace(
         lattice={"lx": 16, "ly": 16}, run=run, convection={"enabled": False}),
@@ -80,7 +81,8 @@ import epmflow
 from epmflow.steppers.thinned import segment
 
 cfg = epmflow.default_config().replace(lattice={"lx": 16, "ly": 16}, convection={"enabled": False},
-                                       run={"t_end": 5.0, "progress": False})
+                                       run={"t_end": 5.0, "progress": False,
+                                            "auto_after_updates": 0})  # (thinned at once)
 sim = epmflow.Simulation(cfg)
 if sys.argv[1] == "fill":
     sim.advance(500)  # (compiles or loads the thinned kernels: the cache is warm after it)
@@ -122,3 +124,42 @@ def test_every_module_with_kernels_is_preloaded():
                for obj in vars(module).values()):
             defining.add(info.name)
     assert defining == set(KERNEL_MODULES)
+
+
+SOURCES_PROBE = r"""
+from epmflow import kernel_cache
+from epmflow.ledger import drift_energy
+
+loaded = kernel_cache.load_cached_kernels()
+drift_energy(1.0, 0.1, 0.2, 0.0, 0.01, 1.0, 2.0)  # (compiled, or loaded from the cache)
+print(loaded, sum(drift_energy.stats.cache_hits.values()),
+      sum(drift_energy.stats.cache_misses.values()))
+"""
+
+
+def test_a_cache_filled_from_other_kernel_sources_is_compiled_again(tmp_path):
+    """numba invalidates a cached kernel only when its own file changes, so a caller's cached
+    code would keep an edited callee of another file linked in (seen: the thinned kernel ran
+    the segment module's old code after an edit of that module alone). The kernel cache keeps
+    the digest of all kernel sources beside it; another digest (an edit) empties every index
+    before anything loads. Three processes on a new cache: compile, load, and compile again
+    after the digest was changed."""
+    from epmflow.kernel_cache import STAMP_NAME, sources_digest
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+
+    def probe():
+        res = subprocess.run([sys.executable, "-c", SOURCES_PROBE], env=env,
+                             capture_output=True, text=True)
+        assert res.returncode == 0, res.stderr[-2000:]
+        return tuple(int(v) for v in res.stdout.split())
+
+    loaded, hits, misses = probe()
+    assert (loaded, hits, misses) == (0, 0, 1)  # a new cache: compiled
+    (stamp,) = (tmp_path / "numba").rglob(STAMP_NAME)
+    assert stamp.read_text().strip() == sources_digest()
+    loaded, hits, misses = probe()
+    assert loaded >= 1 and (hits, misses) == (1, 0)  # the same sources: loaded
+    stamp.write_text("0" * 64 + "\n")  # as if a kernel module had changed since
+    assert probe() == (0, 0, 1)  # compiled again, nothing stale loaded
+    assert stamp.read_text().strip() == sources_digest()
