@@ -130,27 +130,30 @@ def test_a_run_compiles_only_the_paths_it_uses():
     assert sim.advance(3) == 3 and by_name["dense"]._update is not None
 
 
-def test_a_short_run_steps_densely_and_builds_no_event_path():
+@pytest.mark.parametrize(("n", "start"), [(16, 2000), (64, 245)])
+def test_a_short_run_steps_densely_and_builds_no_event_path(n, start):
     """By default the automatic sparse and thinned paths wait for the run's first
-    ``run.auto_after_updates`` site updates (10^6: 3907 steps at 16 x 16): a 16 x 16, 10 tau
-    run (the first run of the cold-start benchmark, 1000 steps) is dense throughout and never
-    builds the thinned segment, its kernels or the sparse update. A longer run takes the
-    thinned path from step 3907 on, not before; an explicit setting from the first step."""
+    ``run.auto_after_steps`` steps (2000) or ``run.auto_after_updates`` site updates (10^6:
+    245 steps at 64 x 64), whichever come first: a 16 x 16, 10 tau run (the first run of the
+    cold-start benchmark, 1000 steps) is dense throughout and never builds the thinned
+    segment, its kernels or the sparse update. A longer run takes the thinned path from that
+    step on, not before; an explicit setting from the first step."""
     import epmflow
 
-    cfg = epmflow.default_config().replace(lattice={"lx": 16, "ly": 16},
+    cfg = epmflow.default_config().replace(lattice={"lx": n, "ly": n},
                                            loading={"shear_rate": 1e-3},
                                            run={"t_end": 60.0, "progress": False})
     sim = epmflow.Simulation(cfg)
     by_name = {s.name: s for s in sim.steppers}
-    assert sim.advance(1000) == 1000 and sim.path_steps["dense"] == 1000
     thinned, sparse = by_name["thinned"], by_name["sparse"]
-    assert thinned._seg is None and thinned._kernels is None and sparse._update is None
-    sim.advance(3906 - 1000)  # to step 3906: the last before the automatic paths may step
-    assert sim.path_steps["dense"] == 3906 and thinned.steps == sparse.steps == 0
+    if n == 16:
+        assert sim.advance(1000) == 1000 and sim.path_steps["dense"] == 1000
+        assert thinned._seg is None and thinned._kernels is None and sparse._update is None
+    sim.advance(start - 1 - sim.state.step)  # the last step before the automatic paths
+    assert sim.path_steps["dense"] == start - 1 and thinned.steps == sparse.steps == 0
     sim.advance(2000)
     assert thinned.steps > 1000  # (at rate 1e-3 the thinned path takes most steps)
-    assert sim.path_steps["dense"] + thinned.steps + sparse.steps == 5906
+    assert sim.path_steps["dense"] + thinned.steps + sparse.steps == start - 1 + 2000
     explicit = epmflow.Simulation(cfg.replace(run={"thinned_max_plastic": 10**6}))
     explicit.advance(100)
     assert explicit.path_steps["thinned"] == 100

@@ -241,12 +241,19 @@ class RunConfig(_Table):
                                                                   "thinned paths (their -1) "
                                                                   "step a run only after its "
                                                                   "first this many site "
-                                                                  "updates (sites x steps): "
-                                                                  "a run no longer (under a "
-                                                                  "second, dense) compiles "
-                                                                  "none of their kernels (0: "
-                                                                  "from the first step)",
+                                                                  "updates (sites x steps) "
+                                                                  "or auto_after_steps steps, "
+                                                                  "the fewer: a run no longer "
+                                                                  "(well under a second, "
+                                                                  "dense) compiles none of "
+                                                                  "their kernels (0: from the "
+                                                                  "first step)",
                                     units='site updates (lattice sites x steps)')
+    auto_after_steps: int = Field(2000, ge=0, description="the most steps the automatic "
+                                                           "sparse and thinned paths wait "
+                                                           "(see auto_after_updates; 0: "
+                                                           "from the first step)",
+                                  units='steps')
     event_driven: bool = Field(False, description="with thinned steps off: jump to the next "
                                                   "activation when no block is plastic "
                                                   "(simple shear; the trajectory may depend "

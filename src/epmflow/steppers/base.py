@@ -153,17 +153,20 @@ def varies(config) -> bool:
 def auto_start_step(config, setting: int) -> int:
     """The first step an automatic event path may take: for ``setting`` -1 (its
     ``run.sparse_max_plastic`` or ``run.thinned_max_plastic``), the step after the run's first
-    ``run.auto_after_updates`` site updates; 0 (from the start) for an explicit setting.
+    ``run.auto_after_updates`` site updates or its first ``run.auto_after_steps`` steps,
+    whichever comes first; 0 (from the start) for an explicit setting.
 
-    A run no longer than that costs well under a second on the dense path, which an event path
-    could not shorten by more, while the event paths' kernels take tens of seconds to compile
-    on a first run (docs/performance.md, "The first run"). Counted in the run's own steps
-    (``state.step``), so that a run continued from a checkpoint, or to a later ``t_end``,
-    steps as the same run taken straight."""
-    updates = config.run.auto_after_updates
-    if setting >= 0 or updates == 0:
+    A run no longer than that costs well under a second on the dense path (the updates bound
+    the cost of large lattices, the steps the per-step overhead of small ones), which an event
+    path could not shorten by more, while the event paths' kernels take tens of seconds to
+    compile on a first run (docs/performance.md, "The first run"). Counted in the run's own
+    steps (``state.step``), so that a run continued from a checkpoint, or to a later
+    ``t_end``, steps as the same run taken straight."""
+    run_cfg = config.run
+    if setting >= 0 or run_cfg.auto_after_updates == 0 or run_cfg.auto_after_steps == 0:
         return 0
-    return -(-updates // (config.lattice.lx * config.lattice.ly))
+    sites = config.lattice.lx * config.lattice.ly
+    return min(run_cfg.auto_after_steps, -(-run_cfg.auto_after_updates // sites))
 
 
 def take_steps(protocol, steppers, step: int, target: int, stop=None) -> int:
