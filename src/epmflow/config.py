@@ -237,23 +237,14 @@ class RunConfig(_Table):
                                                              "far field; -1: by lattice size; "
                                                              "0: off)",
                                      units='plastic blocks (a count)')
-    auto_after_updates: int = Field(1_000_000, ge=0, description="the automatic sparse and "
-                                                                  "thinned paths (their -1) "
-                                                                  "step a run only after its "
-                                                                  "first this many site "
-                                                                  "updates (sites x steps) "
-                                                                  "or auto_after_steps steps, "
-                                                                  "the fewer: a run no longer "
-                                                                  "(well under a second, "
-                                                                  "dense) compiles none of "
-                                                                  "their kernels (0: from the "
-                                                                  "first step)",
-                                    units='site updates (lattice sites x steps)')
-    auto_after_steps: int = Field(2000, ge=0, description="the most steps the automatic "
-                                                           "sparse and thinned paths wait "
-                                                           "(see auto_after_updates; 0: "
-                                                           "from the first step)",
-                                  units='steps')
+    auto_after_updates: int = Field(
+        1_000_000, ge=0, units='site updates (lattice sites x steps)',
+        description="the automatic sparse and thinned paths (their -1) wait for this many "
+                    "site updates or auto_after_steps steps, the fewer: a shorter run steps "
+                    "densely and compiles none of their kernels (0: no wait)")
+    auto_after_steps: int = Field(2000, ge=0, units='steps',
+                                  description="the most steps the automatic paths wait "
+                                              "(auto_after_updates; 0: no wait)")
     event_driven: bool = Field(False, description="with thinned steps off: jump to the next "
                                                   "activation when no block is plastic "
                                                   "(simple shear; the trajectory may depend "

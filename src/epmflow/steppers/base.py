@@ -83,6 +83,7 @@ class Stepper:
         self.sim = sim
         self.steps = 0
         self.preempt = []
+        self._start = 0  # the first step this path may take (automatic paths: auto_start_step)
 
     @property
     def preempt(self) -> list[Stepper]:
@@ -136,6 +137,15 @@ class Stepper:
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
         """Take back what :meth:`get_state` returned."""
+
+    def waiting(self) -> bool:
+        """Whether the run is still before ``self._start``, the first step this (automatic)
+        path may take (:func:`auto_start_step`); once past it, ``_start`` is 0 and a caller's
+        ``if self._start and self.waiting()`` costs one attribute test a step."""
+        if self.sim.state.step < self._start:
+            return True
+        self._start = 0
+        return False
 
     def counters(self) -> dict[str, int]:
         """Counts worth reporting (steps, and the stepper's own)."""

@@ -201,10 +201,8 @@ class SparseStepper(Stepper):
         return self._kernel
 
     def wants(self, drive: Drive) -> bool:
-        if self._start:  # (an automatic path, before its first step: auto_start_step)
-            if self.sim.state.step < self._start:
-                return False
-            self._start = 0
+        if self._start and self.waiting():  # (an automatic path, before its first step)
+            return False
         return 0 < self.sim.n_plastic <= self.n_max
 
     def advance(self, drive: Drive, max_steps: int) -> int:

@@ -440,7 +440,6 @@ def _start_segment(lat, par, drive, seg, cols, norms):  # pragma: no cover
     seg.opens[0] += 1
     seg.step[0] = 0
     seg.horizon[0] = horizon
-    seg.count[0] = count
     seg.retired[0] = 0
 
 

@@ -125,10 +125,8 @@ class ThinnedStepper(Stepper):
 
     # -- stepping ----------------------------------------------------------------------
     def wants(self, drive: Drive) -> bool:
-        if self._start:  # (an automatic path, before its first step: auto_start_step)
-            if self.sim.state.step < self._start:
-                return False
-            self._start = 0
+        if self._start and self.waiting():  # (an automatic path, before its first step)
+            return False
         return self._open or (self.sim.n_plastic <= self.n_max and drive.steps >= MIN_STRETCH)
 
     def _close(self, drive: Drive) -> None:
