@@ -17,7 +17,8 @@ the FFT bound of ``bench_step.py``, and the GPU engine of ``bench_gpu.py``. Path
 * ``sparse``: real-space columns with 8 plastic blocks whose clocks never run out;
 * ``thinned`` and ``jumps``: steady flow at rate 1e-4 (a few blocks plastic at a time), as
   in ``bench_paths.py``, the automatic paths and the event-driven jumps (thinning off);
-* ``ensemble``: many replicas in one process, where this version has the stepper;
+* ``ensemble``: replicas of the dense case advanced together by one ``Ensemble`` (2^16 sites
+  in all, 2 to 64 replicas), timed per replica-step;
 * ``channel``: pressure-driven flow, width = lx = L, wall stress 0.36, automatic paths;
 * ``gpu``: the dense step on a CUDA device (CuPy), where there is one.
 
@@ -59,13 +60,17 @@ LOW_RATE = 1e-4
 RUN = {"snapshots": False}  # [run] fields of every case (main adds --fft-threads)
 
 
+NOTES: list[str] = []  # what a case says about its figure (printed under the table)
+
+
 class NotMeasured(Exception):
     """A case that does not apply here (its reason goes on the page)."""
 
 
 # -- timing --------------------------------------------------------------------------------
-def stretch(sim: Simulation, seconds: float, first: int = 1) -> float:
-    """Seconds per step of ``sim.advance`` over at least ``seconds`` (batches doubling)."""
+def stretch(sim, seconds: float, first: int = 1) -> float:
+    """Seconds per step of ``sim.advance`` over at least ``seconds`` (batches doubling; a
+    ``Simulation`` or an ``Ensemble``)."""
     steps, elapsed, batch = 0, 0.0, max(1, first)
     while elapsed < seconds:
         t0 = time.perf_counter()
@@ -149,15 +154,33 @@ def _low_rate(run: dict, path: str):
     return case
 
 
+ENSEMBLE_SITES = 1 << 16  # replicas x sites of an ensemble case (2 to 64 replicas)
+
+
+def replicas(n: int) -> int:
+    """Replicas of the ensemble case at n x n: 64 at 32^2, 16 at 64^2, 2 from 181^2 on."""
+    return max(2, min(64, ENSEMBLE_SITES // (n * n)))
+
+
 def case_ensemble(n: int, opt) -> float:
-    for name in ("epmflow.steppers.ensemble", "epmflow.ensemble"):
-        try:
-            found = importlib.util.find_spec(name) is not None
-        except ModuleNotFoundError:
-            found = False
-        if found:
-            raise NotMeasured(f"{name} is present; this script does not time it yet")
-    raise NotMeasured("no ensemble stepper in this version")
+    """Seconds per replica-step: ``replicas(n)`` replicas of the dense case (seeds 0, 1, ...,
+    each from its own flowing-like state) advanced together by one ``Ensemble``, so that
+    ``n^2`` over it is the site-updates per second of all of them."""
+    if importlib.util.find_spec("epmflow.steppers.ensemble") is None:
+        raise NotMeasured("no ensemble stepper in this version")
+    from epmflow.steppers.ensemble import Ensemble
+
+    count = replicas(n)
+    sims = [Simulation(config(lattice={"lx": n, "ly": n}, run={**OFF, **RUN, "seed": r}),
+                       state=flowing_state(n, seed=r)) for r in range(count)]
+    ens = Ensemble(sims)
+    ens.advance(2)  # kernels loaded, the batched transform planned
+    t = stretch(ens, opt.seconds)
+    if not ens.batched:  # (the probe found the batched plan's bits differ from a single run's)
+        NOTES.append(f"ensemble at {n}^2: the batched transform's rounding differs from a "
+                     "single run's here, so each replica kept its own plan (one compiled "
+                     "pass for all of them still)")
+    return t / count
 
 
 def case_channel(n: int, opt) -> float:
@@ -200,7 +223,8 @@ REGIME = {
     "sparse": "8 plastic blocks that never recover; real-space columns",
     "thinned": "steady flow at rate 1e-4 (after a warm-up strain), automatic paths",
     "jumps": "the same flow, event-driven jumps on, thinning off",
-    "ensemble": "replicas advanced together",
+    "ensemble": ("the dense case's replicas advanced together (64 at 32^2, 16 at 64^2, 4 at "
+                 "128^2, 2 above: 2^16 sites in all), per replica-step"),
     "channel": "width = lx = L, wall stress 0.36, automatic paths",
     "gpu": "dense step on the device (CuPy)",
 }
@@ -328,6 +352,7 @@ def write_page(path: Path, fig: Path, sizes, results, memory, info, opt, load, w
         cells = [fmt(n * n / row[n]) if isinstance(row.get(n), float) else row.get(n, "")
                  for n in sizes]
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {REGIME.get(name, '')} |")
+    lines += [""] + [f"- {note}" for note in NOTES] if NOTES else []
     fft, dense = results.get("FFT bound", {}), results.get("dense", {})
     ratio = [f"{dense[n] / fft[n]:.2f}" if isinstance(dense.get(n), float)
              and isinstance(fft.get(n), float) else "" for n in sizes]
