@@ -429,8 +429,7 @@ def _start_segment(lat, par, drive, seg, cols, norms):  # pragma: no cover
         seg.proj[0, a] = yx
         seg.proj[1, a] = yy
     seg.next_fire[0] = _rebase_pass(sbar, plastic, inert, sclock, ref, bound, fire, cmin, m,
-                                    zero,
-                           dt * inv_tau, sigma_y, sigma_uy, 1.0 / x_loc)
+                                    zero, dt * inv_tau, sigma_y, sigma_uy, 1.0 / x_loc)
     pair_matrices(idx, zero, count, seg.gpp, seg.mpp, table, norms.mtab, periodic, ly)
     n = sbar.size
     seg.mean_xx[0] = seg.ref_xx[0] = sum_xx / n
