@@ -319,9 +319,10 @@ def test_axial_statistics_of_yield_angles():
     theta = np.radians(44.0 + 2.0 * rng.standard_normal(2000))  # around the boundary
     phi = 2 * theta  # theta = atan2(sxx, sxy) / 2
     sxx, sxy = 0.3 * np.sin(phi), 0.3 * np.cos(phi)
-    count, c, s = np.zeros(1), np.zeros(1), np.zeros(1)
+    yields = np.zeros((3, 1))
     for a, b in zip(sxx, sxy, strict=True):
-        record_yield.py_func(count, c, s, 0, a, b)
+        record_yield.py_func(yields, 0, a, b)
+    count, c, s = yields
     np.testing.assert_allclose(c, np.cos(4 * theta).sum(), rtol=1e-12)
     np.testing.assert_allclose(s, np.sin(4 * theta).sum(), rtol=1e-12)
     mean, std, r = axial_statistics(count, c, s)

@@ -558,12 +558,12 @@ def axial_statistics(count, csum, ssum):
 
 @numba.njit(**JIT_OPTIONS)
 def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau, tau_ratio,
-                   pool, cursor, count, csum, ssum):  # pragma: no cover - compiled
+                   pool, cursor, yields):  # pragma: no cover - compiled
     """Switch every block whose clock ran out, in raster order (only rows that have one);
     new clocks come from ``pool[cursor[0]:]``; a new plastic block's source is ``sigma /
     tau_i`` (``tau_ratio``: ``None`` or ``tau / tau_i`` per block). Flat arrays of whole
-    rows; ``count, csum, ssum`` (one entry per row) receive the yield angles
-    (:func:`record_yield`). Returns the change in the number of plastic blocks."""
+    rows; ``yields`` (3, rows) receives the yield angles (:func:`record_yield`). Returns the
+    change in the number of plastic blocks."""
     c = cursor[0]
     dn = 0
     ly = row_switches.size
@@ -582,7 +582,7 @@ def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau
                     wxx[k] = sxx_a[k] * inv_tau * r
                     wxy[k] = sxy_a[k] * inv_tau * r
                     dn += 1
-                    record_yield(count, csum, ssum, j, sxx_a[k], sxy_a[k])
+                    record_yield(yields, j, sxx_a[k], sxy_a[k])
                 else:
                     wxx[k] = 0.0
                     wxy[k] = 0.0
@@ -660,8 +660,7 @@ def euler_update_sites(lat, work, par, drive, draws, ledger,
         if switching:
             n_plastic += apply_switches(sxx[a:b], sxy[a:b], plastic[a:b], clock[a:b],
                                         row_switches[j0:j1], wxx[a:b], wxy[a:b], inv_tau, r,
-                                        draws.values, draws.cursor, ledger.yield_count[j0:j1],
-                                        ledger.yield_cos[j0:j1], ledger.yield_sin[j0:j1])
+                                        draws.values, draws.cursor, ledger.yields[:, j0:j1])
     inv_n = 1.0 / sxx.size
     pl_rate = sum_pl * inv_n * inv_tau * par.inv_mu
     close_step(ledger, drive, dt, n_plastic, inv_n, sum_xx * inv_n, sum_xy * inv_n, pl_rate,

@@ -26,9 +26,9 @@ lattice mean per step, summed over the steps:
   -sigma_xx``, ``w = sigma_ij eps_ij / 2 = (sigma_xx^2 + sigma_xy^2) / (2 mu)``; a block under
   pure shear ``sigma_xy = mu gamma`` stores ``sigma_xy gamma / 2``.
 
-Adding an interval-mean observable is a field of :class:`Sums`, its entry in :data:`SERIES`,
-an argument of :func:`close_step` and :func:`close_drift`, and its value in each stepper's
-kernel (see docs/design.md).
+Adding an interval-mean observable is a field of :class:`Sums` (and its position's name,
+:data:`STEPS` ...), its entry in :data:`SERIES`, an argument of :func:`close_step` and
+:func:`close_drift`, and its value in each stepper's kernel (see docs/design.md).
 """
 
 from __future__ import annotations
@@ -40,8 +40,9 @@ import numpy as np
 
 from .drive import strain_rate
 
-__all__ = ["Ledger", "Sums", "SUMS", "SERIES", "close_step", "close_drift", "drift_energy",
-           "record_yield", "new_ledger", "blank_ledger", "take_device_close"]
+__all__ = ["Ledger", "Sums", "SUMS", "SERIES", "STEPS", "STRESS_XX", "STRESS_XY",
+           "PLASTIC_FRACTION", "PLASTIC_RATE", "ELASTIC_ENERGY", "close_step", "close_drift",
+           "drift_energy", "record_yield", "new_ledger", "blank_ledger", "take_device_close"]
 
 
 class Sums(NamedTuple):
@@ -62,6 +63,9 @@ class Sums(NamedTuple):
 
 SUMS: tuple[str, ...] = Sums._fields
 """The names of the running sums, in the order of the backing vector (``Simulation.totals``)."""
+
+# Their positions in ``Ledger.totals``, the kernels' names for them (compile-time constants)
+STEPS, STRESS_XX, STRESS_XY, PLASTIC_FRACTION, PLASTIC_RATE, ELASTIC_ENERGY = range(len(SUMS))
 
 SERIES: dict[str, tuple[str, str, str]] = {
     "stress_xx": ("mean_stress_xx", "sigma_y", "lattice mean of sigma_xx over the sample "
@@ -85,6 +89,12 @@ sum but ``steps``, the divisor)."""
 class Ledger(NamedTuple):
     """What a step closes (views of the Simulation's arrays; kernels write them in place).
 
+    Five arrays, so that a compiled call unboxes five (numba allocates a ``MemInfo`` for
+    every array inside an argument on every call: the ledger is passed to the kernels of
+    every step). Kernels index ``totals`` by the constants of this module (:data:`STEPS`,
+    ...) and ``yields`` by row; Python reads them through :attr:`sums` and the ``yield_*``
+    rows.
+
     Attributes
     ----------
     step : ndarray, shape (1,), int64
@@ -93,9 +103,9 @@ class Ledger(NamedTuple):
         The macroscopic shear strain (the state's ``strain``).
     n_plastic : ndarray, shape (1,), int64
         Plastic blocks.
-    sums : Sums
-        The running sums.
-    yield_count, yield_cos, yield_sin : ndarray, shape (ly,)
+    totals : ndarray, shape (len(SUMS),)
+        The running sums, in the order :data:`SUMS`.
+    yields : ndarray, shape (3, ly)
         Per row: blocks that yielded, sums of ``cos 4 theta`` and ``sin 4 theta`` of their
         principal directions (:func:`record_yield`).
     """
@@ -103,16 +113,31 @@ class Ledger(NamedTuple):
     step: np.ndarray
     strain: np.ndarray
     n_plastic: np.ndarray
-    sums: Sums
-    yield_count: np.ndarray
-    yield_cos: np.ndarray
-    yield_sin: np.ndarray
+    totals: np.ndarray
+    yields: np.ndarray
+
+    @property
+    def sums(self) -> Sums:
+        """The running sums by name (views of :attr:`totals`)."""
+        return Sums.over(self.totals)
+
+    @property
+    def yield_count(self) -> np.ndarray:
+        return self.yields[0]
+
+    @property
+    def yield_cos(self) -> np.ndarray:
+        return self.yields[1]
+
+    @property
+    def yield_sin(self) -> np.ndarray:
+        return self.yields[2]
 
 
 def new_ledger(step: np.ndarray, strain: np.ndarray, n_plastic: np.ndarray,
                totals: np.ndarray, yields: np.ndarray) -> Ledger:
     """A ledger over the given arrays (``totals`` (len(SUMS),), ``yields`` (3, ly))."""
-    return Ledger(step, strain, n_plastic, Sums.over(totals), yields[0], yields[1], yields[2])
+    return Ledger(step, strain, n_plastic, totals, yields)
 
 
 @numba.njit(inline="always", cache=True, nogil=True)
@@ -126,13 +151,13 @@ def close_step(ledger, drive, dt, n_plastic, inv_n, mean_xx, mean_xy, pl_rate,
     ledger.step[0] += 1
     ledger.strain[0] += dt * strain_rate(drive, pl_rate)
     ledger.n_plastic[0] = n_plastic
-    s = ledger.sums
-    s.steps[0] += 1.0
-    s.stress_xx[0] += mean_xx
-    s.stress_xy[0] += mean_xy
-    s.plastic_fraction[0] += n_plastic * inv_n
-    s.plastic_rate[0] += pl_rate
-    s.elastic_energy[0] += mean_energy
+    s = ledger.totals
+    s[STEPS] += 1.0
+    s[STRESS_XX] += mean_xx
+    s[STRESS_XY] += mean_xy
+    s[PLASTIC_FRACTION] += n_plastic * inv_n
+    s[PLASTIC_RATE] += pl_rate
+    s[ELASTIC_ENERGY] += mean_energy
 
 
 @numba.njit(inline="always", cache=True, nogil=True)
@@ -159,32 +184,33 @@ def close_drift(ledger, drive, dt, q0, k, ref_xx, ref_xy, ref_energy, inv_mu, n_
     ext_xx = drive.ext_xx
     ext_xy = drive.ext_xy
     rate = strain_rate(drive, 0.0)
-    s = ledger.sums
+    s = ledger.totals
     for q in range(q0 + 1, q0 + k + 1):
-        s.steps[0] += 1.0
-        s.stress_xx[0] += ref_xx[0] + q * dt * ext_xx
-        s.stress_xy[0] += ref_xy[0] + q * dt * ext_xy
+        s[STEPS] += 1.0
+        s[STRESS_XX] += ref_xx[0] + q * dt * ext_xx
+        s[STRESS_XY] += ref_xy[0] + q * dt * ext_xy
         ledger.strain[0] += dt * rate
-        s.elastic_energy[0] += drift_energy(ref_energy[0], ref_xx[0], ref_xy[0], ext_xx,
-                                            ext_xy, inv_mu, q * dt)
+        s[ELASTIC_ENERGY] += drift_energy(ref_energy[0], ref_xx[0], ref_xy[0], ext_xx,
+                                          ext_xy, inv_mu, q * dt)
     ledger.step[0] += k
     ledger.n_plastic[0] = n_after
-    s.plastic_fraction[0] += n_after * inv_n
+    s[PLASTIC_FRACTION] += n_after * inv_n
 
 
 @numba.njit(inline="always", cache=True, nogil=True)
-def record_yield(count, csum, ssum, j, sxx, sxy):  # pragma: no cover - compiled
-    """Add a yielding block of row ``j`` with stress ``(sxx, sxy)``: ``count[j] += 1``,
-    ``csum[j] += cos(4 theta)``, ``ssum[j] += sin(4 theta)``, ``theta = atan2(sxx, sxy) / 2``
-    the principal direction of the stress (0 for a pure shear stress of either sign). theta is
-    axial with period 90 degrees (folded into [-45, 45)), so its circular statistics are those
-    of ``4 theta = 2 atan2(sxx, sxy)``: ``cos = (sxy^2 - sxx^2) / |sigma|^2``,
-    ``sin = 2 sxx sxy / |sigma|^2`` (see :func:`epmflow.dynamics.axial_statistics`)."""
+def record_yield(yields, j, sxx, sxy):  # pragma: no cover - compiled
+    """Add a yielding block of row ``j`` with stress ``(sxx, sxy)`` to ``yields`` (3, ly):
+    ``yields[0, j] += 1``, ``yields[1, j] += cos(4 theta)``, ``yields[2, j] += sin(4 theta)``,
+    ``theta = atan2(sxx, sxy) / 2`` the principal direction of the stress (0 for a pure shear
+    stress of either sign). theta is axial with period 90 degrees (folded into [-45, 45)), so
+    its circular statistics are those of ``4 theta = 2 atan2(sxx, sxy)``: ``cos = (sxy^2 -
+    sxx^2) / |sigma|^2``, ``sin = 2 sxx sxy / |sigma|^2`` (see
+    :func:`epmflow.dynamics.axial_statistics`)."""
     r2 = sxx * sxx + sxy * sxy
     if r2 > 0.0:
-        count[j] += 1.0
-        csum[j] += (sxy * sxy - sxx * sxx) / r2
-        ssum[j] += 2.0 * sxx * sxy / r2
+        yields[0, j] += 1.0
+        yields[1, j] += (sxy * sxy - sxx * sxx) / r2
+        yields[2, j] += 2.0 * sxx * sxy / r2
 
 
 def blank_ledger(ly: int, n_plastic: int = 0, step: int = 0, strain: float = 0.0) -> Ledger:
@@ -203,5 +229,4 @@ def take_device_close(ledger: Ledger, steps: int, strain: float, n_plastic: int,
     ledger.step[0] += int(steps)
     ledger.strain[0] = float(strain)
     ledger.n_plastic[0] = int(n_plastic)
-    for view, value in zip(ledger.sums, np.asarray(sums, dtype=float), strict=True):
-        view[0] = value
+    ledger.totals[:] = np.asarray(sums, dtype=float)

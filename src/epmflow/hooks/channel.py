@@ -46,41 +46,67 @@ import xarray as xr
 
 from ..drive import Drive
 from ..dynamics import JIT_OPTIONS, axial_statistics, compiled, ratio
+from ..ledger import ELASTIC_ENERGY, STRESS_XY
 from .base import StepHook
 from .convection import convect_rows, line_velocity, redraw_offset, streamline_coefficients
 
 __all__ = ["ChannelHook", "ChannelSums", "CHANNEL_STATE"]
 
 
-class ChannelSums(NamedTuple):
-    """The hook's running sums (in place; all but the window accumulator are checkpointed)."""
+SITE_SUMS = ("rate_acc",  # (N,) local shear rate summed over the open window
+             "rate_sum",  # (N,) sum over closed windows of the window means
+             "rate_sum_sq")  # (N,) sum of their squares
+ROW_SUMS = ("interval_velocity",  # (ly,) velocities summed over the sample interval
+            "profile_stress_xy",  # after the transient: row means of sigma_xy, summed
+            "profile_stress_xx",  # row means of sigma_xx
+            "profile_plastic",  # plastic blocks on the row
+            "profile_velocity",  # velocities
+            "profile_plastic_rate",  # plastic shear rates of the row
+            "profile_steps",  # steps summed
+            "shift_counts")  # convection shifts after the transient
+SCALAR_SUMS = ("interval_steps",  # steps in the sample interval
+               "interval_max_correction",  # largest homogeneity correction in it
+               "total_correction",  # sum of the largest correction of each step
+               "windows",  # closed shear-rate windows
+               "window_fill")  # steps in the open window
+# their rows in the arrays of ChannelSums (the kernels' names for them: compile-time constants)
+RATE_ACC, RATE_SUM, RATE_SUM_SQ = range(len(SITE_SUMS))
+(INTERVAL_VELOCITY, PROFILE_STRESS_XY, PROFILE_STRESS_XX, PROFILE_PLASTIC, PROFILE_VELOCITY,
+ PROFILE_PLASTIC_RATE, PROFILE_STEPS, SHIFT_COUNTS) = range(len(ROW_SUMS))
+INTERVAL_STEPS, INTERVAL_MAX_CORRECTION, TOTAL_CORRECTION, WINDOWS, WINDOW_FILL = range(
+    len(SCALAR_SUMS))
 
-    rate_acc: np.ndarray  # (N,) local shear rate summed over the open window
-    rate_sum: np.ndarray  # (N,) sum over closed windows of the window means
-    rate_sum_sq: np.ndarray  # (N,) sum of their squares
-    interval_velocity: np.ndarray  # (ly,) velocities summed over the sample interval
-    profile_stress_xy: np.ndarray  # (ly,) after the transient: row means of sigma_xy, summed
-    profile_stress_xx: np.ndarray  # (ly,) row means of sigma_xx
-    profile_plastic: np.ndarray  # (ly,) plastic blocks on the row
-    profile_velocity: np.ndarray  # (ly,) velocities
-    profile_plastic_rate: np.ndarray  # (ly,) plastic shear rates of the row
-    profile_steps: np.ndarray  # (ly,) steps summed
-    shift_counts: np.ndarray  # (ly,) convection shifts after the transient
-    interval_steps: np.ndarray  # (1,) steps in the sample interval
-    interval_max_correction: np.ndarray  # (1,) largest homogeneity correction in it
-    total_correction: np.ndarray  # (1,) sum of the largest correction of each step
-    windows: np.ndarray  # (1,) closed shear-rate windows
-    window_fill: np.ndarray  # (1,) steps in the open window
+
+class ChannelSums(NamedTuple):
+    """The hook's running sums, in place: ``sites`` (3, N) in the order :data:`SITE_SUMS`,
+    ``rows`` (8, ly) in the order :data:`ROW_SUMS`, ``scalars`` (5,) in the order
+    :data:`SCALAR_SUMS`. Three arrays, so that the compiled call of every step unboxes
+    three, not sixteen (numba allocates a ``MemInfo`` for each array of an argument); Python
+    reads each sum by its name, a view ((N,), (ly,), or (1,) for a scalar). All are
+    checkpointed, by name (:data:`CHANNEL_STATE`)."""
+
+    sites: np.ndarray
+    rows: np.ndarray
+    scalars: np.ndarray
 
     @classmethod
     def zeros(cls, n: int, ly: int) -> ChannelSums:
-        big = {k: np.zeros(n) for k in cls._fields[:3]}
-        rows = {k: np.zeros(ly) for k in cls._fields[3:11]}
-        one = {k: np.zeros(1) for k in cls._fields[11:]}
-        return cls(**big, **rows, **one)
+        return cls(np.zeros((len(SITE_SUMS), n)), np.zeros((len(ROW_SUMS), ly)),
+                   np.zeros(len(SCALAR_SUMS)))
 
 
-CHANNEL_STATE = ChannelSums._fields  # (rate_acc too: a window may be open at a checkpoint)
+def _named_view(field: str, k: int) -> property:
+    if field == "scalars":
+        return property(lambda self: getattr(self, field)[k:k + 1])
+    return property(lambda self: getattr(self, field)[k])
+
+
+for _field, _names in (("sites", SITE_SUMS), ("rows", ROW_SUMS), ("scalars", SCALAR_SUMS)):
+    for _k, _name in enumerate(_names):
+        setattr(ChannelSums, _name, _named_view(_field, _k))
+
+CHANNEL_STATE = SITE_SUMS + ROW_SUMS + SCALAR_SUMS  # (rate_acc too: a window may be open at a
+# checkpoint)
 
 
 class ChannelOptions(NamedTuple):
@@ -187,9 +213,11 @@ def _restore_rows(sxy, plastic, wxy, delta, inv_tau, tau_ratio, apply,
 
 
 @numba.njit(**JIT_OPTIONS)
-def _post_step(lat, work, acc, geo, opt, sums, target, step, offset, velocity, delta, counts,
-               line_disp, row_shift, tmp, tmp_u8):  # pragma: no cover - compiled
-    """Everything the channel does after an Euler step, in one call (see the module doc)."""
+def _post_step(lat, work, totals, yields, geo, opt, sums, target, step, offset, velocity, delta,
+               counts, line_disp, row_shift, tmp, tmp_u8):  # pragma: no cover - compiled
+    """Everything the channel does after an Euler step, in one call (see the module doc);
+    ``totals`` and ``yields`` are the ledger's (not the ledger: two arrays to unbox a call,
+    not five)."""
     ly = velocity.size
     lx = lat.sxy.size // ly
     # streamline velocity from the start-of-step plastic shear rate of each row
@@ -223,36 +251,37 @@ def _post_step(lat, work, acc, geo, opt, sums, target, step, offset, velocity, d
         for j in range(ly):
             d_sum += delta[j]
             d_energy += lx * delta[j] * delta[j] - 2.0 * delta[j] * work.row_xy[j]
-        acc.sums.stress_xy[0] -= d_sum / ly
-        acc.sums.elastic_energy[0] += 0.5 * opt.inv_mu * d_energy / (ly * lx)
-    sums.interval_steps[0] += 1.0
-    sums.interval_max_correction[0] = max(sums.interval_max_correction[0], worst)
+        totals[STRESS_XY] -= d_sum / ly
+        totals[ELASTIC_ENERGY] += 0.5 * opt.inv_mu * d_energy / (ly * lx)
+    rows = sums.rows
+    sc = sums.scalars
+    sc[INTERVAL_STEPS] += 1.0
+    sc[INTERVAL_MAX_CORRECTION] = max(sc[INTERVAL_MAX_CORRECTION], worst)
     for j in range(ly):
-        sums.interval_velocity[j] += velocity[j]
+        rows[INTERVAL_VELOCITY, j] += velocity[j]
     after = step > opt.transient_step
     if after:
         for j in range(ly):
             m = work.row_xy[j] / lx
-            sums.profile_stress_xy[j] += m - delta[j] if opt.restore else m
-            sums.profile_stress_xx[j] += work.row_xx[j] / lx
-            sums.profile_plastic[j] += counts[j]
-            sums.profile_velocity[j] += velocity[j]
-            sums.profile_plastic_rate[j] += row_rate[j]
-            sums.profile_steps[j] += 1.0
-        sums.total_correction[0] += worst
+            rows[PROFILE_STRESS_XY, j] += m - delta[j] if opt.restore else m
+            rows[PROFILE_STRESS_XX, j] += work.row_xx[j] / lx
+            rows[PROFILE_PLASTIC, j] += counts[j]
+            rows[PROFILE_VELOCITY, j] += velocity[j]
+            rows[PROFILE_PLASTIC_RATE, j] += row_rate[j]
+            rows[PROFILE_STEPS, j] += 1.0
+        sc[TOTAL_CORRECTION] += worst
     if step == opt.transient_step:
-        acc.yield_count[:] = 0.0
-        acc.yield_cos[:] = 0.0
-        acc.yield_sin[:] = 0.0
+        yields[:] = 0.0
     if step % opt.window_steps == 0:
-        if sums.window_fill[0] >= opt.window_steps:
-            _close_window(sums.rate_acc, sums.window_fill[0], sums.rate_sum, sums.rate_sum_sq)
-            sums.windows[0] += 1.0
+        site = sums.sites
+        if sc[WINDOW_FILL] >= opt.window_steps:
+            _close_window(site[RATE_ACC], sc[WINDOW_FILL], site[RATE_SUM], site[RATE_SUM_SQ])
+            sc[WINDOWS] += 1.0
         else:
-            sums.rate_acc[:] = 0.0  # a window that began before the transient
-        sums.window_fill[0] = 0.0
+            site[RATE_ACC, :] = 0.0  # a window that began before the transient
+        sc[WINDOW_FILL] = 0.0
     convect_rows(lat, work, velocity, line_disp, row_shift, opt.dt, offset, opt.convection,
-                 after, sums.shift_counts, tmp, tmp_u8)
+                 after, rows[SHIFT_COUNTS], tmp, tmp_u8)
 
 
 class ChannelHook(StepHook):
@@ -365,9 +394,11 @@ class ChannelHook(StepHook):
             draws = sim.draws
             redraw_offset(step, self.offset_steps, self.random_offset, st.offset_cell,
                           draws.values, draws.cursor)
-        args = (sim.lattice, sim.work, sim.ledger, self.geo, self.options, self.sums,
-                self.profile_target, step, st.convection_offset, self.velocity, self.delta,
-                self.counts, st.line_displacement, st.row_shift, self._tmp, self._tmp_u8)
+        ledger = sim.ledger
+        args = (sim.lattice, sim.work, ledger.totals, ledger.yields, self.geo, self.options,
+                self.sums, self.profile_target, step, st.convection_offset, self.velocity,
+                self.delta, self.counts, st.line_displacement, st.row_shift, self._tmp,
+                self._tmp_u8)
         if self._post_step is None:
             self._post_step = compiled(_post_step, *args)
         self._post_step(*args)

@@ -44,7 +44,7 @@ import numpy as np
 
 from ..drive import Drive
 from ..dynamics import JIT_OPTIONS, Draws, Lattice, Params, Work, compiled, euler_update
-from ..ledger import SUMS, Ledger, Sums
+from ..ledger import SUMS, Ledger
 from ..propagators.base import multiply_2x2_symmetric
 from ..propagators.fft import RealFFT
 from .base import Stepper, take_steps, varies
@@ -130,18 +130,13 @@ def ensemble_update(active, stress, plastic, inert, clock, work, rows, switches,
         prm = Params(p[0], p[1], p[2], p[3], p[4], p[5], p[6])
         d = drv[r]
         drive = Drive(d[0], d[1], imposed[r] != 0, d[2], np.int64(0), d[3])
-        t = totals[r]
-        ledger = Ledger(counters[r:r + 1], strain[r:r + 1], n_plastic[r:r + 1],
-                        Sums(t[0:1], t[1:2], t[2:3], t[3:4], t[4:5], t[5:6]), yields[r, 0],
-                        yields[r, 1], yields[r, 2])
+        ledger = Ledger(counters[r:r + 1], strain[r:r + 1], n_plastic[r:r + 1], totals[r],
+                        yields[r])
         draws = Draws(values[r], cursor[r:r + 1], reserve)
         euler_update(lat, wk, prm, drive, draws, ledger)
         low[r] = values.shape[1] - cursor[r] < reserve
         plastic_left += n_plastic[r] > 0
     return plastic_left
-
-
-assert len(SUMS) == 6, "ensemble_update builds Sums of six fields"  # (a new sum: add it there)
 
 
 class Ensemble:

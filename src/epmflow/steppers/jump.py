@@ -228,8 +228,7 @@ def finish_jump(steps, lat, work, par, drive, draws, ledger, hazard,
     if from_pool:
         n_plastic = apply_switches(sxx, sxy, plastic, clock, row_switches, work.wxx, work.wxy,
                                    par.inv_tau, site_law(par, sites)[4], draws.values,
-                                   draws.cursor, ledger.yield_count, ledger.yield_cos,
-                                   ledger.yield_sin)
+                                   draws.cursor, ledger.yields)
     inv_n = 1.0 / n
     ref = np.array([sum_xx * inv_n, sum_xy0 * inv_n, sum_q0 * inv_n * 0.5 * par.inv_mu])
     close_drift(ledger, drive, dt, 0, steps, ref[0:1], ref[1:2], ref[2:3], par.inv_mu,

@@ -245,8 +245,7 @@ def _end_segment(nc, lat, par, drive, draws, ledger, seg, cols):  # pragma: no c
         if k >= 0:
             plastic[k] = 1
             clock[k] = seg.sclock[k]
-            record_yield(ledger.yield_count, ledger.yield_cos, ledger.yield_sin, k // lx,
-                         lat.sxx[k], lat.sxy[k])
+            record_yield(ledger.yields, k // lx, lat.sxx[k], lat.sxy[k])
     c = draws.cursor[0]
     for a in range(seg.count[0]):
         k = seg.idx[a]
@@ -371,8 +370,7 @@ def _join(nc, m1, lat, par, drive, ledger, seg, cols, norms,
             seg.budget[a] = _budget(vxx, vxy, par.inv_tau)
             lat.plastic[k] = 1
             lat.clock[k] = seg.sclock[k]
-            record_yield(ledger.yield_count, ledger.yield_cos, ledger.yield_sin, k // lx, vxx,
-                         vxy)
+            record_yield(ledger.yields, k // lx, vxx, vxy)
             _add_norms(seg.sbar, k, seg.budget[a], norms.gnorm, cols.periodic, ly)
     seg.count[0] = count
     if not renewing:  # (a renewal rebuilds them all)
