@@ -231,11 +231,23 @@ REGIME = {
 
 
 def memory_per_site(n: int) -> float:
-    """Bytes per site that a dense simulation of n x n adds to the resident memory."""
+    """Bytes per site that a dense simulation of n x n adds to the resident memory, measured
+    in a fresh process (in this one, after the timed cases, the allocator reuses the pages
+    they freed and the increase reads as 0)."""
+    cmd = [sys.executable, __file__, "--memory-child", str(n)]
+    if RUN.get("fft_threads"):
+        cmd += ["--fft-threads", str(RUN["fft_threads"])]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+    return float(out.split()[-1])
+
+
+def _memory_child(n: int) -> float:
     def rss() -> int:
         with open("/proc/self/statm") as f:
             return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
+    small = dense_sim(16)  # the kernels loaded and the imports done before, on 16^2
+    small.advance(2)
     gc.collect()
     before = rss()
     sim = dense_sim(n)
@@ -342,7 +354,7 @@ def write_page(path: Path, fig: Path, sizes, results, memory, info, opt, load, w
     lines += ["Produced by `python benchmarks/bench_page.py"
               + (" --quick" if opt.quick else "")
               + (f" --fft-threads {opt.fft_threads}" if opt.fft_threads else "")
-              + f"` in {wall:.0f} s, all in one process."
+              + opt.warm_flag + f"` in {wall:.0f} s, all in one process."
               " Site-updates per second: lattice sites times steps, per wall-clock "
               "second of `Simulation.advance` (kernels compiled and transforms planned "
               "first). See [performance.md](performance.md) for how the paths compare "
@@ -383,13 +395,20 @@ def main() -> None:
     ap.add_argument("--fft-threads", type=int, default=0,
                     help="run.fft_threads of every case (0: epmflow's default, by size)")
     ap.add_argument("--output", type=Path, default=ROOT / "docs" / "benchmarks.md")
+    ap.add_argument("--warm-seconds", type=float, default=None,
+                    help="cap on each warm-up (default: 20 s with --quick, else 300 s)")
+    ap.add_argument("--memory-child", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.fft_threads:
+        RUN["fft_threads"] = args.fft_threads
+    if args.memory_child:
+        print(_memory_child(args.memory_child))
+        return
     args.seconds = 0.3 if args.quick else 2.0
     args.warm_steps = 2000 if args.quick else 20000
     args.warm_strain = 0.5 if args.quick else 2.0
-    args.warm_seconds = 20.0 if args.quick else 300.0
-    if args.fft_threads:
-        RUN["fft_threads"] = args.fft_threads
+    args.warm_flag = f" --warm-seconds {args.warm_seconds:g}" if args.warm_seconds else ""
+    args.warm_seconds = args.warm_seconds or (20.0 if args.quick else 300.0)
     sizes = ([int(s) for s in args.sizes.split(",")] if args.sizes
              else list(QUICK_SIZES if args.quick else FULL_SIZES))
     load0 = os.getloadavg()[0]
