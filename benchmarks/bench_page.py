@@ -11,7 +11,8 @@ of the transforms drawn beside it.
 
 The pieces come from the other scripts here: the flowing-like state and the dense and sparse
 cases of ``bench_paths.py`` (and its low-rate flow for the thinned and event-driven paths),
-the FFT bound of ``bench_step.py``, and the GPU engine of ``bench_gpu.py``. Paths:
+the FFT bound of ``bench_step.py`` (here the fastest of 7 repeats), and the GPU engine of
+``bench_gpu.py``. Paths:
 
 * ``dense``: the FFT step (thinned, sparse, jumps off) on a flowing-like state (5 % plastic);
 * ``sparse``: real-space columns with 8 plastic blocks whose clocks never run out;
@@ -47,7 +48,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_paths import OFF, config, flowing_state  # noqa: E402
-from bench_step import median_time  # noqa: E402
 
 import epmflow  # noqa: E402
 from epmflow.simulation import Simulation  # noqa: E402
@@ -68,10 +68,16 @@ class NotMeasured(Exception):
 
 
 # -- timing --------------------------------------------------------------------------------
+SLOWEST = 2.5e7  # site-updates per second a step is assumed to reach at least (the caps)
+
+
 def stretch(sim, seconds: float, first: int = 1) -> float:
     """Seconds per step of ``sim.advance`` over at least ``seconds`` (batches doubling; a
     ``Simulation`` or an ``Ensemble``)."""
     steps, elapsed, batch = 0, 0.0, max(1, first)
+    # (see warm: a batch that turns dense; an Ensemble steps dense throughout)
+    sites = int(np.prod(sim.shape)) if isinstance(sim, Simulation) else 1
+    cap = max(1, int(seconds * SLOWEST / sites))
     while elapsed < seconds:
         t0 = time.perf_counter()
         done = sim.advance(batch)
@@ -79,13 +85,14 @@ def stretch(sim, seconds: float, first: int = 1) -> float:
         steps += done
         if done < batch:  # (a run that cannot go on: should not happen here)
             break
-        batch *= 2
+        batch = max(batch, min(2 * batch, cap))
     return elapsed / max(steps, 1)
 
 
 def warm(sim: Simulation, steps: int, seconds: float) -> None:
     """Advance ``steps`` steps, or for ``seconds``, whichever comes first."""
     t0, done, batch = time.perf_counter(), 0, 16
+    sites = int(np.prod(sim.shape))
     while done < steps:
         t1 = time.perf_counter()
         done += sim.advance(min(batch, steps - done))
@@ -93,8 +100,11 @@ def warm(sim: Simulation, steps: int, seconds: float) -> None:
         left = seconds - (now - t0)
         if left <= 0:
             break
-        # (the next batch sized to the time left, so that the cap holds)
-        batch = max(1, min(2 * batch, int(left / max(now - t1, 1e-9) * batch)))
+        # (the next batch sized to the time left, so that the cap holds; and to what it
+        # would cost at a dense step's speed: a low-rate run that loads elastically from
+        # rest takes its first steps thousands of times faster than those after it yields)
+        batch = max(1, min(2 * batch, int(left / max(now - t1, 1e-9) * batch),
+                           int(left * SLOWEST / sites)))
 
 
 def dense_sim(n: int) -> Simulation:
@@ -114,12 +124,14 @@ def case_fft(n: int, opt) -> float:
     sim.advance(2)
     calls = max(3, int(opt.seconds * 2e7 / (n * n * np.log2(n * n))))
 
-    def work(k):
-        for _ in range(k):
+    times = []
+    for _ in range(7):  # (the fastest of 7: a bound is a floor, and a burst of load on a
+        t0 = time.perf_counter()  # shared machine only ever slows a repeat down)
+        for _ in range(calls):
             fft.forward()
             fft.backward()
-
-    return median_time(work, calls, 3)
+        times.append((time.perf_counter() - t0) / calls)
+    return min(times)
 
 
 def case_sparse(n: int, opt) -> float:
@@ -147,9 +159,15 @@ def _low_rate(run: dict, path: str):
         sim = Simulation(cfg)
         warm(sim, int(opt.warm_strain / LOW_RATE / sim.dt), opt.warm_seconds)
         before = sim.path_steps.get(path, 0)
+        strain = sim.state.strain
         t = stretch(sim, opt.seconds, first=64)
         if sim.path_steps.get(path, 0) == before:
             raise NotMeasured(f"the {path} path took no step (too many blocks plastic)")
+        if strain < 0.99 * opt.warm_strain:  # (the cap ended the warm-up: not steady flow)
+            NOTES.append(f"the {path} path at {n}^2: the warm-up's {opt.warm_seconds:g} s ended at "
+                         f"strain {strain:.3g} of {opt.warm_strain:g}, so the figure is of "
+                         "that stretch (at the largest sizes, elastic loading before the "
+                         "first yield), not of steady flow")
         return t
     return case
 
