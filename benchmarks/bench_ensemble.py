@@ -20,7 +20,16 @@ point against the ``--no-ensemble`` one (they are equal, bit for bit, by design;
 is that they agree to their errors).
 
     python benchmarks/bench_ensemble.py [--seeds 64] [--size 16] [--rate 0.1]
-        [--short 100] [--long 300] [--repeat 3]
+        [--short 100] [--long 300] [--repeat 3] [--threads auto,1] [--in-process]
+
+``--in-process``: per replica-step of ``Simulation.advance`` (one run), one lane and the lanes
+on the cores, in one process, in turn (no start-ups, recorders or outputs: the steps alone).
+
+``--threads``: the ensemble's thread budgets to time (``run.fft_threads`` of the ensemble's
+command; ``auto``, the default, is 0: its lanes on the cores, see
+:class:`epmflow.steppers.ensemble.EnsembleLanes`; 1 is one lane, as before lanes), the first
+one checked. Each cost is the median over the repeats of the difference of the long and the
+short run taken one after the other (a slow spell of the shared machine falls on both).
 
 Prints one line per process, then the costs, the ratio against the bound (1/3) and the
 stresses with their standard errors; exit status 0 when both checks pass, 1 otherwise.
@@ -53,22 +62,64 @@ def epmflow_command() -> list[str]:
 
 
 def flowcurve(folder: Path, seeds: int, size: int, rate: float, duration: float,
-              ensemble: bool = True) -> tuple[float, Path]:
-    """Run one ``epmflow flowcurve`` process; returns its wall time and its output."""
-    out = folder / f"fc-{seeds}-{duration:g}-{'ens' if ensemble else 'sep'}.nc"
+              ensemble: bool = True, threads: int | None = None) -> tuple[float, Path]:
+    """Run one ``epmflow flowcurve`` process; returns its wall time and its output.
+    ``threads``: ``run.fft_threads`` (an ensemble's thread budget: its lanes), else the
+    default."""
+    tag = f"{'ens' if ensemble else 'sep'}{'' if threads is None else threads}"
+    out = folder / f"fc-{seeds}-{duration:g}-{tag}.nc"
     cmd = epmflow_command() + [
         "flowcurve", "-o", str(out), "--overwrite", "--no-progress", "--rates", f"{rate:g}",
         "--seeds", str(seeds), "--set", f"lattice.lx={size}", "--set", f"lattice.ly={size}",
         "--set", f"flowcurve.min_duration={duration:g}",
         "--ensemble" if ensemble else "--no-ensemble"]
+    if threads is not None:
+        cmd += ["--set", f"run.fft_threads={threads}"]
     t0 = time.perf_counter()
     res = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     if res.returncode != 0:
         sys.exit(f"bench_ensemble: {' '.join(cmd)} failed ({res.returncode}):\n{res.stderr}")
     print(f"  {wall:8.2f} s  flowcurve --seeds {seeds} min_duration {duration:g}"
-          f"{'' if ensemble else ' --no-ensemble'}", flush=True)
+          f"{'' if ensemble else ' --no-ensemble'}"
+          f"{'' if threads is None else f' run.fft_threads={threads}'}", flush=True)
     return wall, out
+
+
+def in_process(seeds: int, size: int, rate: float, repeat: int, steps: int) -> None:
+    """Per replica-step in one process, the three in turn ``repeat`` times: one run's
+    ``Simulation.advance``, one lane (:class:`~epmflow.steppers.ensemble.EnsembleLanes` with
+    ``threads=1``) and the lanes on the cores (``threads=None``), each from ``steps`` steps of
+    flow, the default paths; prints the fastest and the median of each."""
+    import numpy as np
+
+    from epmflow import Simulation, default_config
+    from epmflow.steppers.ensemble import EnsembleLanes
+
+    cfg = default_config().replace(lattice={"lx": size, "ly": size},
+                                   loading={"protocol": "shear_rate", "shear_rate": rate},
+                                   run={"snapshots": False, "progress": False})
+    one = Simulation(cfg.replace(run={"seed": 10**6}))
+    cases = {"one run": (one, 1)}
+    for label, threads in (("one lane", 1), ("lanes", None)):
+        sims = [Simulation(cfg.replace(run={"seed": r})) for r in range(seeds)]
+        lanes = EnsembleLanes(sims, threads)
+        cases[f"{label} ({len(lanes.lanes)} thread{'s' if len(lanes.lanes) > 1 else ''})"] = \
+            (lanes, seeds)
+    for sim, _ in cases.values():
+        sim.advance(steps)  # (flowing, compiled, planned)
+    times: dict[str, list[float]] = {k: [] for k in cases}
+    for _ in range(repeat):
+        for label, (sim, count) in cases.items():
+            n = steps if count > 1 else steps * 10
+            t0 = time.perf_counter()
+            sim.advance(n)
+            times[label].append((time.perf_counter() - t0) / n / count)
+    for label, ts in times.items():
+        print(f"  {label:>22}: {min(ts) * 1e6:6.2f} us per replica-step (fastest of {repeat}), "
+              f"{float(np.median(ts)) * 1e6:6.2f} (median)")
+    for sim, _ in cases.values():
+        getattr(sim, "close", lambda: None)()
 
 
 def main(argv=None) -> int:
@@ -80,42 +131,68 @@ def main(argv=None) -> int:
     ap.add_argument("--long", type=float, default=300.0, help="long duration (tau)")
     ap.add_argument("--repeat", type=int, default=3, help="timings per command (the "
                                                           "median is used)")
+    ap.add_argument("--threads", default="auto",
+                    help="the ensemble's thread budgets to time, comma-separated: 'auto' "
+                         "(run.fft_threads = 0: the cores) or a number (1: one lane, one "
+                         "thread, as before lanes); the first is checked")
+    ap.add_argument("--in-process", action="store_true",
+                    help="time Simulation.advance, one lane and the lanes in one process "
+                         "instead (no check)")
     args = ap.parse_args(argv)
+    if args.in_process:
+        print(f"in one process: {args.size} x {args.size}, rate {args.rate:g}, {args.seeds} "
+              "replicas, the default paths")
+        in_process(args.seeds, args.size, args.rate, max(args.repeat, 5), 400)
+        return 0
     import numpy as np
     import xarray as xr
 
     import epmflow
 
+    budgets = [None if t.strip() == "auto" else int(t) for t in args.threads.split(",")]
     extra = args.long - args.short
     print(f"epmflow {epmflow.__version__}, {args.size} x {args.size}, rate {args.rate:g}, "
           f"{args.seeds} seeds, {extra:g} tau more ({args.short:g} -> {args.long:g})")
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        walls: dict[tuple[int, float, bool], list[float]] = {}
+        costs: dict[tuple, list[float]] = {}
         outputs = {}
-        cases = [(1, True), (args.seeds, True), (args.seeds, False)]
+        cases = ([(1, True, None)] + [(args.seeds, True, t) for t in budgets]
+                 + [(args.seeds, False, None)])
         for _ in range(args.repeat):
-            for seeds, ensemble in cases:
+            for case in cases:  # (short and long one after the other: their difference
+                walls = []      # is taken within a repeat, so that a slow spell cancels)
                 for duration in (args.short, args.long):
-                    wall, out = flowcurve(folder, seeds, args.size, args.rate, duration,
-                                          ensemble)
-                    walls.setdefault((seeds, duration, ensemble), []).append(wall)
-                    outputs[(seeds, duration, ensemble)] = out
+                    wall, out = flowcurve(folder, case[0], args.size, args.rate, duration,
+                                          case[1], case[2])
+                    walls.append(wall)
+                    outputs[case] = out
+                costs.setdefault(case, []).append(walls[1] - walls[0])
 
-        def cost(seeds, ensemble):
-            return (float(np.median(walls[(seeds, args.long, ensemble)]))
-                    - float(np.median(walls[(seeds, args.short, ensemble)])))
+        def cost(case):
+            return float(np.median(costs[case]))
 
-        one, many, apart = cost(1, True), cost(args.seeds, True), cost(args.seeds, False)
-        ratio = many / apart if apart > 0 else math.inf
-        print(f"cost of {extra:g} tau more (median of {args.repeat}): --seeds {args.seeds} "
-              f"(ensemble) {many:.2f} s; --seeds {args.seeds} --no-ensemble {apart:.2f} s; "
-              f"{args.seeds} x --seeds 1 = {args.seeds * one:.2f} s")
-        print(f"ratio to --no-ensemble {ratio:.3f} (bound {BOUND:.3f}): "
-              f"{'PASS' if ratio <= BOUND else 'FAIL'}; ratio to {args.seeds} x --seeds 1: "
-              f"{many / (args.seeds * one) if one > 0 else math.inf:.3f}")
-        ens = xr.open_dataset(outputs[(args.seeds, args.long, True)]).load()
-        sep = xr.open_dataset(outputs[(args.seeds, args.long, False)]).load()
+        def spread(case):
+            return f"{min(costs[case]):.2f}-{max(costs[case]):.2f}"
+
+        one, apart = cost(cases[0]), cost(cases[-1])
+        print(f"cost of {extra:g} tau more (median of {args.repeat} differences within a "
+              f"repeat; their range): --seeds {args.seeds} --no-ensemble {apart:.2f} s "
+              f"({spread(cases[-1])}); {args.seeds} x --seeds 1 = {args.seeds * one:.2f} s "
+              f"({args.seeds} x {spread(cases[0])})")
+        checked = None
+        for case in cases[1:-1]:
+            many = cost(case)
+            ratio = many / apart if apart > 0 else math.inf
+            label = "auto" if case[2] is None else f"run.fft_threads={case[2]}"
+            print(f"--seeds {args.seeds} (ensemble, {label}) {many:.2f} s ({spread(case)}): "
+                  f"ratio to --no-ensemble {ratio:.3f} (bound {BOUND:.3f}) "
+                  f"{'PASS' if ratio <= BOUND else 'FAIL'}; ratio to {args.seeds} x --seeds "
+                  f"1: {many / (args.seeds * one) if one > 0 else math.inf:.3f}")
+            checked = ratio if checked is None else checked
+        ratio = checked
+        ens = xr.open_dataset(outputs[cases[1]]).load()
+        sep = xr.open_dataset(outputs[cases[-1]]).load()
     s1, e1 = float(ens.stress[0]), float(ens.stress_sem[0])
     s2, e2 = float(sep.stress[0]), float(sep.stress_sem[0])
     z = abs(s1 - s2) / math.hypot(e1, e2)

@@ -23,7 +23,7 @@ from epmflow.ensemble import ensemble_refusal, simulate_ensemble
 from epmflow.io import open_dataset
 from epmflow.propagators.fft import available_backends
 from epmflow.simulation import Simulation
-from epmflow.steppers.ensemble import Ensemble
+from epmflow.steppers.ensemble import MIN_LANE_REPLICAS, Ensemble, EnsembleLanes, lane_count
 
 DENSE = {"sparse_max_plastic": 0, "thinned_max_plastic": 0, "progress": False}
 
@@ -123,6 +123,8 @@ def test_simulate_ensemble_gives_each_run_its_dataset():
     for cfg, ds in zip(configs, together, strict=True):
         _same_run(ds, epmflow.simulate(cfg, progress=False))
         assert ds.attrs["stepping_paths"].endswith("ensemble 4000")
+    for ds, other in zip(together, simulate_ensemble(configs, threads=2), strict=True):
+        _same_run(ds, other)  # (on two threads: the same Datasets)
 
 
 FC = {"strain_total": 2.0, "strain_transient": 0.5, "min_duration": 10.0}
@@ -200,10 +202,49 @@ def test_replicas_take_their_single_runs_paths_bit_for_bit(n, rate, chunks, afte
         assert p["thinned"] > 0
 
 
-def test_each_run_keeps_its_checkpoint_and_resumes_alone(tmp_path, monkeypatch):
+@pytest.mark.parametrize(("threads", "lanes"), [(2, 2), (3, 2)])
+def test_lanes_on_threads_keep_every_replica_its_single_run_bit_for_bit(threads, lanes):
+    """Replicas split over threads (five: lanes of 2 and 3; a lane takes two at least), with the
+    default paths (thinned and sparse steps on a replica's own, dense steps in its lane's
+    batch), in calls of several lengths: every replica is its single run, bit for bit (a
+    replica that a lane dropped, stepped twice or gave another's state fails here)."""
+    configs = seeds(shear(n=16, rate=0.03, sparse_max_plastic=-1, thinned_max_plastic=-1), 5)
+    singles = [Simulation(c) for c in configs]
+    for sim in singles:
+        sim.advance(2100)
+    replicas = [Simulation(c) for c in configs]
+    with EnsembleLanes(replicas, threads=threads) as ens:
+        assert len(ens.lanes) == lanes and ens.sims == replicas
+        assert sorted(id(s) for lane in ens.lanes for s in lane.sims) == \
+            sorted(id(s) for s in replicas)
+        for k in (1000, 1, 1099):
+            assert ens.advance(k) == k
+        assert ens.step == 2100 == replicas[-1].state.step
+    assert_bitwise(singles, replicas)
+    for rep, single in zip(replicas, singles, strict=True):
+        assert rep.path_steps["ensemble"] == single.path_steps["dense"] > 0
+        assert rep.path_steps["thinned"] == single.path_steps["thinned"] > 0
+
+
+def test_lane_count_is_the_thread_budget_with_enough_replicas_per_lane(monkeypatch):
+    import epmflow.steppers.ensemble as ens_module
+
+    monkeypatch.setattr(ens_module, "available_cores", lambda: 4)
+    many = [Simulation(c) for c in seeds(shear(n=8), 4 * MIN_LANE_REPLICAS)]
+    assert lane_count(many) == 4  # (the cores, where run.fft_threads is 0)
+    assert lane_count(many[: 2 * MIN_LANE_REPLICAS + 1]) == 2
+    assert lane_count(many[: MIN_LANE_REPLICAS + 1]) == 1
+    one = [Simulation(c) for c in seeds(shear(n=8, fft_threads=1), 4 * MIN_LANE_REPLICAS)]
+    assert lane_count(one) == 1  # (a budget of one thread: a sweep worker's)
+    assert len(EnsembleLanes(one).lanes) == 1
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_each_run_keeps_its_checkpoint_and_resumes_alone(tmp_path, monkeypatch, threads):
     """Stopped (as by Ctrl-C, after its first chunk of steps), every run of an ensemble
     leaves its own checkpoint; each resumed on its own finishes as its single run (dense
-    steps: bit for bit)."""
+    steps: bit for bit). On two threads too (lanes of 2: every lane ends its steps before
+    the checkpoints are written)."""
     from epmflow.simulation import clear_stop, request_stop
     from epmflow.trackers import Tracker
 
@@ -216,10 +257,10 @@ def test_each_run_keeps_its_checkpoint_and_resumes_alone(tmp_path, monkeypatch):
     real = ensemble_module.build_trackers
     monkeypatch.setattr(ensemble_module, "build_trackers",
                         lambda sim, progress: real(sim, progress) + [StopSoon()])
-    configs = seeds(shear(n=12, t_end=30.0, record_interval=1.0), 3)
-    checkpoints = [tmp_path / f"r{i}.ckpt.nc" for i in range(3)]
+    configs = seeds(shear(n=12, t_end=30.0, record_interval=1.0), 4)
+    checkpoints = [tmp_path / f"r{i}.ckpt.nc" for i in range(4)]
     try:
-        stopped = simulate_ensemble(configs, checkpoints=checkpoints)
+        stopped = simulate_ensemble(configs, checkpoints=checkpoints, threads=threads)
     finally:
         clear_stop()
     assert {ds.attrs["stop_reason"] for ds in stopped} == {"interrupted"}
@@ -232,6 +273,51 @@ def test_each_run_keeps_its_checkpoint_and_resumes_alone(tmp_path, monkeypatch):
         for name in single.data_vars:
             np.testing.assert_array_equal(resumed[name].values, single[name].values,
                                           err_msg=name)
+
+
+def test_a_real_sigterm_while_the_lanes_step_stops_every_run_at_one_step(tmp_path,
+                                                                          monkeypatch):
+    """SIGTERM (the batch system's) delivered while two lanes are stepping (0.3 s after the
+    first chunk, in a run far too long to end first): the main thread waits for both lanes
+    to end their steps, every run stops interrupted at the same step and leaves a checkpoint
+    that resumes alone into its single run, bit for bit."""
+    import os
+    import signal
+    import threading
+
+    from epmflow.trackers import Tracker
+
+    timers = []
+
+    class SignalSoon(Tracker):
+        every_chunk = True
+
+        def handle(self, sim):
+            if not timers:
+                timers.append(threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGTERM)))
+                timers[0].start()
+
+    real = ensemble_module.build_trackers
+    monkeypatch.setattr(ensemble_module, "build_trackers",
+                        lambda sim, progress: real(sim, progress) + [SignalSoon()])
+    configs = seeds(shear(n=12, t_end=1e6, record_interval=5.0), 4)
+    checkpoints = [tmp_path / f"s{i}.ckpt.nc" for i in range(4)]
+    try:
+        stopped = simulate_ensemble(configs, checkpoints=checkpoints, threads=2)
+    finally:
+        for timer in timers:
+            timer.cancel()
+    monkeypatch.undo()
+    assert {ds.attrs["stop_reason"] for ds in stopped} == {"interrupted"}
+    assert {ds.attrs["stop_signal"] for ds in stopped} == {"SIGTERM"}
+    steps = {ds.attrs["steps_total"] for ds in stopped}
+    assert len(steps) == 1
+    t_end = steps.pop() * configs[3].run.dt + 5.0
+    resumed = epmflow.resume(checkpoints[3], t_end=t_end, progress=False)
+    single = epmflow.simulate(configs[3].replace(run={"t_end": t_end}), progress=False)
+    assert resumed.attrs["stop_reason"] == "t_end"
+    for name in single.data_vars:
+        np.testing.assert_array_equal(resumed[name].values, single[name].values, err_msg=name)
 
 
 def test_a_failed_ensemble_retries_its_runs_alone(monkeypatch, capsys):

@@ -3,9 +3,11 @@
 :func:`simulate_ensemble` runs configurations that differ only by ``run.seed`` or by the
 material's scalars (``mu``, ``tau``, ``sigma_y``, ``sigma_uy``, ``x_loc``, ``x_res``) as one
 :class:`~epmflow.steppers.ensemble.Ensemble` (one batched FFT and one compiled pass per
-step for all of them) and returns each run's Dataset, as :func:`epmflow.simulate` would
-(recorders, divergence guard and attributes per run; ``stepping_paths`` says ``ensemble``,
-``wall_seconds`` is the run's share of the ensemble's time). :func:`ensemble_refusal` says
+step for all of them; on several cores, one per thread:
+:class:`~epmflow.steppers.ensemble.EnsembleLanes`) and returns each run's Dataset, as
+:func:`epmflow.simulate` would (recorders, divergence guard and attributes per run;
+``stepping_paths`` says ``ensemble``, ``wall_seconds`` is the run's share of the
+ensemble's time). :func:`ensemble_refusal` says
 why configurations cannot be one (``None``: they can); the callers (the flow curve, sweeps
 run here) then run them one by one. Used by ``epmflow flowcurve`` unless ``--no-ensemble``.
 """
@@ -32,7 +34,7 @@ from .config import Config
 from .io import OutputLock, check_output_paths
 from .protocols import build_protocol
 from .simulation import RunOutcome, _SigintFlag, call_due, next_chunk, stop_reason
-from .steppers.ensemble import Ensemble, EnsembleStepper
+from .steppers.ensemble import EnsembleLanes, EnsembleStepper
 from .trackers import Checkpointer, DivergenceGuard
 
 __all__ = ["simulate_ensemble", "run_ensemble", "ensemble_refusal", "ensemble_key",
@@ -74,7 +76,8 @@ def ensemble_refusal(configs: Sequence[Config]) -> str | None:
 
 def simulate_ensemble(configs: Sequence[Config], progress: bool = False,
                       checkpoints: Sequence[str | Path | None] | None = None,
-                      checkpoint_at_end: bool = True) -> list[xr.Dataset]:
+                      checkpoint_at_end: bool = True,
+                      threads: int | None = None) -> list[xr.Dataset]:
     """Run ``configs`` as one ensemble (see the module docstring) and return their Datasets.
 
     Parameters
@@ -87,6 +90,11 @@ def simulate_ensemble(configs: Sequence[Config], progress: bool = False,
         Each run's checkpoint path (or None), written as :func:`epmflow.simulate` writes
         it: every ``run.checkpoint_interval``, when the runs are stopped, at the end unless
         ``checkpoint_at_end=False``; :func:`epmflow.resume` continues each run on its own.
+    threads
+        Threads (lanes) the replicas are split over
+        (:class:`~epmflow.steppers.ensemble.EnsembleLanes`); ``None``:
+        :func:`~epmflow.steppers.ensemble.lane_count` (``run.fft_threads``, or the cores where
+        it is 0, at most one per 8 replicas). The results do not depend on it.
 
     Raises
     ------
@@ -104,7 +112,7 @@ def simulate_ensemble(configs: Sequence[Config], progress: bool = False,
     for sim, ck in zip(sims, checkpoints, strict=True):
         check_output_paths(None, ck)
         check_run_length(sim, sim.config.run.t_end)
-    ens = Ensemble(sims)
+    ens = EnsembleLanes(sims, threads)
     trackers, recorders, ckps = [], [], []
     for r, (sim, ck) in enumerate(zip(sims, checkpoints, strict=True)):
         trs = build_trackers(sim, progress and r == 0)
@@ -123,6 +131,7 @@ def simulate_ensemble(configs: Sequence[Config], progress: bool = False,
     with contextlib.ExitStack() as stack:
         for ck in checkpoints:
             stack.enter_context(OutputLock({"checkpoint": ck}))
+        stack.enter_context(ens)
         rc = sims[0].config.run
         outcomes = run_ensemble(ens, trackers, rc.t_end, rc.wall_time)
     datasets = []
@@ -137,7 +146,7 @@ def simulate_ensemble(configs: Sequence[Config], progress: bool = False,
     return datasets
 
 
-def run_ensemble(ens: Ensemble, trackers: Sequence[Sequence], t_end: float,
+def run_ensemble(ens: EnsembleLanes, trackers: Sequence[Sequence], t_end: float,
                  wall_time: float | None = None) -> list[RunOutcome]:
     """Advance every replica of ``ens`` to ``t_end`` (or ``wall_time`` seconds), calling
     each replica's trackers at their intervals, as :func:`epmflow.simulation.run` does for

@@ -26,6 +26,12 @@ both): where FFTW's planner gave the batched plan other algorithms (it plans by 
 ensemble transforms each replica with its own plan instead (still one compiled pass for the
 rest of the step). ``tests/test_ensemble.py`` checks the whole state against single runs.
 
+On a machine with several cores, :class:`EnsembleLanes` splits the replicas into lanes, one
+:class:`Ensemble` per thread (replicas never interact, so a lane takes a whole call's steps
+on its own; the transforms and the compiled pass run without the interpreter lock). How many:
+:func:`lane_count`, the run's thread budget (``run.fft_threads``, or the cores where it is 0),
+at most one lane per :data:`MIN_LANE_REPLICAS` replicas.
+
 What an ensemble takes (:meth:`EnsembleStepper.supports`, the steppers' one rule): the CPU
 backend, the periodic geometry, a protocol without step hooks (:attr:`EnsembleStepper.provides`
 is empty) and with a constant drive, a uniform material (``[material] rows`` or ``sites``:
@@ -37,6 +43,8 @@ is run as separate simulations by the callers (:func:`Ensemble.refusal` and
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor, wait
 from typing import TYPE_CHECKING
 
 import numba
@@ -52,7 +60,12 @@ from .base import Stepper, take_steps, varies
 if TYPE_CHECKING:  # pragma: no cover
     from ..simulation import Simulation
 
-__all__ = ["Ensemble", "EnsembleStepper", "ensemble_update", "multiply_replicas"]
+__all__ = ["Ensemble", "EnsembleLanes", "EnsembleStepper", "ensemble_update",
+           "lane_count", "multiply_replicas", "MIN_LANE_REPLICAS"]
+
+MIN_LANE_REPLICAS = 8
+"""The fewest replicas a lane of :class:`EnsembleLanes` takes (a smaller batch spends more of
+each step in Python than it saves)."""
 
 
 class EnsembleStepper(Stepper, register=False):
@@ -85,10 +98,11 @@ def multiply_replicas(spec, g0, g1, g2):  # pragma: no cover - compiled
 @numba.njit(**JIT_OPTIONS)
 def ensemble_update(active, stress, plastic, inert, clock, work, rows, switches, par, drv,
                     imposed, values, cursor, reserve, counters, strain, n_plastic, totals,
-                    yields, low):  # pragma: no cover - compiled
+                    yields, low, steps, bound):  # pragma: no cover - compiled
     """One dense Euler step of every active replica (:func:`~epmflow.dynamics.euler_update`),
-    closed in each replica's ledger; returns how many active replicas have a plastic block
-    after it.
+    closed in each replica's ledger. Returns, of the active replicas after it: how many have
+    a plastic block, how many a pool that ran low, how many ``bound`` plastic blocks or fewer
+    (the caller asks their other steppers whether they want them only where that is not 0).
 
     ``R`` replicas of ``N = ly * lx`` blocks.
 
@@ -118,8 +132,14 @@ def ensemble_update(active, stress, plastic, inert, clock, work, rows, switches,
     low : (R,) uint8
         Out: 1 where the replica's pool holds fewer than ``reserve`` values (refill it
         before the next step).
+    steps : (R,) int64
+        Each active replica's count of batched steps, plus one.
+    bound : int
+        The plastic count at or under which another stepper of a replica may want it.
     """
     plastic_left = 0
+    n_low = 0
+    near = 0
     for r in range(stress.shape[0]):
         if active[r] == 0:
             continue
@@ -134,9 +154,13 @@ def ensemble_update(active, stress, plastic, inert, clock, work, rows, switches,
                         yields[r])
         draws = Draws(values[r], cursor[r:r + 1], reserve)
         euler_update(lat, wk, prm, drive, draws, ledger)
-        low[r] = values.shape[1] - cursor[r] < reserve
+        steps[r] += 1
+        short = values.shape[1] - cursor[r] < reserve
+        low[r] = short
+        n_low += short
         plastic_left += n_plastic[r] > 0
-    return plastic_left
+        near += n_plastic[r] <= bound
+    return plastic_left, n_low, near
 
 
 class Ensemble:
@@ -148,6 +172,8 @@ class Ensemble:
         Two or more simulations that :meth:`refusal` accepts; from now on their arrays are
         views of the ensemble's stacks, and each replica's ``steppers`` list starts with its
         :class:`EnsembleStepper`.
+    fft_threads
+        Threads of the batched transform (``None``: those of a replica's own plan).
 
     Attributes
     ----------
@@ -157,7 +183,7 @@ class Ensemble:
         batched one rounded differently here).
     """
 
-    def __init__(self, sims: list[Simulation]):
+    def __init__(self, sims: list[Simulation], fft_threads: int | None = None):
         why = self.refusal(sims)
         if why:
             raise ValueError(f"ensemble: {why}")
@@ -168,7 +194,8 @@ class Ensemble:
         n = ly * lx
         prop = first.propagator
         own = _fft_of(prop)
-        self._fft = RealFFT((R, 2, ly, lx), ndim=2, backend=own.backend, threads=own.threads)
+        self._fft = RealFFT((R, 2, ly, lx), ndim=2, backend=own.backend,
+                            threads=fft_threads or own.threads)
         half = np.ascontiguousarray(prop.full_multipliers[:, :, : lx // 2 + 1])
         mult = half / float(lx * ly)  # (as the propagator's own: the same bits)
         self._mult = tuple(np.ascontiguousarray(mult[k]).reshape(-1) for k in range(3))
@@ -191,6 +218,7 @@ class Ensemble:
         self._rows = np.zeros((R, 4, ly))
         self._switches = np.zeros((R, ly), dtype=np.int64)
         self._low = np.zeros(R, dtype=np.uint8)
+        self._steps = np.zeros(R, dtype=np.int64)  # (each replica's batched steps in a call)
         self._par = np.array([list(s.params) for s in self.sims], dtype=float)
         self.steppers = []
         for r, sim in enumerate(self.sims):
@@ -272,7 +300,7 @@ class Ensemble:
         return (self._active, self.stress, self.plastic, self.inert, self.clock, self.work,
                 self._rows, self._switches, self._par, drv, imposed, self.values, self.cursor,
                 int(self.sims[0].pool.reserve), self.counters, self.strain, self.n_plastic,
-                self.totals, self.yields, self._low)
+                self.totals, self.yields, self._low, self._steps, int(self._bound))
 
     @property
     def step(self) -> int:
@@ -329,7 +357,8 @@ class Ensemble:
             pools[r].ensure()
         saved = {r: self.work[r].copy() for r in waiting}  # (the batched FFT transforms all)
         convolve = self._convolve_batched if self.batched else self._convolve_each
-        batch_steps = np.zeros(len(self.sims), dtype=np.int64)
+        batch_steps = self._steps
+        batch_steps[:] = 0
         stretch_end = step
         low = self._low
         while waiting or active.any():
@@ -354,13 +383,14 @@ class Ensemble:
             while step < last:
                 if plastic:
                     convolve()
-                plastic = update(*args)
+                plastic, n_low, near = update(*args)
                 step += 1
-                batch_steps += active
-                if low.any():
+                if n_low:
                     for r in np.flatnonzero(low):
                         pools[r].ensure()
                         low[r] = 0
+                if not near:  # (no replica's other steppers can want it)
+                    continue
                 leaving = [int(r) for r in np.flatnonzero(active & (self.n_plastic <=
                                                                     self._bound))
                            if self.wanted(r, drives[r])]
@@ -376,6 +406,106 @@ class Ensemble:
         for r, stepper in enumerate(self.steppers):
             stepper.steps += int(batch_steps[r])
         return n_steps
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its affinity, where the system tells it)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def lane_count(sims) -> int:
+    """How many threads (lanes) an ensemble of ``sims`` runs on: the run's thread budget
+    (``run.fft_threads``, or where it is 0 the cores this process may use), at most one lane
+    per :data:`MIN_LANE_REPLICAS` replicas, at least one."""
+    budget = sims[0].config.run.fft_threads or available_cores()
+    return max(1, min(budget, len(sims) // MIN_LANE_REPLICAS))
+
+
+class EnsembleLanes:
+    """An ensemble on several threads: the replicas split into ``threads`` lanes, each one
+    :class:`Ensemble` of consecutive replicas, advanced together by one thread per lane.
+
+    Replicas never interact, so a lane takes all the steps of a call of :meth:`advance` on
+    its own (no synchronisation per step); the call returns when every lane has taken them.
+    A step's work (pyFFTW's transforms and the compiled pass) runs without the interpreter
+    lock, so the lanes use that many cores. Each lane's batched transform has one thread,
+    and is probed as every :class:`Ensemble`'s is, so each replica is still its single run
+    bit for bit. One lane (``threads=1``, or too few replicas) is one :class:`Ensemble`, with
+    the transform's threads of a single run.
+
+    Parameters
+    ----------
+    sims
+        Two or more simulations that :meth:`Ensemble.refusal` accepts.
+    threads
+        Lanes (``None``: :func:`lane_count`); at most one per two replicas (a lane is an
+        :class:`Ensemble`).
+
+    Attributes
+    ----------
+    sims : list of Simulation
+    lanes : list of Ensemble
+    """
+
+    def __init__(self, sims: list[Simulation], threads: int | None = None):
+        why = Ensemble.refusal(sims)
+        if why:
+            raise ValueError(f"ensemble: {why}")
+        self.sims = list(sims)
+        k = max(1, min(int(threads or lane_count(self.sims)), len(self.sims) // 2))
+        if k == 1:
+            self.lanes = [Ensemble(self.sims)]
+        else:
+            cuts = np.linspace(0, len(self.sims), k + 1).round().astype(int)
+            self.lanes = [Ensemble(self.sims[a:b], fft_threads=1)
+                          for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+        self._pool = ThreadPoolExecutor(k - 1, "epmflow-lane") if k > 1 else None
+
+    @property
+    def step(self) -> int:
+        """The replicas' common step (between calls of :meth:`advance`)."""
+        return self.lanes[0].step
+
+    @property
+    def batched(self) -> bool:
+        """Whether every lane transforms its replicas by one batched plan."""
+        return all(lane.batched for lane in self.lanes)
+
+    def advance(self, n_steps: int) -> int:
+        """Take ``n_steps`` steps of every replica (:meth:`Ensemble.advance`, the lanes at
+        once: the first in this thread); returns the steps taken. Returns only when every
+        lane has taken them, even when interrupted (nothing reads a replica mid-step)."""
+        if self._pool is None:
+            return self.lanes[0].advance(n_steps)
+        futures = [self._pool.submit(lane.advance, n_steps) for lane in self.lanes[1:]]
+        try:
+            self.lanes[0].advance(n_steps)
+        finally:
+            while True:
+                try:
+                    wait(futures)
+                    break
+                except KeyboardInterrupt:  # (the lanes finish their steps first)
+                    continue
+        for future in futures:
+            future.result()  # (a lane's error, raised here)
+        return int(n_steps)
+
+    def close(self) -> None:
+        """End the lanes' threads (the ensemble may not be advanced after this)."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def __enter__(self) -> EnsembleLanes:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
 
 class ReplicaPropagator:
     """A replica's propagator inside an ensemble: its ``buffer`` is the replica's part of the
