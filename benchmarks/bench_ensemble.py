@@ -20,7 +20,8 @@ point against the ``--no-ensemble`` one (they are equal, bit for bit, by design;
 is that they agree to their errors).
 
     python benchmarks/bench_ensemble.py [--seeds 64] [--size 16] [--rate 0.1]
-        [--short 100] [--long 300] [--repeat 3] [--threads auto,1] [--in-process]
+        [--short 100] [--long 300] [--repeat 3] [--threads auto,1]
+    python benchmarks/bench_ensemble.py --in-process [--steps 400] [--warm-steps 400] ...
 
 ``--in-process``: per replica-step of ``Simulation.advance`` (one run), one lane and the lanes
 on the cores, in one process, in turn (no start-ups, recorders or outputs: the steps alone).
@@ -86,11 +87,13 @@ def flowcurve(folder: Path, seeds: int, size: int, rate: float, duration: float,
     return wall, out
 
 
-def in_process(seeds: int, size: int, rate: float, repeat: int, steps: int) -> None:
+def in_process(seeds: int, size: int, rate: float, repeat: int, steps: int,
+               warm: int) -> None:
     """Per replica-step in one process, the three in turn ``repeat`` times: one run's
     ``Simulation.advance``, one lane (:class:`~epmflow.steppers.ensemble.EnsembleLanes` with
-    ``threads=1``) and the lanes on the cores (``threads=None``), each from ``steps`` steps of
-    flow, the default paths; prints the fastest and the median of each."""
+    ``threads=1``) and the lanes on the cores (``threads=None``), each ``steps`` steps (one
+    run: ten times as many) after ``warm`` steps, the default paths; prints the fastest and
+    the median of each, and the CPU time per replica-step (median)."""
     import numpy as np
 
     from epmflow import Simulation, default_config
@@ -107,17 +110,22 @@ def in_process(seeds: int, size: int, rate: float, repeat: int, steps: int) -> N
         cases[f"{label} ({len(lanes.lanes)} thread{'s' if len(lanes.lanes) > 1 else ''})"] = \
             (lanes, seeds)
     for sim, _ in cases.values():
-        sim.advance(steps)  # (flowing, compiled, planned)
+        sim.advance(warm)  # (flowing, compiled, planned)
     times: dict[str, list[float]] = {k: [] for k in cases}
+    cpu: dict[str, list[float]] = {k: [] for k in cases}
     for _ in range(repeat):
         for label, (sim, count) in cases.items():
             n = steps if count > 1 else steps * 10
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             sim.advance(n)
             times[label].append((time.perf_counter() - t0) / n / count)
+            cpu[label].append((time.process_time() - c0) / n / count)
+    paths = cases["one run"][0].path_steps
+    print(f"  (one run's steps so far: {', '.join(f'{k} {v}' for k, v in paths.items() if v)})")
     for label, ts in times.items():
         print(f"  {label:>22}: {min(ts) * 1e6:6.2f} us per replica-step (fastest of {repeat}), "
-              f"{float(np.median(ts)) * 1e6:6.2f} (median)")
+              f"{float(np.median(ts)) * 1e6:6.2f} (median); CPU "
+              f"{float(np.median(cpu[label])) * 1e6:6.2f}")
     for sim, _ in cases.values():
         getattr(sim, "close", lambda: None)()
 
@@ -138,11 +146,16 @@ def main(argv=None) -> int:
     ap.add_argument("--in-process", action="store_true",
                     help="time Simulation.advance, one lane and the lanes in one process "
                          "instead (no check)")
+    ap.add_argument("--steps", type=int, default=400, help="--in-process: steps per timing")
+    ap.add_argument("--warm-steps", type=int, default=400,
+                    help="--in-process: steps before the timings (a low rate needs many to "
+                         "flow: strain 1 is 1 / (rate * dt) steps)")
     args = ap.parse_args(argv)
     if args.in_process:
         print(f"in one process: {args.size} x {args.size}, rate {args.rate:g}, {args.seeds} "
               "replicas, the default paths")
-        in_process(args.seeds, args.size, args.rate, max(args.repeat, 5), 400)
+        in_process(args.seeds, args.size, args.rate, max(args.repeat, 5), args.steps,
+                   args.warm_steps)
         return 0
     import numpy as np
     import xarray as xr

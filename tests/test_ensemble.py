@@ -239,6 +239,13 @@ def test_lane_count_is_the_thread_budget_with_enough_replicas_per_lane(monkeypat
     assert len(EnsembleLanes(one).lanes) == 1
 
 
+def _add_tracker(monkeypatch, tracker_class):
+    """Every replica of the ensembles built from now on gets a ``tracker_class()`` too."""
+    real = ensemble_module.build_trackers
+    monkeypatch.setattr(ensemble_module, "build_trackers",
+                        lambda sim, progress: real(sim, progress) + [tracker_class()])
+
+
 @pytest.mark.parametrize("threads", [1, 2])
 def test_each_run_keeps_its_checkpoint_and_resumes_alone(tmp_path, monkeypatch, threads):
     """Stopped (as by Ctrl-C, after its first chunk of steps), every run of an ensemble
@@ -254,9 +261,7 @@ def test_each_run_keeps_its_checkpoint_and_resumes_alone(tmp_path, monkeypatch, 
         def handle(self, sim):
             request_stop()
 
-    real = ensemble_module.build_trackers
-    monkeypatch.setattr(ensemble_module, "build_trackers",
-                        lambda sim, progress: real(sim, progress) + [StopSoon()])
+    _add_tracker(monkeypatch, StopSoon)
     configs = seeds(shear(n=12, t_end=30.0, record_interval=1.0), 4)
     checkpoints = [tmp_path / f"r{i}.ckpt.nc" for i in range(4)]
     try:
@@ -297,9 +302,7 @@ def test_a_real_sigterm_while_the_lanes_step_stops_every_run_at_one_step(tmp_pat
                 timers.append(threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGTERM)))
                 timers[0].start()
 
-    real = ensemble_module.build_trackers
-    monkeypatch.setattr(ensemble_module, "build_trackers",
-                        lambda sim, progress: real(sim, progress) + [SignalSoon()])
+    _add_tracker(monkeypatch, SignalSoon)
     configs = seeds(shear(n=12, t_end=1e6, record_interval=5.0), 4)
     checkpoints = [tmp_path / f"s{i}.ckpt.nc" for i in range(4)]
     try:
