@@ -193,17 +193,17 @@ def main(argv=None) -> int:
               f"repeat; their range): --seeds {args.seeds} --no-ensemble {apart:.2f} s "
               f"({spread(cases[-1])}); {args.seeds} x --seeds 1 = {args.seeds * one:.2f} s "
               f"({args.seeds} x {spread(cases[0])})")
-        checked = None
+        def ratio_of(case):  # (to the --no-ensemble pair: the check)
+            return cost(case) / apart if apart > 0 else math.inf
+
         for case in cases[1:-1]:
-            many = cost(case)
-            ratio = many / apart if apart > 0 else math.inf
+            many, ratio = cost(case), ratio_of(case)
             label = "auto" if case[2] is None else f"run.fft_threads={case[2]}"
             print(f"--seeds {args.seeds} (ensemble, {label}) {many:.2f} s ({spread(case)}): "
                   f"ratio to --no-ensemble {ratio:.3f} (bound {BOUND:.3f}) "
                   f"{'PASS' if ratio <= BOUND else 'FAIL'}; ratio to {args.seeds} x --seeds "
                   f"1: {many / (args.seeds * one) if one > 0 else math.inf:.3f}")
-            checked = ratio if checked is None else checked
-        ratio = checked
+        ratio = ratio_of(cases[1])  # (the first budget's, the one checked)
         ens = xr.open_dataset(outputs[cases[1]]).load()
         sep = xr.open_dataset(outputs[cases[-1]]).load()
     s1, e1 = float(ens.stress[0]), float(ens.stress_sem[0])

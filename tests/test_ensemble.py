@@ -208,6 +208,8 @@ def test_lanes_on_threads_keep_every_replica_its_single_run_bit_for_bit(threads,
     default paths (thinned and sparse steps on a replica's own, dense steps in its lane's
     batch), in calls of several lengths: every replica is its single run, bit for bit (a
     replica that a lane dropped, stepped twice or gave another's state fails here)."""
+    import threading
+
     configs = seeds(shear(n=16, rate=0.03, sparse_max_plastic=-1, thinned_max_plastic=-1), 5)
     singles = [Simulation(c) for c in configs]
     for sim in singles:
@@ -217,9 +219,18 @@ def test_lanes_on_threads_keep_every_replica_its_single_run_bit_for_bit(threads,
         assert len(ens.lanes) == lanes and ens.sims == replicas
         assert sorted(id(s) for lane in ens.lanes for s in lane.sims) == \
             sorted(id(s) for s in replicas)
+        seen = {}  # lane -> the threads that stepped it
+        for i, lane in enumerate(ens.lanes):
+            def advance(n, lane_advance=lane.advance, i=i):
+                seen.setdefault(i, set()).add(threading.get_ident())
+                return lane_advance(n)
+            lane.advance = advance
         for k in (1000, 1, 1099):
             assert ens.advance(k) == k
         assert ens.step == 2100 == replicas[-1].state.step
+    # (each lane on one thread of its own, the first on this one: not one after the other)
+    assert seen[0] == {threading.get_ident()}
+    assert len(set.union(*seen.values())) == lanes and all(len(t) == 1 for t in seen.values())
     assert_bitwise(singles, replicas)
     for rep, single in zip(replicas, singles, strict=True):
         assert rep.path_steps["ensemble"] == single.path_steps["dense"] > 0
@@ -316,11 +327,13 @@ def test_a_real_sigterm_while_the_lanes_step_stops_every_run_at_one_step(tmp_pat
     steps = {ds.attrs["steps_total"] for ds in stopped}
     assert len(steps) == 1
     t_end = steps.pop() * configs[3].run.dt + 5.0
-    resumed = epmflow.resume(checkpoints[3], t_end=t_end, progress=False)
-    single = epmflow.simulate(configs[3].replace(run={"t_end": t_end}), progress=False)
-    assert resumed.attrs["stop_reason"] == "t_end"
-    for name in single.data_vars:
-        np.testing.assert_array_equal(resumed[name].values, single[name].values, err_msg=name)
+    for r in (0, 3):  # (a replica of the main thread's lane and one of the other's)
+        resumed = epmflow.resume(checkpoints[r], t_end=t_end, progress=False)
+        single = epmflow.simulate(configs[r].replace(run={"t_end": t_end}), progress=False)
+        assert resumed.attrs["stop_reason"] == "t_end"
+        for name in single.data_vars:
+            np.testing.assert_array_equal(resumed[name].values, single[name].values,
+                                          err_msg=f"{name}, replica {r}")
 
 
 def test_a_failed_ensemble_retries_its_runs_alone(monkeypatch, capsys):

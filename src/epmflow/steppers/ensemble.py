@@ -133,7 +133,7 @@ def ensemble_update(active, stress, plastic, inert, clock, work, rows, switches,
         Out: 1 where the replica's pool holds fewer than ``reserve`` values (refill it
         before the next step).
     steps : (R,) int64
-        Each active replica's count of batched steps, plus one.
+        Each replica's batched steps: one added for every active replica.
     bound : int
         The plastic count at or under which another stepper of a replica may want it.
     """
