@@ -429,6 +429,55 @@ def test_ctrl_c_during_start_up_prints_one_line_and_exits_130(tmp_path):
     assert hits >= 1
 
 
+_INTERRUPT_AN_IMPORT = """
+import os, signal, sys
+class Interrupt:  # Ctrl-C at the moment {name} starts to import
+    def find_spec(self, name, path=None, target=None):
+        if name == {name!r}:
+            sys.meta_path.remove(self)
+            os.kill(os.getpid(), signal.SIGINT)
+sys.meta_path.insert(0, Interrupt())
+from epmflow.cli import main; main()
+"""
+
+
+@pytest.mark.parametrize("module", ["numba._devicearray", "numba", "numpy"])
+def test_ctrl_c_while_a_compiled_extension_imports_prints_one_line(tmp_path, module):
+    # numba._devicearray: the one CI caught; numba's _dispatcher, interrupted there, printed
+    # the KeyboardInterrupt's traceback itself and failed with "numba._devicearray failed to
+    # import", exit 1 (a delay in the test above hit it one run in many; this hits it always)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(epmflow.__path__[0].rsplit(os.sep, 1)[0]), os.environ.get("PYTHONPATH", "")]))
+    res = subprocess.run([sys.executable, "-c", _INTERRUPT_AN_IMPORT.format(name=module),
+                          "run", "-o", "r.nc", "--no-progress"], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=120,
+                         preexec_fn=_sigint_default)
+    assert res.returncode == 130, res.stderr
+    assert res.stderr.splitlines() == [
+        "interrupted (SIGINT) before the run started or while its output was written: "
+        "no output written"], res.stderr
+    assert not any(tmp_path.iterdir())
+
+
+def test_sigint_held_raises_at_the_end_of_the_block_and_restores_the_handler():
+    from epmflow.cli import _sigint_held
+
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        reached = False
+        with pytest.raises(KeyboardInterrupt):
+            with _sigint_held():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.01)  # (the handler has run by now)
+                reached = True
+        assert reached
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        with _sigint_held():  # no signal: nothing raised
+            pass
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 # -- what is no longer ignored or wrong ------------------------------------------------------
 def test_progress_false_in_a_file_is_kept_and_the_option_overrides_it(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)

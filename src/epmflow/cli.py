@@ -38,7 +38,9 @@ from __future__ import annotations
 import sys
 
 try:
+    import contextlib
     import signal
+    import threading
     import time
     from pathlib import Path
     from typing import Annotated
@@ -114,9 +116,33 @@ def _main(ctx: typer.Context, version: Annotated[bool, typer.Option(
     2013). Every command takes --help; cite it with CITATION.cff."""
     global _NOTICE
     if ctx.invoked_subcommand not in _NO_KERNELS and _NOTICE is None:
-        from .dynamics import notify_compiling
+        with _sigint_held():  # (numba's import: see _sigint_held)
+            from .dynamics import notify_compiling
 
         _NOTICE = notify_compiling(_compiling_notice)
+
+
+@contextlib.contextmanager
+def _sigint_held():
+    """Ctrl-C held back until the block ends, then raised there as KeyboardInterrupt (one
+    line, exit 130: :func:`main`). For imports of compiled extensions that cannot be
+    interrupted cleanly: numba's ``_dispatcher``, interrupted while it imports
+    ``numba._devicearray``, prints the KeyboardInterrupt's traceback itself and raises an
+    ImportError that no longer says why (seen in CI). Imports take about a second, so the
+    hold is not felt. Where SIGINT is not Python's own handler (ignored, or another handler:
+    a test runner's) or off the main thread, nothing changes."""
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+        yield
+        return
+    held = []
+    signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if held:
+        raise KeyboardInterrupt
 
 
 def _fail(message: str, code: int = 2):
