@@ -619,8 +619,19 @@ def euler_update_sites(lat, work, par, drive, draws, ledger,
     # cache: one trip through memory per step for large lattices. Blocks are visited in
     # raster order and the switches of a block touch only its own sites, so the result (and
     # the order in which the pool is used) is that of one pass over the whole lattice.
-    ly = work.row_switches.size
-    rb = cache_rows(lat, work)
+    sxx = lat.sxx
+    sxy = lat.sxy
+    plastic = lat.plastic
+    clock = lat.clock
+    wxx = work.wxx
+    wxy = work.wxy
+    row_switches = work.row_switches
+    dt = par.dt
+    inv_tau = par.inv_tau
+    ly = row_switches.size
+    lx = sxx.size // ly
+    rb = max(1, BLOCK_SITES // lx)
+    sigma_y, sigma_uy, inv_x_loc, inv_x_res, tau_ratio = site_law(par, sites)
     n_plastic = ledger.n_plastic[0]
     sum_xx = 0.0
     sum_xy = 0.0
@@ -628,119 +639,33 @@ def euler_update_sites(lat, work, par, drive, draws, ledger,
     sum_q = 0.0
     for j0 in range(0, ly, rb):
         j1 = min(ly, j0 + rb)
-        s_xx, s_xy, s_pl, q, switching = block_pass(lat, work, par, drive, sites, j0, j1)
+        a = j0 * lx
+        b = j1 * lx
+        r = part(tau_ratio, a, b)
+        # (one kernel, compiled for numbers or for per-block arrays)
+        switching = run_clocks(sxx[a:b], sxy[a:b], plastic[a:b], lat.inert[a:b], clock[a:b],
+                               row_switches[j0:j1], dt * inv_tau, part(sigma_y, a, b),
+                               part(sigma_uy, a, b), part(inv_x_loc, a, b),
+                               part(inv_x_res, a, b), r)
+        s_xx, _, q_xx = euler_component(sxx[a:b], wxx[a:b], plastic[a:b], drive.ext_xx, dt,
+                                        inv_tau, r, work.row_xx[j0:j1],
+                                        work.row_plastic_xx[j0:j1])
+        s_xy, s_pl, q_xy = euler_component(sxy[a:b], wxy[a:b], plastic[a:b], drive.ext_xy, dt,
+                                           inv_tau, r, work.row_xy[j0:j1],
+                                           work.row_plastic_xy[j0:j1])
         sum_xx += s_xx
         sum_xy += s_xy
         sum_pl += s_pl
-        sum_q += q
+        sum_q += q_xx + q_xy
         if switching:
-            n_plastic += block_switches(lat, work, par, draws, ledger, sites, j0, j1)
-    return close_update(lat, par, drive, ledger, n_plastic, sum_xx, sum_xy, sum_pl, sum_q)
-
-
-@numba.njit(**JIT_OPTIONS)
-def cache_rows(lat, work):  # pragma: no cover - compiled
-    """Rows per cache block of the elementwise passes (whole rows, ~BLOCK_SITES blocks)."""
-    return max(1, BLOCK_SITES // (lat.sxx.size // work.row_switches.size))
-
-
-@numba.njit(**JIT_OPTIONS)
-def block_pass(lat, work, par, drive, sites, j0, j1):  # pragma: no cover - compiled
-    """Clocks and Euler update of the rows ``j0:j1`` (one cache block) of
-    :func:`euler_update_sites`; returns the block's sums ``(sigma_xx, sigma_xy, plastic
-    sigma_xy tau / tau_i, sigma_xx^2 + sigma_xy^2)`` and its number of switches due."""
-    lx = lat.sxx.size // work.row_switches.size
-    a = j0 * lx
-    b = j1 * lx
-    sigma_y, sigma_uy, inv_x_loc, inv_x_res, tau_ratio = site_law(par, sites)
-    r = part(tau_ratio, a, b)
-    dt = par.dt
-    inv_tau = par.inv_tau
-    # (one kernel, compiled for numbers or for per-block arrays)
-    switching = run_clocks(lat.sxx[a:b], lat.sxy[a:b], lat.plastic[a:b], lat.inert[a:b],
-                           lat.clock[a:b], work.row_switches[j0:j1], dt * inv_tau,
-                           part(sigma_y, a, b), part(sigma_uy, a, b), part(inv_x_loc, a, b),
-                           part(inv_x_res, a, b), r)
-    s_xx, _, q_xx = euler_component(lat.sxx[a:b], work.wxx[a:b], lat.plastic[a:b],
-                                    drive.ext_xx, dt, inv_tau, r, work.row_xx[j0:j1],
-                                    work.row_plastic_xx[j0:j1])
-    s_xy, s_pl, q_xy = euler_component(lat.sxy[a:b], work.wxy[a:b], lat.plastic[a:b],
-                                       drive.ext_xy, dt, inv_tau, r, work.row_xy[j0:j1],
-                                       work.row_plastic_xy[j0:j1])
-    return s_xx, s_xy, s_pl, q_xx + q_xy, switching
-
-
-@numba.njit(**JIT_OPTIONS)
-def block_switches(lat, work, par, draws, ledger, sites, j0, j1):  # pragma: no cover
-    """:func:`apply_switches` on the rows ``j0:j1`` after their :func:`block_pass`; returns
-    the change in the number of plastic blocks."""
-    lx = lat.sxx.size // work.row_switches.size
-    a = j0 * lx
-    b = j1 * lx
-    r = part(site_law(par, sites)[4], a, b)
-    return apply_switches(lat.sxx[a:b], lat.sxy[a:b], lat.plastic[a:b], lat.clock[a:b],
-                          work.row_switches[j0:j1], work.wxx[a:b], work.wxy[a:b], par.inv_tau,
-                          r, draws.values, draws.cursor, ledger.yields[:, j0:j1])
-
-
-@numba.njit(**JIT_OPTIONS)
-def close_update(lat, par, drive, ledger, n_plastic, sum_xx, sum_xy, sum_pl,
-                 sum_q):  # pragma: no cover - compiled
-    """:func:`~epmflow.ledger.close_step` with the lattice sums of the step; returns the
-    plastic shear rate."""
-    inv_n = 1.0 / lat.sxx.size
-    inv_tau = par.inv_tau
+            n_plastic += apply_switches(sxx[a:b], sxy[a:b], plastic[a:b], clock[a:b],
+                                        row_switches[j0:j1], wxx[a:b], wxy[a:b], inv_tau, r,
+                                        draws.values, draws.cursor, ledger.yields[:, j0:j1])
+    inv_n = 1.0 / sxx.size
     pl_rate = sum_pl * inv_n * inv_tau * par.inv_mu
-    close_step(ledger, drive, par.dt, n_plastic, inv_n, sum_xx * inv_n, sum_xy * inv_n,
-               pl_rate, sum_q * inv_n * 0.5 * par.inv_mu)
+    close_step(ledger, drive, dt, n_plastic, inv_n, sum_xx * inv_n, sum_xy * inv_n, pl_rate,
+               sum_q * inv_n * 0.5 * par.inv_mu)
     return pl_rate
-
-
-@numba.njit(**JIT_OPTIONS)
-def euler_blocks(lat, work, par, drive, sites, j_lo, j_hi,
-                 partial):  # pragma: no cover - compiled
-    """The cache blocks of rows ``j_lo:j_hi`` (``j_lo`` a multiple of :func:`cache_rows`) of
-    :func:`euler_update_sites` without their switches: block ``k``'s sums and switches due in
-    ``partial[k]`` (a (blocks, 5) float array), for :func:`euler_finish`. Disjoint ranges
-    may run at once on different threads (the kernel releases the GIL)."""
-    rb = cache_rows(lat, work)
-    ly = work.row_switches.size
-    for j0 in range(j_lo, j_hi, rb):
-        s_xx, s_xy, s_pl, q, switching = block_pass(lat, work, par, drive, sites, j0,
-                                                    min(ly, j0 + rb))
-        k = j0 // rb
-        partial[k, 0] = s_xx
-        partial[k, 1] = s_xy
-        partial[k, 2] = s_pl
-        partial[k, 3] = q
-        partial[k, 4] = switching
-
-
-@numba.njit(**JIT_OPTIONS)
-def euler_finish(lat, work, par, drive, draws, ledger, sites,
-                 partial):  # pragma: no cover - compiled
-    """The switches and the closing of a step whose blocks :func:`euler_blocks` passed:
-    with it, exactly :func:`euler_update_sites` (the sums added in the same order, the
-    switches applied block by block in raster order, drawing the pool in the same order;
-    a block's switches touch only its own rows, so applying them after the later blocks'
-    passes changes nothing)."""
-    ly = work.row_switches.size
-    rb = cache_rows(lat, work)
-    n_plastic = ledger.n_plastic[0]
-    sum_xx = 0.0
-    sum_xy = 0.0
-    sum_pl = 0.0
-    sum_q = 0.0
-    for j0 in range(0, ly, rb):
-        k = j0 // rb
-        sum_xx += partial[k, 0]
-        sum_xy += partial[k, 1]
-        sum_pl += partial[k, 2]
-        sum_q += partial[k, 3]
-        if partial[k, 4]:
-            n_plastic += block_switches(lat, work, par, draws, ledger, sites, j0,
-                                        min(ly, j0 + rb))
-    return close_update(lat, par, drive, ledger, n_plastic, sum_xx, sum_xy, sum_pl, sum_q)
 
 
 @numba.njit(**JIT_OPTIONS)
