@@ -182,18 +182,25 @@ def replicas(n: int) -> int:
 
 def case_ensemble(n: int, opt) -> float:
     """Seconds per replica-step: ``replicas(n)`` replicas of the dense case (seeds 0, 1, ...,
-    each from its own flowing-like state) advanced together by one ``Ensemble``, so that
-    ``n^2`` over it is the site-updates per second of all of them."""
+    each from its own flowing-like state) advanced together as ``epmflow flowcurve --seeds``
+    advances them (``EnsembleLanes``: one lane per 8 replicas up to the thread budget, each
+    lane an ``Ensemble`` on a thread of its own; a version without lanes: one ``Ensemble``),
+    so that ``n^2`` over it is the site-updates per second of all of them."""
     if importlib.util.find_spec("epmflow.steppers.ensemble") is None:
         raise NotMeasured("no ensemble stepper in this version")
-    from epmflow.steppers.ensemble import Ensemble
+    from epmflow.steppers import ensemble
 
     count = replicas(n)
     sims = [Simulation(config(lattice={"lx": n, "ly": n}, run={**OFF, **RUN, "seed": r}),
                        state=flowing_state(n, seed=r)) for r in range(count)]
-    ens = Ensemble(sims)
+    ens = getattr(ensemble, "EnsembleLanes", ensemble.Ensemble)(sims)
     ens.advance(2)  # kernels loaded, the batched transform planned
     t = stretch(ens, opt.seconds)
+    lanes = len(getattr(ens, "lanes", [ens]))
+    if lanes > 1:
+        NOTES.append(f"ensemble at {n}^2: {count} replicas on {lanes} lanes (threads)")
+    if hasattr(ens, "close"):
+        ens.close()
     if not ens.batched:  # (the probe found the batched plan's bits differ from a single run's)
         NOTES.append(f"ensemble at {n}^2: the batched transform's rounding differs from a "
                      "single run's here, so each replica kept its own plan (one compiled "
@@ -241,8 +248,9 @@ REGIME = {
     "sparse": "8 plastic blocks that never recover; real-space columns",
     "thinned": "steady flow at rate 1e-4 (after a warm-up strain), automatic paths",
     "jumps": "the same flow, event-driven jumps on, thinning off",
-    "ensemble": ("the dense case's replicas advanced together (64 at 32^2, 16 at 64^2, 4 at "
-                 "128^2, 2 above: 2^16 sites in all), per replica-step"),
+    "ensemble": ("the dense case's replicas advanced together as `flowcurve --seeds` does "
+                 "(64 at 32^2, 16 at 64^2, 4 at 128^2, 2 above: 2^16 sites in all; lanes in "
+                 "the notes), per replica-step"),
     "channel": "width = lx = L, wall stress 0.36, automatic paths",
     "gpu": "dense step on the device (CuPy)",
 }
