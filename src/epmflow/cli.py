@@ -130,17 +130,19 @@ def _sigint_held():
     ``numba._devicearray``, prints the KeyboardInterrupt's traceback itself and raises an
     ImportError that no longer says why (seen in CI). Imports take about a second, so the
     hold is not felt. Where SIGINT is not Python's own handler (ignored, or another handler:
-    a test runner's) or off the main thread, nothing changes."""
+    a test runner's) or off the main thread, nothing changes. (A run's own handler,
+    :class:`epmflow.simulation._SigintFlag`, needs a simulation, and importing that module
+    imports numba: the very import held here.)"""
     if (threading.current_thread() is not threading.main_thread()
             or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
         yield
         return
     held = []
-    signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGINT, previous)
     if held:
         raise KeyboardInterrupt
 
