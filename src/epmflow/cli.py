@@ -924,7 +924,8 @@ def _load_sweep(path: Path):
 @sweep_app.command("run")
 def sweep_run(spec: SweepArg,
               workers: Annotated[int | None, typer.Option(
-                  help="Local Dask worker processes (default: one per core; 1: run here, "
+                  help="Local Dask worker processes (default: one per core this process may "
+                       "use, as a batch allocation or container limits it; 1: run here, "
                        "one after the other).", min=1, show_default=False)] = None,
               scheduler: Annotated[str | None, typer.Option(
                   help="Address of a running Dask scheduler, e.g. tcp://host:8786.",

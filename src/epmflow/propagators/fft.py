@@ -37,6 +37,7 @@ except ImportError:  # pragma: no cover
 
 __all__ = [
     "RealFFT",
+    "available_cores",
     "available_backends",
     "default_backend",
     "export_wisdom",
@@ -151,9 +152,20 @@ def import_wisdom(blob: bytes) -> bool:
     return True
 
 
+def available_cores() -> int:
+    """The cores this process may run on: its CPU affinity where the system tells it (what a
+    batch system's allocation, ``taskset`` or ``numactl`` leave it; ``os.cpu_count()`` counts
+    the whole node), else ``os.cpu_count()``. (``os.process_cpu_count()`` from Python 3.13.)"""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
 def _auto_threads(n_points: int) -> int:
-    # Measured on the 2-core development machine: a second thread pays from 64 x 64 on.
-    return min(2, os.cpu_count() or 1) if n_points >= 64 * 64 else 1
+    # Measured on the 2-core development machine: a second thread pays from 64 x 64 on. The
+    # cores are the process's (affinity): two FFT threads on one allotted core collapse.
+    return min(2, available_cores()) if n_points >= 64 * 64 else 1
 
 
 class RealFFT:

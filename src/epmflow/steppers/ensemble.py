@@ -43,7 +43,6 @@ is run as separate simulations by the callers (:func:`Ensemble.refusal` and
 
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor, wait
 from typing import TYPE_CHECKING
 
@@ -54,7 +53,7 @@ from ..drive import Drive
 from ..dynamics import JIT_OPTIONS, Draws, Lattice, Params, Work, compiled, euler_update
 from ..ledger import SUMS, Ledger
 from ..propagators.base import multiply_2x2_symmetric
-from ..propagators.fft import RealFFT
+from ..propagators.fft import RealFFT, available_cores
 from .base import Stepper, take_steps, varies
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -406,14 +405,6 @@ class Ensemble:
         for r, stepper in enumerate(self.steppers):
             stepper.steps += int(batch_steps[r])
         return n_steps
-
-
-def available_cores() -> int:
-    """The cores this process may run on (its affinity, where the system tells it)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
 
 
 def lane_count(sims) -> int:

@@ -26,6 +26,7 @@ from .engine import (
     STATUS_FILE,
     SweepInterrupted,
     SweepResult,
+    default_workers,
     execute_run,
     local_client,
     run_sweep,
@@ -35,8 +36,8 @@ from .spec import RunSpec, Sweep, SweepTable, field_units, load_sweep, make_swee
 
 __all__ = ["Sweep", "SweepTable", "RunSpec", "SweepResult", "SweepInterrupted", "STATUS_FILE",
            "load_sweep", "make_sweep", "run_sweep", "execute_run", "sweep_status",
-           "collect_sweep", "seed_mean", "field_units", "local_client", "run_points",
-           "map_runs"]
+           "collect_sweep", "seed_mean", "field_units", "local_client", "default_workers",
+           "run_points", "map_runs"]
 
 
 def run_points(config, points: Sequence[dict], seeds: int = 1, client=None,

@@ -28,8 +28,8 @@ from ..checkpoints import remove_checkpoint
 from ..config import ConfigError
 from .spec import RunSpec, Sweep
 
-__all__ = ["run_sweep", "execute_run", "sweep_status", "local_client", "SweepResult",
-           "SweepInterrupted", "STATUS_FILE"]
+__all__ = ["run_sweep", "execute_run", "sweep_status", "local_client", "default_workers",
+           "SweepResult", "SweepInterrupted", "STATUS_FILE"]
 
 STATUS_FILE = "status.json"
 _UNFINISHED = ("interrupted", "wall_time")
@@ -291,16 +291,27 @@ class _Dask:
                 fut.release()
 
 
+def default_workers() -> int:
+    """Local workers of a sweep without ``--workers``: one per core that this process may use
+    (``dask.system.cpu_count()``: the CPU affinity and a cgroup CPU quota, as a batch
+    system's allocation or a container sets them, not the node's ``os.cpu_count()``, which
+    on a 4-core allocation of a 128-core node would start 128 workers on 4 cores)."""
+    import dask.system
+
+    return max(1, dask.system.cpu_count())
+
+
 @contextlib.contextmanager
 def local_client(n_workers: int | None = None) -> Iterator[Any]:
-    """A ``dask.distributed`` LocalCluster of single-threaded worker processes (default: one
-    per core), with the workers' statistical profiler off: sampling the running task's stack
-    every 10 ms made the runs 25-50 % slower (docs/sweeps.md)."""
+    """A ``dask.distributed`` LocalCluster of single-threaded worker processes (default:
+    :func:`default_workers`, one per core this process may use), with the workers'
+    statistical profiler off: sampling the running task's stack every 10 ms made the runs
+    25-50 % slower (docs/sweeps.md)."""
     import dask
     from dask.distributed import Client, LocalCluster
 
     with dask.config.set({"distributed.worker.profile.enabled": False}):
-        cluster = LocalCluster(n_workers=n_workers or os.cpu_count() or 1,
+        cluster = LocalCluster(n_workers=n_workers or default_workers(),
                                threads_per_worker=1, processes=True, dashboard_address=None)
     client = Client(cluster)
     try:

@@ -1,0 +1,61 @@
+"""The cores a run counts are the ones its process may use (its CPU affinity), not the node's.
+
+On a batch system's allocation of a few cores of a large node, ``os.cpu_count()`` counts the
+whole node: two FFT threads on one allotted core collapse (6-10x slower per transform,
+PERF_NOTES.md), and a sweep without ``--workers`` would start one worker per core of the node
+on the few cores it has.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from epmflow.propagators import fft as fft_module
+from epmflow.sweep import default_workers
+
+LINUX_AFFINITY = hasattr(os, "sched_setaffinity")
+
+
+def test_automatic_fft_threads_follow_the_affinity_not_the_node(monkeypatch):
+    monkeypatch.setattr(os, "cpu_count", lambda: 128)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {5}, raising=False)
+    assert fft_module.available_cores() == 1
+    assert fft_module._auto_threads(256 * 256) == 1
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2, 3}, raising=False)
+    assert fft_module.available_cores() == 4
+    assert fft_module._auto_threads(256 * 256) == 2  # (two at most: docs/performance.md)
+    assert fft_module._auto_threads(32 * 32) == 1  # (one below 64 x 64, whatever the cores)
+
+
+def test_default_workers_is_at_most_the_cores_this_process_may_use():
+    assert 1 <= default_workers() <= fft_module.available_cores()
+
+
+@pytest.mark.skipif(not LINUX_AFFINITY, reason="needs os.sched_setaffinity (Linux)")
+def test_a_process_pinned_to_one_core_plans_one_thread_and_starts_one_worker():
+    """A real process restricted to one core (as ``taskset -c 0``): its automatic FFT plans
+    have one thread, its ensemble one lane, and a sweep's local cluster one worker."""
+    script = textwrap.dedent("""
+        import os
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+        from epmflow.propagators.fft import RealFFT, available_cores
+        from epmflow.sweep import default_workers, local_client
+        print("cores", available_cores(), os.cpu_count())
+        print("threads", RealFFT((2, 128, 128)).threads)
+        print("workers", default_workers())
+        with local_client() as client:
+            print("cluster", len(client.scheduler_info()["workers"]))
+        """)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=180)
+    assert out.returncode == 0, out.stderr
+    lines = dict(line.split(" ", 1) for line in out.stdout.splitlines())
+    assert lines["cores"].split()[0] == "1"
+    assert lines["threads"] == "1"
+    assert lines["workers"] == "1"
+    assert lines["cluster"] == "1"
