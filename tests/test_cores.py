@@ -59,3 +59,17 @@ def test_a_process_pinned_to_one_core_plans_one_thread_and_starts_one_worker():
     assert lines["threads"] == "1"
     assert lines["workers"] == "1"
     assert lines["cluster"] == "1"
+
+
+def test_a_run_records_the_fft_threads_it_ran_on(monkeypatch):
+    import epmflow
+
+    cfg = epmflow.default_config().replace(lattice={"lx": 64, "ly": 64},
+                                           run={"t_end": 0.05, "progress": False,
+                                                "record_interval": 0.05})
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {3}, raising=False)
+    assert epmflow.simulate(cfg).attrs["fft_threads"] == 1
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2}, raising=False)
+    assert epmflow.simulate(cfg).attrs["fft_threads"] == 2
+    one = cfg.replace(run={"fft_threads": 1})
+    assert epmflow.simulate(one).attrs["fft_threads"] == 1
