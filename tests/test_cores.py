@@ -13,6 +13,7 @@ import subprocess
 import sys
 import textwrap
 
+import numpy as np
 import pytest
 
 from epmflow.propagators import fft as fft_module
@@ -73,3 +74,35 @@ def test_a_run_records_the_fft_threads_it_ran_on(monkeypatch):
     assert epmflow.simulate(cfg).attrs["fft_threads"] == 2
     one = cfg.replace(run={"fft_threads": 1})
     assert epmflow.simulate(one).attrs["fft_threads"] == 1
+
+
+def test_a_resume_plans_the_threads_its_checkpoint_ran_on(tmp_path, monkeypatch):
+    """Checkpointed where the automatic choice is two threads (64 x 64, two cores), resumed
+    in a process that may use one core: the resumed run plans two threads, as the run did
+    (plans for one and for two threads may round differently), and equals the straight run
+    bit for bit; ``run.fft_threads`` set in the configuration still wins, and a checkpoint
+    without the attribute (older versions) leaves the choice automatic."""
+    import epmflow
+    from epmflow.checkpoints import load_checkpoint
+
+    cfg = epmflow.default_config().replace(
+        lattice={"lx": 64, "ly": 64}, loading={"shear_rate": 0.05},
+        run={"t_end": 6.0, "progress": False, "record_interval": 1.0})
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    straight = epmflow.simulate(cfg)
+    ck = tmp_path / "a.ckpt.nc"
+    epmflow.simulate(cfg.replace(run={"t_end": 3.0}), checkpoint=ck)
+    assert load_checkpoint(ck).snapshot.fft_threads == 2
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0}, raising=False)
+    assert epmflow.Simulation(cfg).fft_threads == 1  # (a fresh run here would plan one)
+    resumed = epmflow.resume(ck, t_end=6.0, new_checkpoint=tmp_path / "b.ckpt.nc")
+    assert resumed.attrs["fft_threads"] == 2
+    for name in straight.data_vars:
+        if name != "wall_seconds":
+            np.testing.assert_array_equal(resumed[name].values, straight[name].values,
+                                          err_msg=name)
+    snap = load_checkpoint(ck).snapshot
+    assert epmflow.Simulation(cfg.replace(run={"fft_threads": 1}), snapshot=snap
+                              ).fft_threads == 1
+    snap.fft_threads = None
+    assert epmflow.Simulation(cfg, snapshot=snap).fft_threads == 1

@@ -57,7 +57,7 @@ def run_dataset(sim: Simulation, recorders: list, outcome: RunOutcome | None = N
         "backend": sim.config.run.backend,
         "fft_backend": getattr(getattr(sim.propagator, "_fft", None), "backend", "none"),
         # (the threads the transforms ran on: run.fft_threads, or the automatic choice)
-        "fft_threads": int(getattr(getattr(sim.propagator, "_fft", None), "threads", 0)),
+        "fft_threads": sim.fft_threads or 0,
         "stepping_paths": ", ".join(f"{k} {v}" for k, v in sim.path_steps.items()),
         "steppers": ", ".join(s.name for s in sim.steppers),
         "step_hooks": ", ".join(h.name for h in sim.hooks) or "none",

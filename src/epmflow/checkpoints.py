@@ -55,7 +55,7 @@ whatever its name."""
 
 _RESUME_ATTRS = ("checkpoint", "checkpoint_step", "checkpoint_strain", "rng_state",
                  "fftw_wisdom", "tracker_state", "checkpoint_convection_offset",
-                 "checkpoint_format", "checkpoint_sha256", "journal")
+                 "checkpoint_format", "checkpoint_sha256", "journal", "checkpoint_fft_threads")
 _HASHED_ATTRS_3 = ("checkpoint_format", "checkpoint_step", "checkpoint_strain",
                  "checkpoint_convection_offset", "rng_state", "tracker_state", "journal",
                  "config_toml", "version_epmflow")
@@ -310,6 +310,7 @@ def save_checkpoint(path: str | Path, sim, tracker_state: dict[str, Any],
         "checkpoint_time": float(st.step * sim.dt),
         "rng_state": json.dumps(snap.rng_state),
         "fftw_wisdom": base64.b64encode(export_wisdom()).decode("ascii"),  # (FFTW's text)
+        "checkpoint_fft_threads": int(snap.fft_threads or 0),  # (0: not known)
         "tracker_state": json.dumps(tracker_state),
         "journal": json.dumps({"folder": data_dir(path).name,
                                "segments": journal.segments if journal else []}),
@@ -492,8 +493,17 @@ def _load_checkpoint(path: Path) -> Checkpoint:
         raise CheckpointError(f"{path}: its FFTW wisdom is malformed ({first_line(err)})"
                               ) from None
     snapshot = Snapshot(state, rng_state, np.asarray(arrays["state_pool"], dtype=float).copy(),
-                        totals, yields, parts)
+                        totals, yields, parts, _stored_threads(attrs))
     return Checkpoint(config, snapshot, data, tracker_state, samples, journal)
+
+
+def _stored_threads(attrs) -> int | None:
+    """The FFT threads a checkpoint's run planned (``None`` for older checkpoints, or 0)."""
+    try:
+        threads = int(attrs.get("checkpoint_fft_threads", 0))
+    except (TypeError, ValueError):
+        return None
+    return threads if 0 < threads <= 64 else None
 
 
 def _adopt_segments(path: Path, journal: Journal, stored: Path) -> None:

@@ -64,6 +64,12 @@ class Snapshot:
         The yield-angle sums per row (count, sum of cos 4 theta, sum of sin 4 theta).
     parts : dict
         The steppers' and hooks' own state, keyed ``"stepper.<name>"`` / ``"hook.<name>"``.
+    fft_threads : int or None
+        The threads of the run's transforms (``None``: not known, as in older checkpoints).
+        Where ``run.fft_threads`` is 0 (automatic) the restored run plans this many instead
+        of choosing again: FFTW's plans for one and for two threads may round differently
+        (they do at 64 x 64 on the development machine), and the automatic choice depends on
+        the cores of the process (a resume on another node, or pinned to one core).
     """
 
     state: State
@@ -72,6 +78,7 @@ class Snapshot:
     totals: np.ndarray
     yields: np.ndarray
     parts: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+    fft_threads: int | None = None
 
 
 class Simulation:
@@ -116,11 +123,12 @@ class Simulation:
         backend = None if run_cfg.fft_backend == "auto" else run_cfg.fft_backend
         if run_cfg.backend != "cpu" and backend is None:
             backend = "scipy"  # the host propagator only provides multipliers: no planning
+        # (a restored run plans the threads it ran on, unless the configuration names some)
+        threads = run_cfg.fft_threads or (snapshot.fft_threads if snapshot else None) or None
         self.propagator = build_propagator(
             self.protocol.geometry, config.lattice.lx, config.lattice.ly,
             refine=config.lattice.refine, mean_mode=self.protocol.mean_mode,
-            fft_backend=backend, fft_threads=run_cfg.fft_threads or None,
-            **self.protocol.propagator_options())
+            fft_backend=backend, fft_threads=threads, **self.protocol.propagator_options())
         self.restoring = snapshot is not None
         pool = None
         if snapshot is not None:
@@ -252,7 +260,13 @@ class Simulation:
                 parts[_part_key(part)] = saved
         return Snapshot(self.state.copy(), dict(self.rng.bit_generator.state),
                         self.pool.remaining.copy(), self.totals.copy(), self.yields.copy(),
-                        parts)
+                        parts, self.fft_threads)
+
+    @property
+    def fft_threads(self) -> int | None:
+        """The threads of this run's planned transforms (``None`` without any: the GPU)."""
+        fft = getattr(self.propagator, "_fft", None)
+        return None if fft is None else int(fft.threads)
 
     # -- steppers and hooks -----------------------------------------------------------
     def use_steppers(self, *steppers) -> None:
