@@ -164,7 +164,8 @@ def available_cores() -> int:
 
 def _auto_threads(n_points: int) -> int:
     # Measured on the 2-core development machine: a second thread pays from 64 x 64 on. The
-    # cores are the process's (affinity): two FFT threads on one allotted core collapse.
+    # cores are the process's (affinity): on one allotted core a second thread buys nothing,
+    # and loses where another process shares that core (docs/performance.md).
     return min(2, available_cores()) if n_points >= 64 * 64 else 1
 
 
