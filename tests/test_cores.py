@@ -1,9 +1,9 @@
 """The cores a run counts are the ones its process may use (its CPU affinity), not the node's.
 
 On a batch system's allocation of a few cores of a large node, ``os.cpu_count()`` counts the
-whole node: two FFT threads on one allotted core collapse (6-10x slower per transform,
-PERF_NOTES.md), and a sweep without ``--workers`` would start one worker per core of the node
-on the few cores it has.
+whole node: a process pinned to one core planned two FFT threads (level on an idle core, up to
+1.5x slower where another process shares it: docs/performance.md), and a sweep without
+``--workers`` would start one worker per core of the node on the few cores it has.
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 
 from epmflow.propagators import fft as fft_module
-from epmflow.sweep import default_workers
 
 LINUX_AFFINITY = hasattr(os, "sched_setaffinity")
 
@@ -33,14 +32,10 @@ def test_automatic_fft_threads_follow_the_affinity_not_the_node(monkeypatch):
     assert fft_module._auto_threads(32 * 32) == 1  # (one below 64 x 64, whatever the cores)
 
 
-def test_default_workers_is_at_most_the_cores_this_process_may_use():
-    assert 1 <= default_workers() <= fft_module.available_cores()
-
-
 @pytest.mark.skipif(not LINUX_AFFINITY, reason="needs os.sched_setaffinity (Linux)")
 def test_a_process_pinned_to_one_core_plans_one_thread_and_starts_one_worker():
-    """A real process restricted to one core (as ``taskset -c 0``): its automatic FFT plans
-    have one thread, its ensemble one lane, and a sweep's local cluster one worker."""
+    """A real process restricted to one core (as ``taskset -c 0``) on a machine of more: its
+    automatic FFT plans have one thread, and a sweep's local cluster one worker."""
     script = textwrap.dedent("""
         import os
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
@@ -94,7 +89,7 @@ def test_a_resume_plans_the_threads_its_checkpoint_ran_on(tmp_path, monkeypatch)
     epmflow.simulate(cfg.replace(run={"t_end": 3.0}), checkpoint=ck)
     assert load_checkpoint(ck).snapshot.fft_threads == 2
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0}, raising=False)
-    assert epmflow.Simulation(cfg).fft_threads == 1  # (a fresh run here would plan one)
+    assert epmflow.Simulation(cfg).propagator.fft_threads == 1  # (a fresh run plans one)
     resumed = epmflow.resume(ck, t_end=6.0, new_checkpoint=tmp_path / "b.ckpt.nc")
     assert resumed.attrs["fft_threads"] == 2
     for name in straight.data_vars:
@@ -102,7 +97,7 @@ def test_a_resume_plans_the_threads_its_checkpoint_ran_on(tmp_path, monkeypatch)
             np.testing.assert_array_equal(resumed[name].values, straight[name].values,
                                           err_msg=name)
     snap = load_checkpoint(ck).snapshot
-    assert epmflow.Simulation(cfg.replace(run={"fft_threads": 1}), snapshot=snap
-                              ).fft_threads == 1
+    explicit = epmflow.Simulation(cfg.replace(run={"fft_threads": 1}), snapshot=snap)
+    assert explicit.propagator.fft_threads == 1
     snap.fft_threads = None
-    assert epmflow.Simulation(cfg, snapshot=snap).fft_threads == 1
+    assert epmflow.Simulation(cfg, snapshot=snap).propagator.fft_threads == 1

@@ -55,9 +55,8 @@ def run_dataset(sim: Simulation, recorders: list, outcome: RunOutcome | None = N
         "time_final": float(sim.time),
         "strain_final": float(sim.state.strain),
         "backend": sim.config.run.backend,
-        "fft_backend": getattr(getattr(sim.propagator, "_fft", None), "backend", "none"),
-        # (the threads the transforms ran on: run.fft_threads, or the automatic choice)
-        "fft_threads": sim.fft_threads or 0,
+        "fft_backend": sim.propagator.fft_backend,
+        "fft_threads": sim.propagator.fft_threads,  # (run.fft_threads, or the automatic choice)
         "stepping_paths": ", ".join(f"{k} {v}" for k, v in sim.path_steps.items()),
         "steppers": ", ".join(s.name for s in sim.steppers),
         "step_hooks": ", ".join(h.name for h in sim.hooks) or "none",

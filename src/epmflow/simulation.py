@@ -260,13 +260,7 @@ class Simulation:
                 parts[_part_key(part)] = saved
         return Snapshot(self.state.copy(), dict(self.rng.bit_generator.state),
                         self.pool.remaining.copy(), self.totals.copy(), self.yields.copy(),
-                        parts, self.fft_threads)
-
-    @property
-    def fft_threads(self) -> int | None:
-        """The threads of this run's planned transforms (``None`` without any: the GPU)."""
-        fft = getattr(self.propagator, "_fft", None)
-        return None if fft is None else int(fft.threads)
+                        parts, self.propagator.fft_threads or None)
 
     # -- steppers and hooks -----------------------------------------------------------
     def use_steppers(self, *steppers) -> None:

@@ -57,8 +57,20 @@ class Propagator:
         self.lx = int(lx)
         self.ly = int(ly)
         self.refine = int(refine)
-        self.fft_backend = fft_backend
-        self.fft_threads = fft_threads
+
+    @property
+    def fft_backend(self) -> str:
+        """The library of the planned transforms (``"none"``: a propagator without any)."""
+        fft = getattr(self, "_fft", None)
+        return "none" if fft is None else fft.backend
+
+    @property
+    def fft_threads(self) -> int:
+        """The threads the transforms were planned with (the automatic choice resolved;
+        0: a propagator without transforms). A :class:`~epmflow.simulation.Snapshot` keeps
+        it, so that a restored run plans the same."""
+        fft = getattr(self, "_fft", None)
+        return 0 if fft is None else int(fft.threads)
 
     @property
     def shape(self) -> tuple[int, int]:
