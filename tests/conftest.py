@@ -22,6 +22,23 @@ __all__ = ["whole_state", "assert_states_equal", "Case", "CASES", "case", "small
            "build", "force_steppers", "initial_state", "quiet_state", "enable", "OFF", "DRAWS",
            "running_sums", "TOTALS"]
 
+# -- the worker processes (pytest-xdist, ``-n auto`` in pyproject.toml) ----------------------
+
+MAX_WORKERS = 4
+"""At most this many test processes: a test may itself start processes (the CLI, a Dask
+cluster of two workers) and plan two FFT threads, so many more processes than cores only
+compete for them."""
+
+
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto``: one test process per core this process may run on (its affinity, as a
+    batch allocation or ``taskset`` leaves it; :func:`epmflow.propagators.fft.available_cores`),
+    at most :data:`MAX_WORKERS`."""
+    from epmflow.propagators.fft import available_cores
+
+    return max(1, min(MAX_WORKERS, available_cores()))
+
+
 # -- the FFTW wisdom of a test session -----------------------------------------------------
 
 def pytest_configure(config):
