@@ -204,6 +204,30 @@ def test_a_diverging_run_stops_names_the_cause_and_keeps_the_last_good_state(
     assert 0 < step < ds.attrs["steps_total"]
 
 
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, "-2 limit", "2 limit"])
+@pytest.mark.parametrize("component", [0, 1])
+def test_the_guard_catches_one_bad_block_of_either_sign(bad, component):
+    """One block of either component that is NaN, infinite or beyond the runaway limit on
+    either side fails the check, with the message naming NaN or the peak; the same state
+    with that block put back passes."""
+    from epmflow.simulation import Simulation
+    from epmflow.trackers import DivergenceGuard
+
+    sim = Simulation(small())
+    guard = DivergenceGuard(1.0)
+    guard.start(sim, 10)
+    if isinstance(bad, str):  # twice the limit, of either sign
+        bad = float(bad.split()[0]) * guard.limit
+    assert guard.ok(sim) and sim.diverged is None
+    keep = sim.state.stress[component, 3, 5]
+    sim.state.stress[component, 3, 5] = bad
+    assert not guard.ok(sim)
+    assert ("is NaN" in sim.diverged) == bool(np.isnan(bad))
+    sim.state.stress[component, 3, 5] = keep
+    sim.diverged = None
+    assert guard.ok(sim)
+
+
 def test_a_stable_run_is_never_stopped_by_the_guard():
     """The runaway limit scales with the loading: a fast shear (stress ~ mu tau rate = 30)
     runs to its end."""

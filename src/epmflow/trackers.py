@@ -258,7 +258,10 @@ class DivergenceGuard(Tracker):
         """Check the stresses now; on failure set ``sim.diverged`` and return False."""
         sim.sync_host()
         s = sim.state.stress
-        peak = float(np.abs(s).max())
+        # (the largest |sigma| as the larger of max and -min: two reads and no temporary the
+        # size of the fields, which cost 24 ms a sample at 1024 x 1024; both are NaN where
+        # any block is)
+        peak = max(float(s.max()), -float(s.min()))
         if np.isfinite(peak) and peak <= self.limit:
             return True
         what = "is NaN" if np.isnan(s).any() else f"reached {peak:.3g} sigma_y"
