@@ -14,16 +14,20 @@ the other in the same process:
   flowing-like state (stresses ~ N(0.25, 0.1), 5 % plastic, as in ``bench_paths.py``) are
   timed whole; their difference over the difference of their steps is the cost of a step
   of a run, so that start-up (planning from the wisdom cache, loading the kernels, the
-  output's header) cancels. The record interval is 1 tau (every 100 steps: ten times the
-  default's rate, so recording is overstated rather than hidden).
+  output's header) cancels. The record interval is 1 tau by default (every 100 steps, with
+  the fields' snapshots: ten times the rate of ``epmflow run``'s default, so recording is
+  overstated rather than hidden); ``--record-interval 10`` times the default's.
 
-It prints the three costs per step and the ratios ``advance / FFT`` and ``run / FFT`` (issue
-25, item 3: a whole run at <= 1.6 x the FFT bound at 128^2-1024^2). Run it on a quiet
+It prints the three costs per step, the ratios ``advance / FFT`` and ``run / FFT`` (issue
+25, item 3: a whole run at <= 1.6 x the FFT bound at 128^2-1024^2) and the samples that the
+longer run records more than the shorter (0: the recording is not in ``run``; lengthen the
+stretches with ``--scale``). Run it on a quiet
 machine: every figure is a wall-clock time (on a loaded one FFTW's threads wait for busy
 cores). The default takes about two minutes on two cores; ``--scale`` shortens or
 lengthens every stretch.
 
     python benchmarks/bench_dense_run.py [--sizes 128,256,512,1024] [--scale 1] [--threads 0]
+                                         [--record-interval 1]
     PYTHONPATH=/path/to/old/src python benchmarks/bench_dense_run.py   # an older checkout
 """
 
@@ -50,12 +54,16 @@ DENSE = {"thinned_max_plastic": 0, "sparse_max_plastic": 0}
 SITE_STEPS = 2e8  # lattice sites x steps of the longer run's extra stretch (scale 1)
 
 
+RECORD_INTERVAL = 1.0  # tau (--record-interval)
+
+
 def run_config(n: int, t_end: float, threads: int):
     cfg = epmflow.default_config()
     extra = {"convection": {"enabled": False}} if "convection" in type(cfg).model_fields else {}
     return cfg.replace(lattice={"lx": n, "ly": n},
-                       run={**DENSE, "progress": False, "t_end": t_end, "record_interval": 1.0,
-                            "fft_threads": threads}, **extra)
+                       run={**DENSE, "progress": False, "t_end": t_end,
+                            "record_interval": RECORD_INTERVAL, "fft_threads": threads},
+                       **extra)
 
 
 def whole_run(n: int, t_end: float, threads: int, folder: Path) -> tuple[float, int]:
@@ -74,16 +82,21 @@ def whole_run(n: int, t_end: float, threads: int, folder: Path) -> tuple[float, 
 
 
 def main() -> None:
+    global RECORD_INTERVAL
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="128,256,512,1024")
     ap.add_argument("--scale", type=float, default=1.0, help="length of every stretch")
     ap.add_argument("--threads", type=int, default=0, help="FFT threads (0: by size)")
+    ap.add_argument("--record-interval", type=float, default=RECORD_INTERVAL,
+                    help="tau between samples of the whole runs (epmflow run's default: 10)")
     args = ap.parse_args()
+    RECORD_INTERVAL = args.record_interval
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load {os.getloadavg()[0]:.2f}, epmflow {epmflow.__version__} "
-          f"({Path(epmflow.__file__).parent})", flush=True)
+          f"({Path(epmflow.__file__).parent}), record interval {RECORD_INTERVAL:g} tau",
+          flush=True)
     print(f"{'L':>6} {'FFT ms':>9} {'advance ms':>11} {'run ms':>9} {'advance/FFT':>12} "
-          f"{'run/FFT':>8} {'threads':>7}", flush=True)
+          f"{'run/FFT':>8} {'threads':>7} {'samples':>7}", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         for n in [int(s) for s in args.sizes.split(",")]:
@@ -103,14 +116,17 @@ def main() -> None:
             t_adv = median_time(sim.advance, calls, 5)
             del sim
             dt = 0.01
-            short = max(1.0, round(extra / 4) * dt)
+            short = max(RECORD_INTERVAL, round(extra / 4) * dt)
             long_ = short + extra * dt
             whole_run(n, short, args.threads, folder)  # (the wisdom and the cache warm)
             w_short, s_short = whole_run(n, short, args.threads, folder)
             w_long, s_long = whole_run(n, long_, args.threads, folder)
             t_run = (w_long - w_short) / (s_long - s_short)
+            # (the samples the longer run records more: its recording is in t_run)
+            samples = int(long_ / RECORD_INTERVAL + 1e-9) - int(short / RECORD_INTERVAL + 1e-9)
             print(f"{n:>6} {t_fft * 1e3:9.4f} {t_adv * 1e3:11.4f} {t_run * 1e3:9.4f} "
-                  f"{t_adv / t_fft:12.2f} {t_run / t_fft:8.2f} {fft.threads:>7}", flush=True)
+                  f"{t_adv / t_fft:12.2f} {t_run / t_fft:8.2f} {fft.threads:>7} {samples:>7}",
+                  flush=True)
 
 
 if __name__ == "__main__":
