@@ -32,6 +32,53 @@ def test_automatic_fft_threads_follow_the_affinity_not_the_node(monkeypatch):
     assert fft_module._auto_threads(32 * 32) == 1  # (one below 64 x 64, whatever the cores)
 
 
+def fake_cgroups(monkeypatch, tmp_path, proc: str, files: dict[str, str]):
+    """A /proc/self/cgroup of text ``proc`` and a /sys/fs/cgroup of ``files``."""
+    root = tmp_path / "cgroup"
+    for name, text in files.items():
+        (root / name).parent.mkdir(parents=True, exist_ok=True)
+        (root / name).write_text(text)
+    (tmp_path / "proc").write_text(proc)
+    monkeypatch.setattr(fft_module, "_CGROUP_ROOT", root)
+    monkeypatch.setattr(fft_module, "_PROC_CGROUP", tmp_path / "proc")
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2, 3}, raising=False)
+
+
+V1 = "12:cpu,cpuacct:/\n1:name=systemd:/\n"
+
+
+@pytest.mark.parametrize("proc, files, limit", [
+    # cgroup v2, a container limited to one CPU (docker --cpus=1): the group's own cpu.max
+    ("0::/job.slice/run\n", {"job.slice/run/cpu.max": "100000 100000\n"}, 1),
+    ("0::/\n", {"cpu.max": "150000 100000\n"}, 2),  # 1.5 CPUs: rounded up, as dask does
+    ("0::/\n", {"cpu.max": "max 100000\n"}, None),  # no quota
+    # a hybrid host: v1 lines first, the v2 group on the line "0::"
+    ("1:name=systemd:/\n0::/a\n", {"a/cpu.max": "200000 100000\n"}, 2),
+    # cgroup v1
+    (V1, {"cpu/cpu.cfs_quota_us": "100000\n", "cpu/cpu.cfs_period_us": "100000\n"}, 1),
+    (V1, {"cpu,cpuacct/cpu.cfs_quota_us": "300000\n",
+          "cpu,cpuacct/cpu.cfs_period_us": "100000\n"}, 3),
+    (V1, {"cpu/cpu.cfs_quota_us": "-1\n", "cpu/cpu.cfs_period_us": "100000\n"}, None),
+    ("", {}, None),  # nothing to read (not Linux, or no cgroup mount)
+])
+def test_a_cgroup_cpu_quota_bounds_the_cores(monkeypatch, tmp_path, proc, files, limit):
+    """A container's CPU quota leaves every core in the affinity: the automatic FFT threads
+    and the ensemble's lanes count the quota's CPUs, rounded up as ``dask.system.cpu_count``
+    (a sweep's default workers) rounds them."""
+    fake_cgroups(monkeypatch, tmp_path, proc, files)
+    assert fft_module.cgroup_cpu_limit() == limit
+    cores = 4 if limit is None else min(4, limit)
+    assert fft_module.available_cores() == cores
+    assert fft_module._auto_threads(256 * 256) == min(2, cores)
+
+
+def test_a_one_cpu_container_plans_one_fft_thread(monkeypatch, tmp_path):
+    """The planned transforms themselves (the automatic choice resolved), under a v2 quota of
+    one CPU with four cores in the affinity."""
+    fake_cgroups(monkeypatch, tmp_path, "0::/\n", {"cpu.max": "100000 100000\n"})
+    assert fft_module.RealFFT((2, 128, 128)).threads == 1
+
+
 @pytest.mark.skipif(not LINUX_AFFINITY, reason="needs os.sched_setaffinity (Linux)")
 def test_a_process_pinned_to_one_core_plans_one_thread_and_starts_one_worker():
     """A real process restricted to one core (as ``taskset -c 0``) on a machine of more: its

@@ -38,6 +38,7 @@ except ImportError:  # pragma: no cover
 __all__ = [
     "RealFFT",
     "available_cores",
+    "cgroup_cpu_limit",
     "available_backends",
     "default_backend",
     "export_wisdom",
@@ -152,14 +153,55 @@ def import_wisdom(blob: bytes) -> bool:
     return True
 
 
+_CGROUP_ROOT = Path("/sys/fs/cgroup")
+_PROC_CGROUP = Path("/proc/self/cgroup")
+
+
+def cgroup_cpu_limit() -> int | None:
+    """The CPUs a Linux control group's quota allows this process (a container's ``docker
+    --cpus``, a Kubernetes CPU limit), rounded up: ``ceil(quota / period)`` from cgroup v2's
+    ``cpu.max`` of the process's group or cgroup v1's ``cpu.cfs_quota_us`` and
+    ``cpu.cfs_period_us``; ``None`` where there is no quota (``max``, ``-1``) or no cgroup
+    file to read. The same reading as ``dask.system.cpu_count`` (which a sweep's default
+    worker count uses), without importing dask into every run."""
+    try:  # cgroup v2: the process's own group (its line "0::/path"; v1 lines name others)
+        group = next(line[3:] for line in _PROC_CGROUP.read_text().splitlines()
+                     if line.startswith("0::"))
+        quota, period = (_CGROUP_ROOT / group.lstrip("/") / "cpu.max").read_text().split()
+        if quota == "max":
+            return None
+        return _ceil_cpus(int(quota), int(period))
+    except (OSError, ValueError, StopIteration):
+        pass
+    for folder in ("cpu", "cpu,cpuacct", "cpuacct,cpu"):  # cgroup v1
+        try:
+            quota = int((_CGROUP_ROOT / folder / "cpu.cfs_quota_us").read_text())
+            period = int((_CGROUP_ROOT / folder / "cpu.cfs_period_us").read_text())
+        except (OSError, ValueError):
+            continue
+        return _ceil_cpus(quota, period)
+    return None
+
+
+def _ceil_cpus(quota: int, period: int) -> int | None:
+    if quota <= 0 or period <= 0:  # (-1: no quota)
+        return None
+    return -(-quota // period)
+
+
 def available_cores() -> int:
     """The cores this process may run on: its CPU affinity where the system tells it (what a
     batch system's allocation, ``taskset`` or ``numactl`` leave it; ``os.cpu_count()`` counts
-    the whole node), else ``os.cpu_count()``. (``os.process_cpu_count()`` from Python 3.13.)"""
+    the whole node), else ``os.cpu_count()``; at most the CPUs of its control group's quota
+    (:func:`cgroup_cpu_limit`: a container limited to one CPU of a two-core machine sees
+    both cores in its affinity). (``os.process_cpu_count()`` from Python 3.13 reads the
+    affinity, not the quota.)"""
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        cores = max(1, len(os.sched_getaffinity(0)))
     except (AttributeError, OSError):  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
+        cores = os.cpu_count() or 1
+    limit = cgroup_cpu_limit()
+    return cores if limit is None else max(1, min(cores, limit))
 
 
 def _auto_threads(n_points: int) -> int:
