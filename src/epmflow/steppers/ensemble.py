@@ -192,9 +192,8 @@ class Ensemble:
         ly, lx = first.shape
         n = ly * lx
         prop = first.propagator
-        own = _fft_of(prop)
-        self._fft = RealFFT((R, 2, ly, lx), ndim=2, backend=own.backend,
-                            threads=fft_threads or own.threads)
+        self._fft = RealFFT((R, 2, ly, lx), ndim=2, backend=prop.fft_backend,
+                            threads=fft_threads or prop.fft_threads)
         half = np.ascontiguousarray(prop.full_multipliers[:, :, : lx // 2 + 1])
         mult = half / float(lx * ly)  # (as the propagator's own: the same bits)
         self._mult = tuple(np.ascontiguousarray(mult[k]).reshape(-1) for k in range(3))
@@ -517,13 +516,9 @@ class ReplicaPropagator:
         self.buffer[...] = self.own.buffer
 
 
-def _fft_of(propagator) -> RealFFT:
-    return propagator._fft
-
-
 def _shared(sim) -> tuple:
     """What every replica of an ensemble must share."""
     cfg = sim.config
     return (sim.shape, cfg.lattice.refine, sim.dt, sim.protocol.name,
-            sim.protocol.mean_mode, sim.state.step, _fft_of(sim.propagator).backend,
+            sim.protocol.mean_mode, sim.state.step, sim.propagator.fft_backend,
             sim.pool.values.size, sim.pool.reserve)
