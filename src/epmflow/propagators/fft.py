@@ -162,8 +162,9 @@ def cgroup_cpu_limit() -> int | None:
     --cpus``, a Kubernetes CPU limit), rounded up: ``ceil(quota / period)`` from cgroup v2's
     ``cpu.max`` of the process's group or cgroup v1's ``cpu.cfs_quota_us`` and
     ``cpu.cfs_period_us``; ``None`` where there is no quota (``max``, ``-1``) or no cgroup
-    file to read. The same reading as ``dask.system.cpu_count`` (which a sweep's default
-    worker count uses), without importing dask into every run."""
+    file to read. Rounded as ``dask.system.cpu_count`` (a sweep's default worker count)
+    rounds it, without importing dask into every run; v1 is also read in ``cpu/``, where
+    dask reads only ``cpu,cpuacct/`` and ``cpuacct,cpu/``."""
     try:  # cgroup v2: the process's own group (its line "0::/path"; v1 lines name others)
         group = next(line[3:] for line in _PROC_CGROUP.read_text().splitlines()
                      if line.startswith("0::"))
