@@ -1,4 +1,5 @@
-"""The cores a run counts are the ones its process may use (its CPU affinity), not the node's.
+"""The cores a run counts are the ones its process may use (its CPU affinity and its cgroup CPU
+quota), not the node's.
 
 On a batch system's allocation of a few cores of a large node, ``os.cpu_count()`` counts the
 whole node: a process pinned to one core planned two FFT threads (level on an idle core, up to
@@ -62,14 +63,15 @@ V1 = "12:cpu,cpuacct:/\n1:name=systemd:/\n"
     ("", {}, None),  # nothing to read (not Linux, or no cgroup mount)
 ])
 def test_a_cgroup_cpu_quota_bounds_the_cores(monkeypatch, tmp_path, proc, files, limit):
-    """A container's CPU quota leaves every core in the affinity: the automatic FFT threads
-    and the ensemble's lanes count the quota's CPUs, rounded up as ``dask.system.cpu_count``
-    (a sweep's default workers) rounds them."""
+    """A container's CPU quota leaves every core in the affinity: the automatic FFT threads,
+    the ensemble's lanes and a sweep's default workers count the quota's CPUs, rounded up."""
+    sweep = pytest.importorskip("epmflow.sweep")
     fake_cgroups(monkeypatch, tmp_path, proc, files)
     assert fft_module.cgroup_cpu_limit() == limit
     cores = 4 if limit is None else min(4, limit)
     assert fft_module.available_cores() == cores
     assert fft_module._auto_threads(256 * 256) == min(2, cores)
+    assert sweep.default_workers() == cores
 
 
 def test_a_one_cpu_container_plans_one_fft_thread(monkeypatch, tmp_path):

@@ -209,7 +209,8 @@ def test_a_diverging_run_stops_names_the_cause_and_keeps_the_last_good_state(
 def test_the_guard_catches_one_bad_block_of_either_sign(bad, component):
     """One block of either component that is NaN, infinite or beyond the runaway limit on
     either side fails the check, with the message naming NaN or the peak; the same state
-    with that block put back passes."""
+    with that block put back passes, and so does one at 0.9 times the limit of either
+    sign (the bound is the limit itself, on |sigma|)."""
     from epmflow.simulation import Simulation
     from epmflow.trackers import DivergenceGuard
 
@@ -226,6 +227,9 @@ def test_the_guard_catches_one_bad_block_of_either_sign(bad, component):
     sim.state.stress[component, 3, 5] = keep
     sim.diverged = None
     assert guard.ok(sim)
+    for near in (0.9 * guard.limit, -0.9 * guard.limit):
+        sim.state.stress[component, 3, 5] = near
+        assert guard.ok(sim) and sim.diverged is None
 
 
 def test_a_stable_run_is_never_stopped_by_the_guard():

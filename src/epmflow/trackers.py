@@ -259,7 +259,7 @@ class DivergenceGuard(Tracker):
         sim.sync_host()
         s = sim.state.stress
         # (the largest |sigma| as the larger of max and -min: two reads and no temporary the
-        # size of the fields, which cost 24 ms a sample at 1024 x 1024; both are NaN where
+        # size of the fields, which cost 24-37 ms a sample at 1024 x 1024; both are NaN where
         # any block is)
         peak = max(float(s.max()), -float(s.min()))
         if np.isfinite(peak) and peak <= self.limit:

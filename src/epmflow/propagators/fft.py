@@ -162,9 +162,9 @@ def cgroup_cpu_limit() -> int | None:
     --cpus``, a Kubernetes CPU limit), rounded up: ``ceil(quota / period)`` from cgroup v2's
     ``cpu.max`` of the process's group or cgroup v1's ``cpu.cfs_quota_us`` and
     ``cpu.cfs_period_us``; ``None`` where there is no quota (``max``, ``-1``) or no cgroup
-    file to read. Rounded as ``dask.system.cpu_count`` (a sweep's default worker count)
-    rounds it, without importing dask into every run; v1 is also read in ``cpu/``, where
-    dask reads only ``cpu,cpuacct/`` and ``cpuacct,cpu/``."""
+    file to read. (Rounded up as ``dask.system.cpu_count`` rounds it; that reads v1 only in
+    ``cpu,cpuacct/`` and ``cpuacct,cpu/``, not ``cpu/``, so a sweep's default worker count,
+    :func:`epmflow.sweep.default_workers`, uses this instead.)"""
     try:  # cgroup v2: the process's own group (its line "0::/path"; v1 lines name others)
         group = next(line[3:] for line in _PROC_CGROUP.read_text().splitlines()
                      if line.startswith("0::"))
@@ -207,7 +207,7 @@ def available_cores() -> int:
 
 def _auto_threads(n_points: int) -> int:
     # Measured on the 2-core development machine: a second thread pays from 64 x 64 on. The
-    # cores are the process's (affinity): on one allotted core a second thread buys nothing,
+    # cores are the process's (affinity, quota): on one allotted core a second thread buys nothing,
     # and loses where another process shares that core (docs/performance.md).
     return min(2, available_cores()) if n_points >= 64 * 64 else 1
 

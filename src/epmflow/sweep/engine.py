@@ -293,12 +293,13 @@ class _Dask:
 
 def default_workers() -> int:
     """Local workers of a sweep without ``--workers``: one per core that this process may use
-    (``dask.system.cpu_count()``: the CPU affinity and a cgroup CPU quota, as a batch
-    system's allocation or a container sets them, not the node's ``os.cpu_count()``, which
-    on a 4-core allocation of a 128-core node would start 128 workers on 4 cores)."""
-    import dask.system
+    (:func:`epmflow.propagators.fft.available_cores`, the count the FFT threads and the
+    ensemble's lanes use: the CPU affinity and a cgroup CPU quota, as a batch system's
+    allocation or a container sets them, not the node's ``os.cpu_count()``, which on a
+    4-core allocation of a 128-core node would start 128 workers on 4 cores)."""
+    from ..propagators.fft import available_cores
 
-    return max(1, dask.system.cpu_count())
+    return available_cores()
 
 
 @contextlib.contextmanager
