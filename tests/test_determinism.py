@@ -16,6 +16,8 @@ import sys
 import numpy as np
 import epmflow
 from conftest import whole_state
+from epmflow.propagators.fft import available_cores
+from epmflow.threaded import TeamUpdate, fftw_parallel
 
 out = sys.argv[1]
 run = {"t_end": 40.0, "record_interval": 1.0, "progress": False,
@@ -29,11 +31,18 @@ cases = {
     "channel": epmflow.default_config("channel").replace(
         lattice={"lx": 24, "ly": 10}, loading={"wall_stress": 0.6}, run=run,
         channel={"transient": 10.0}),
+    # two cache blocks on two FFT threads: the update's blocks on the FFT's threads
+    # (epmflow.threaded, a C callback with its own cache)
+    "team": epmflow.default_config().replace(
+        lattice={"lx": 128, "ly": 128}, convection={"enabled": False},
+        run={**run, "fft_threads": 2, "thinned_max_plastic": 0, "sparse_max_plastic": 0}),
 }
 arrays = {}
 for name, cfg in cases.items():
     sim = epmflow.Simulation(cfg)
-    sim.advance(4000)
+    sim.advance(400 if name == "team" else 4000)
+    if name == "team" and available_cores() >= 2 and fftw_parallel() is not None:
+        assert isinstance(sim.stepper("dense")._update, TeamUpdate)
     steps = {s.name: s.steps for s in sim.steppers}
     print(name, steps)
     for key, value in whole_state(sim).items():
@@ -129,11 +138,12 @@ def test_every_module_with_kernels_is_preloaded():
 SOURCES_PROBE = r"""
 from epmflow import kernel_cache
 from epmflow.ledger import drift_energy
+from epmflow.threaded import _job
 
 loaded = kernel_cache.load_cached_kernels()
 drift_energy(1.0, 0.1, 0.2, 0.0, 0.01, 1.0, 2.0)  # (compiled, or loaded from the cache)
 print(loaded, sum(drift_energy.stats.cache_hits.values()),
-      sum(drift_energy.stats.cache_misses.values()))
+      sum(drift_energy.stats.cache_misses.values()), _job().cache_hits)
 """
 
 
@@ -154,12 +164,14 @@ def test_a_cache_filled_from_other_kernel_sources_is_compiled_again(tmp_path):
         assert res.returncode == 0, res.stderr[-2000:]
         return tuple(int(v) for v in res.stdout.split())
 
-    loaded, hits, misses = probe()
-    assert (loaded, hits, misses) == (0, 0, 1)  # a new cache: compiled
+    loaded, hits, misses, job_hits = probe()
+    assert (loaded, hits, misses, job_hits) == (0, 0, 1, 0)  # a new cache: compiled
     (stamp,) = (tmp_path / "numba").rglob(STAMP_NAME)
     assert stamp.read_text().strip() == sources_digest()
-    loaded, hits, misses = probe()
-    assert loaded >= 1 and (hits, misses) == (1, 0)  # the same sources: loaded
+    loaded, hits, misses, job_hits = probe()
+    assert loaded >= 1 and (hits, misses, job_hits) == (1, 0, 1)  # the same sources: loaded
     stamp.write_text("0" * 64 + "\n")  # as if a kernel module had changed since
-    assert probe() == (0, 0, 1)  # compiled again, nothing stale loaded
+    # compiled again, nothing stale loaded: the kernels, and the C callback of the threaded
+    # update (epmflow.threaded; its stale object code rounded the team's sums differently)
+    assert probe() == (0, 0, 1, 0)
     assert stamp.read_text().strip() == sources_digest()

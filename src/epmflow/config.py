@@ -226,8 +226,11 @@ class RunConfig(_Table):
     progress: bool = Field(True, description="show a progress bar", units='-')
     fft_backend: Literal["auto", "pyfftw", "scipy"] = Field("auto", description="FFT library",
                                                             units='-')
-    fft_threads: int = Field(0, ge=0, le=64, description="FFT threads (0: by lattice size); "
-                                                         "an ensemble's threads (0: the cores)",
+    fft_threads: int = Field(0, ge=0, le=64, description="FFT threads (0: by lattice size), "
+                                                         "which also share the dense update "
+                                                         "(from 2 x 8192 blocks, 128 x 128); "
+                                                         "an ensemble's "
+                                                         "threads (0: the cores)",
                              units='threads')
     sparse_max_plastic: int = Field(-1, ge=-1, description="most plastic blocks for the "
                                                             "sparse step (-1: the measured "

@@ -591,6 +591,35 @@ def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau
     return dn
 
 
+@numba.njit(inline="always", **JIT_OPTIONS)
+def block_pass(lat, work, ext_xx, ext_xy, dt, inv_tau, law, j0, j1,
+               lx):  # pragma: no cover - compiled
+    """The clocks and both Euler components of the cache block of rows ``j0:j1`` (a step's
+    work on that block but for its switches, which :func:`apply_switches` takes after it, in
+    raster order). ``law``: :func:`site_law`'s tuple. Returns the block's sums ``(new
+    sigma_xx, new sigma_xy, n sigma_xy tau / tau_i at the start, new sigma^2, clocks run
+    out)``, which :func:`euler_update_sites` adds block by block, in order. Blocks touch only
+    their own sites and rows: they can be taken in any order, or at once on several threads
+    (:mod:`epmflow.threaded`)."""
+    sigma_y, sigma_uy, inv_x_loc, inv_x_res, tau_ratio = law
+    a = j0 * lx
+    b = j1 * lx
+    plastic = lat.plastic[a:b]
+    r = part(tau_ratio, a, b)
+    # (one kernel, compiled for numbers or for per-block arrays)
+    switching = run_clocks(lat.sxx[a:b], lat.sxy[a:b], plastic, lat.inert[a:b],
+                           lat.clock[a:b], work.row_switches[j0:j1], dt * inv_tau,
+                           part(sigma_y, a, b), part(sigma_uy, a, b), part(inv_x_loc, a, b),
+                           part(inv_x_res, a, b), r)
+    s_xx, _, q_xx = euler_component(lat.sxx[a:b], work.wxx[a:b], plastic, ext_xx, dt,
+                                    inv_tau, r, work.row_xx[j0:j1],
+                                    work.row_plastic_xx[j0:j1])
+    s_xy, s_pl, q_xy = euler_component(lat.sxy[a:b], work.wxy[a:b], plastic, ext_xy, dt,
+                                       inv_tau, r, work.row_xy[j0:j1],
+                                       work.row_plastic_xy[j0:j1])
+    return s_xx, s_xy, s_pl, q_xx + q_xy, switching
+
+
 @numba.njit(**JIT_OPTIONS)
 def euler_update(lat, work, par, drive, draws, ledger):  # pragma: no cover - compiled
     """One explicit Euler step with the material of ``par`` everywhere (see
@@ -631,7 +660,8 @@ def euler_update_sites(lat, work, par, drive, draws, ledger,
     ly = row_switches.size
     lx = sxx.size // ly
     rb = max(1, BLOCK_SITES // lx)
-    sigma_y, sigma_uy, inv_x_loc, inv_x_res, tau_ratio = site_law(par, sites)
+    law = site_law(par, sites)
+    tau_ratio = law[4]
     n_plastic = ledger.n_plastic[0]
     sum_xx = 0.0
     sum_xy = 0.0
@@ -639,28 +669,19 @@ def euler_update_sites(lat, work, par, drive, draws, ledger,
     sum_q = 0.0
     for j0 in range(0, ly, rb):
         j1 = min(ly, j0 + rb)
-        a = j0 * lx
-        b = j1 * lx
-        r = part(tau_ratio, a, b)
-        # (one kernel, compiled for numbers or for per-block arrays)
-        switching = run_clocks(sxx[a:b], sxy[a:b], plastic[a:b], lat.inert[a:b], clock[a:b],
-                               row_switches[j0:j1], dt * inv_tau, part(sigma_y, a, b),
-                               part(sigma_uy, a, b), part(inv_x_loc, a, b),
-                               part(inv_x_res, a, b), r)
-        s_xx, _, q_xx = euler_component(sxx[a:b], wxx[a:b], plastic[a:b], drive.ext_xx, dt,
-                                        inv_tau, r, work.row_xx[j0:j1],
-                                        work.row_plastic_xx[j0:j1])
-        s_xy, s_pl, q_xy = euler_component(sxy[a:b], wxy[a:b], plastic[a:b], drive.ext_xy, dt,
-                                           inv_tau, r, work.row_xy[j0:j1],
-                                           work.row_plastic_xy[j0:j1])
+        s_xx, s_xy, s_pl, q, switching = block_pass(lat, work, drive.ext_xx, drive.ext_xy, dt,
+                                                    inv_tau, law, j0, j1, lx)
         sum_xx += s_xx
         sum_xy += s_xy
         sum_pl += s_pl
-        sum_q += q_xx + q_xy
+        sum_q += q
         if switching:
+            a = j0 * lx
+            b = j1 * lx
             n_plastic += apply_switches(sxx[a:b], sxy[a:b], plastic[a:b], clock[a:b],
-                                        row_switches[j0:j1], wxx[a:b], wxy[a:b], inv_tau, r,
-                                        draws.values, draws.cursor, ledger.yields[:, j0:j1])
+                                        row_switches[j0:j1], wxx[a:b], wxy[a:b], inv_tau,
+                                        part(tau_ratio, a, b), draws.values, draws.cursor,
+                                        ledger.yields[:, j0:j1])
     inv_n = 1.0 / sxx.size
     pl_rate = sum_pl * inv_n * inv_tau * par.inv_mu
     close_step(ledger, drive, dt, n_plastic, inv_n, sum_xx * inv_n, sum_xy * inv_n, pl_rate,

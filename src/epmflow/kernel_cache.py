@@ -45,8 +45,15 @@ KERNEL_MODULES = (
     "epmflow.propagators.channel", "epmflow.hooks.channel", "epmflow.hooks.convection",
     "epmflow.steppers.jump", "epmflow.steppers.sparse", "epmflow.steppers.ensemble",
     "epmflow.steppers.thinned.segment", "epmflow.steppers.thinned.steps",
+    "epmflow.threaded",
 )
 """The modules that define numba kernels at module level (the ones other kernels call)."""
+
+CALLBACKS = ("epmflow.threaded:_blocks_job",)
+"""The Python functions of epmflow's cached C callbacks (``numba.cfunc``, built on first use,
+so not module-level dispatchers): their cache is emptied with the kernels' when the sources
+change. Their object code links the kernels they call as a dispatcher's does, and a stale one
+rounded differently from the fresh update (seen: the team's sums of sigma_xx, 2e-16)."""
 
 PRELOAD_MAX_BYTES = 128 * 1024
 """Cached object code above this size is not preloaded. The kernels whose copies matter are
@@ -105,6 +112,17 @@ def _dispatchers() -> list:
     return out
 
 
+def _callback_caches() -> list:
+    """numba's on-disk caches of the :data:`CALLBACKS` (none is compiled to find them)."""
+    from numba.core.caching import FunctionCache
+
+    out = []
+    for entry in CALLBACKS:
+        name, attr = entry.split(":")
+        out.append(FunctionCache(getattr(importlib.import_module(name), attr)))
+    return out
+
+
 def _check_sources(dispatchers: list) -> bool:
     """Empty every kernel's cache index if the kernel sources differ from those the cache was
     filled from (the module docstring); True if it did. A stamp that cannot be written (a
@@ -123,6 +141,8 @@ def _check_sources(dispatchers: list) -> bool:
         stamp.parent.mkdir(parents=True, exist_ok=True)
         for obj in dispatchers:
             obj._cache.flush()  # (an empty index: every overload compiles again)
+        for cache in _callback_caches():
+            cache.flush()
         tmp = stamp.with_name(f"{stamp.name}.{os.getpid()}.tmp")
         tmp.write_text(digest + "\n")
         os.replace(tmp, stamp)

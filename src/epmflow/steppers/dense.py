@@ -25,11 +25,21 @@ from .base import Stepper
 __all__ = ["DenseStepper", "take_step", "bind_update"]
 
 
-def bind_update(sim):
+def bind_update(sim, team: bool = True):
     """:func:`~epmflow.dynamics.euler_update_sites` compiled for ``sim``'s argument groups and
     its material (``sim.sites``: ``None`` for a uniform one, the specialisation that
     :func:`~epmflow.dynamics.euler_update` calls; compiled directly, so that a cold start
-    does not compile the wrapper too: ~2 s). Call it with ``sim.sites`` last."""
+    does not compile the wrapper too: ~2 s). Call it with ``sim.sites`` last.
+
+    With ``team`` (the default) and where it applies, the same update with its cache blocks
+    on the transforms' threads (:func:`epmflow.threaded.team_update`: bit for bit the same
+    step); ``team=False``: always the one-thread update."""
+    if team:
+        from ..threaded import team_update
+
+        update = team_update(sim)
+        if update is not None:
+            return update
     probe = Drive.rest()
     return compiled(euler_update_sites, sim.lattice, sim.work, sim.params, probe, sim.draws,
                     sim.ledger, sim.sites)
