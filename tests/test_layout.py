@@ -1,7 +1,8 @@
 """The package's layout, kept by tests (STYLE.md, "Layout tests"): no import cycle between the
 modules of ``src/`` (imports inside functions count; those under ``TYPE_CHECKING`` do not),
 no function past :data:`MAX_LINES` lines, no private name imported from another package, and
-the kernels free of configuration and I/O."""
+the kernels free of configuration and I/O; and every module and package of ``epmflow`` in the
+API reference."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ MAX_LINES = 120
 """The longest function allowed (lines, decorators excluded, docstring included)."""
 LONGER = {("cli.py", "calibrate"): 130}
 """Functions allowed past :data:`MAX_LINES`, each with its own bound: a command's options."""
-KERNELS = ("dynamics.py", "drive.py", "ledger.py", "propagators", "steppers")
+KERNELS = ("dynamics.py", "drive.py", "ledger.py", "threaded.py", "propagators", "steppers")
 """Modules that must not import the configuration, xarray, or the I/O modules (the GPU
 stepper takes ``ConfigError`` for its one-line refusals; a material file is read in
 :mod:`epmflow.material`, outside the kernels)."""
@@ -161,3 +162,12 @@ def test_kernels_import_no_configuration_and_no_io(kernel):
            if t in forbidden and not (kernel == "steppers" and t == "epmflow.config"
                                       and m == "epmflow.steppers.gpu")]
     assert not bad, bad
+
+
+def test_every_top_level_module_and_package_is_in_the_api_reference():
+    """docs/api.md names the top-level modules and packages one by one (a package's page
+    lists its own modules): a new module left out of it has no page at all."""
+    text = (SRC.parent / "docs" / "api.md").read_text()
+    listed = {line.strip() for line in text.splitlines() if line.strip().startswith("epmflow.")}
+    top = {m for m in MODULES if m.count(".") == 1 and not m.endswith("__main__")}
+    assert top - listed == set(), f"not in docs/api.md: {sorted(top - listed)}"
