@@ -336,9 +336,12 @@ def initial_state(c: Case | str, config):
     return quiet_state(config, mean, spread, seed)
 
 
-def quiet_state(config, mean_xy: float, spread: float, seed: int):
+def quiet_state(config, mean_xy: float, spread: float, seed: int,
+                plastic_fraction: float = 0.0):
     """All elastic, ``sigma_xy ~ N(mean_xy, spread)``, ``sigma_xx ~ N(0, spread)``, fresh
-    clocks, all from ``default_rng(seed)`` (not the run's generator)."""
+    clocks, all from ``default_rng(seed)`` (not the run's generator); with
+    ``plastic_fraction``, that fraction of the blocks plastic (drawn after the clocks), as in
+    a flowing state."""
     from epmflow.dynamics import State
 
     ly, lx = config.lattice.ly, config.lattice.lx
@@ -346,8 +349,11 @@ def quiet_state(config, mean_xy: float, spread: float, seed: int):
     stress = np.stack([spread * rng.standard_normal((ly, lx)),
                        mean_xy + spread * rng.standard_normal((ly, lx))])
     stress[1] += mean_xy - stress[1].mean()  # the mean exactly (creep holds it)
-    return State(stress=stress, plastic=np.zeros((ly, lx), dtype=np.uint8),
-                 clock=rng.standard_exponential((ly, lx)), line_displacement=np.zeros(ly),
+    clock = rng.standard_exponential((ly, lx))
+    plastic = np.zeros((ly, lx), dtype=np.uint8)
+    if plastic_fraction:
+        plastic[...] = rng.random((ly, lx)) < plastic_fraction
+    return State(stress=stress, plastic=plastic, clock=clock, line_displacement=np.zeros(ly),
                  row_shift=np.zeros(ly, dtype=np.int64))
 
 

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 import epmflow
-from conftest import whole_state
-from epmflow.dynamics import BLOCK_SITES, State
+from conftest import quiet_state, whole_state
+from epmflow.dynamics import BLOCK_SITES, cache_blocks
 from epmflow.propagators.fft import HAVE_PYFFTW, available_cores
 from epmflow.steppers.dense import bind_update
-from epmflow.threaded import TeamUpdate, cache_blocks, fftw_parallel, team_update
+from epmflow.threaded import TeamUpdate, fftw_parallel, team_update
 
 pytestmark = pytest.mark.skipif(not HAVE_PYFFTW or fftw_parallel() is None,
                                 reason="needs pyFFTW with OpenMP threads")
@@ -22,14 +22,9 @@ DENSE = {"thinned_max_plastic": 0, "sparse_max_plastic": 0, "progress": False,
          "fft_threads": 2}
 
 
-def flowing(ly, lx, seed=0, frac=0.05):
+def flowing(cfg, seed=0):
     """Stresses ~ N((0, 0.25), 0.1), 5 % of the blocks plastic: hundreds of switches a step."""
-    rng = np.random.default_rng(seed)
-    stress = np.stack([0.1 * rng.standard_normal((ly, lx)),
-                       0.25 + 0.1 * rng.standard_normal((ly, lx))])
-    plastic = (rng.random((ly, lx)) < frac).astype(np.uint8)
-    return State(stress=stress, plastic=plastic, clock=rng.standard_exponential((ly, lx)),
-                 line_displacement=np.zeros(ly), row_shift=np.zeros(ly, dtype=np.int64))
+    return quiet_state(cfg, 0.25, 0.1, seed, plastic_fraction=0.05)
 
 
 def pair(cfg, state=None, threads=None):
@@ -63,7 +58,7 @@ def assert_same_steps(one, team, steps):
     assert not differ, f"the team's step differs from the one-thread step in {differ}"
 
 
-def test_cache_blocks_are_those_of_the_one_thread_update():
+def test_cache_blocks_are_whole_rows_of_about_8192_sites():
     assert cache_blocks(128, 128) == (BLOCK_SITES // 128, 2)
     assert cache_blocks(100, 200) == (40, 3)  # two whole blocks and a short one
     assert cache_blocks(64, 64) == (128, 1)  # (more rows than the lattice has: one block)
@@ -78,7 +73,7 @@ def test_the_team_takes_the_one_thread_step_bit_for_bit(shape, protocol, loading
     cfg = epmflow.default_config().replace(
         lattice={"lx": lx, "ly": ly}, run=DENSE, convection={"enabled": False},
         loading={"protocol": protocol, **loading})
-    one, team = pair(cfg, flowing(ly, lx))
+    one, team = pair(cfg, flowing(cfg))
     assert team.stepper("dense")._update.blocks == cache_blocks(ly, lx)[1] >= 2
     assert_same_steps(one, team, steps)
 
@@ -88,7 +83,7 @@ def test_with_convection_and_in_calls_of_any_length():
         lattice={"lx": 128, "ly": 128}, run=DENSE,
         convection={"enabled": True, "offset_interval": 0.5},
         loading={"protocol": "shear_rate", "shear_rate": 0.05})
-    one, team = pair(cfg, flowing(128, 128, seed=3))
+    one, team = pair(cfg, flowing(cfg, seed=3))
     one.advance(300)
     for n in (1, 2, 7, 90, 200):
         team.advance(n)
@@ -114,7 +109,7 @@ def test_a_team_of_any_size_takes_every_block(threads):
     asked, inside another parallel region): every block is taken once."""
     cfg = epmflow.default_config().replace(lattice={"lx": 128, "ly": 128}, run=DENSE,
                                            convection={"enabled": False})
-    one, team = pair(cfg, flowing(128, 128, seed=1), threads=threads)
+    one, team = pair(cfg, flowing(cfg, seed=1), threads=threads)
     assert_same_steps(one, team, 200)
 
 

@@ -592,6 +592,14 @@ def apply_switches(sxx_a, sxy_a, plastic, clock, row_switches, wxx, wxy, inv_tau
 
 
 @numba.njit(inline="always", **JIT_OPTIONS)
+def cache_blocks(ly, lx):  # pragma: no cover - compiled (callable from Python too)
+    """``(rows per cache block, cache blocks)`` of the elementwise update on ``ly x lx``:
+    blocks of whole rows, ~:data:`BLOCK_SITES` sites each, the last one possibly shorter."""
+    rb = max(1, BLOCK_SITES // lx)
+    return rb, (ly + rb - 1) // rb
+
+
+@numba.njit(inline="always", **JIT_OPTIONS)
 def block_pass(lat, work, ext_xx, ext_xy, dt, inv_tau, law, j0, j1,
                lx):  # pragma: no cover - compiled
     """The clocks and both Euler components of the cache block of rows ``j0:j1`` (a step's
@@ -659,7 +667,7 @@ def euler_update_sites(lat, work, par, drive, draws, ledger,
     inv_tau = par.inv_tau
     ly = row_switches.size
     lx = sxx.size // ly
-    rb = max(1, BLOCK_SITES // lx)
+    rb = cache_blocks(ly, lx)[0]
     law = site_law(par, sites)
     tau_ratio = law[4]
     n_plastic = ledger.n_plastic[0]

@@ -27,7 +27,8 @@ inside another parallel region, takes them all).
 Used by the dense (and the sparse stepper's hooked) steps, where all of these hold
 (:func:`team_update`; otherwise the one-thread update, as before): the transforms are
 pyFFTW's, planned with two threads or more; the lattice has at least two cache blocks
-(``ly * lx >= 2 * BLOCK_SITES``, e.g. 128 x 128); the material is uniform (per-block
+(:func:`~epmflow.dynamics.cache_blocks`: more rows than ``BLOCK_SITES // lx``, e.g. 128 x
+128); the material is uniform (per-block
 material, ``[material] rows`` or ``sites``, keeps the one-thread update); pyFFTW's threads are
 OpenMP ones whose runtime is found (Linux: the mapped ``libfftw3_omp``). ``run.fft_threads =
 1`` turns it off with the FFT's threads.
@@ -45,7 +46,7 @@ from llvmlite import ir
 from numba import carray, types
 from numba.extending import intrinsic
 
-from .dynamics import BLOCK_SITES, JIT_OPTIONS, Lattice, Work, apply_switches, block_pass, compiled
+from .dynamics import JIT_OPTIONS, Lattice, Work, apply_switches, block_pass, cache_blocks, compiled
 from .ledger import close_step
 
 __all__ = ["fftw_parallel", "team_update", "TeamUpdate", "euler_update_team", "cache_blocks"]
@@ -89,13 +90,6 @@ def fftw_parallel():
 
 def _thread_functions():
     return _runtime()[1:]
-
-
-def cache_blocks(ly: int, lx: int) -> tuple[int, int]:
-    """``(rows per cache block, cache blocks)`` of the elementwise update on ``ly x lx``
-    (as :func:`epmflow.dynamics.euler_update_sites` cuts it)."""
-    rb = max(1, BLOCK_SITES // lx)
-    return rb, (ly + rb - 1) // rb
 
 
 # -- raw addresses as typed pointers, and calls of C functions by address ---------------
@@ -194,8 +188,7 @@ def euler_update_team(lat, work, par, drive, draws, ledger, parallel, job, words
     n = sxx.size
     ly = work.row_switches.size
     lx = n // ly
-    rb = max(1, BLOCK_SITES // lx)
-    nb = (ly + rb - 1) // rb
+    rb, nb = cache_blocks(ly, lx)
     words[_N] = n
     words[_LY] = ly
     words[_RB] = rb
@@ -264,9 +257,9 @@ class TeamUpdate:
     The job's addresses are written from the arguments at every call, so a state replaced
     between steps (a restore) is never read through stale pointers."""
 
-    def __init__(self, sim, threads: int, parallel=None):
+    def __init__(self, sim, threads: int):
         self.threads = int(threads)
-        self.parallel = fftw_parallel() if parallel is None else parallel
+        self.parallel = fftw_parallel()
         self.thread_functions = _thread_functions()
         ly, lx = sim.state.plastic.shape
         self.blocks = cache_blocks(ly, lx)[1]
